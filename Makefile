@@ -1,0 +1,34 @@
+# Two entry points, each creating the virtual environment when it is missing:
+#   make demo   set up and run the main job (the default study)
+#   make test   set up and run the tests (lint, pytest, notebooks)
+PY ?= python3
+VENV ?= .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+
+.PHONY: demo test lint bench clean
+
+$(STAMP): pyproject.toml
+	test -x $(BIN)/python || $(PY) -m venv $(VENV)
+	$(BIN)/pip install --quiet --upgrade pip
+	# CPU torch first, from the wheel on disk, so pytorch-kinematics does not pull a CUDA build
+	$(BIN)/pip install --quiet torch==2.13.0
+	$(BIN)/pip install --quiet -e '.[urdf,experiments,test]'
+	touch $(STAMP)
+
+demo: $(STAMP)
+	$(BIN)/python -m experiments default
+
+test: $(STAMP)
+	$(BIN)/ruff check hecal dynid experiments tests
+	$(BIN)/python -m pytest -q -n 2 tests --nbmake notebooks
+
+lint: $(STAMP)
+	$(BIN)/ruff check hecal dynid experiments tests
+	$(BIN)/ruff format --check hecal dynid experiments tests
+
+bench: $(STAMP)
+	$(BIN)/python -m experiments.bench all
+
+clean:
+	rm -rf $(VENV)

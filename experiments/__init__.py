@@ -1,0 +1,1 @@
+"""experiments: batched Monte Carlo noise-sensitivity sweeps and the uncertainty report."""

@@ -1,0 +1,21 @@
+"""hecal: hand-eye (AX = XB) and robot-world (AX = ZB) calibration in JAX.
+
+Frames (see ``shared/DESIGN.md``): ``{r}`` robot base, ``{h}`` hand / flange, ``{c}`` tracker
+(camera), ``{e}`` marker cluster. ``A_i = T_r_h(i)``, ``B_i = T_c_e(i)``, ``X = T_h_e``,
+``Z = T_r_c``, and ``A_i X = Z B_i``; relative motions satisfy ``A_ij X = X B_ij``.
+"""
+
+from . import lie
+from .lie import check_pose_pairs, check_poses
+
+# --- closed form (issue 2) -------------------------------------------------------------------
+
+# --- refinement and uncertainty (issue 3) ----------------------------------------------------
+
+__all__ = [
+    "lie",
+    "check_poses",
+    "check_pose_pairs",
+    # --- closed form (issue 2)
+    # --- refinement and uncertainty (issue 3)
+]
