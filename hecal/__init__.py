@@ -5,7 +5,7 @@ Frames (see ``shared/DESIGN.md``): ``{r}`` robot base, ``{h}`` hand / flange, ``
 ``Z = T_r_c``, and ``A_i X = Z B_i``; relative motions satisfy ``A_ij X = X B_ij``.
 """
 
-from . import lie
+from . import lie, synthetic
 from .lie import check_pose_pairs, check_poses
 
 # --- closed form (issue 2) -------------------------------------------------------------------
@@ -14,6 +14,7 @@ from .lie import check_pose_pairs, check_poses
 
 __all__ = [
     "lie",
+    "synthetic",
     "check_poses",
     "check_pose_pairs",
     # --- closed form (issue 2)
