@@ -1,0 +1,1 @@
+"""Benchmarks: our code and the peer in the same process, printing the ratio (never timed tests)."""

@@ -1,0 +1,1 @@
+"""Validation scripts producing the statistical evidence quoted in the issues (many trials; not tests)."""
