@@ -1,0 +1,442 @@
+"""Posterior of the hand-eye transforms by affine-invariant ensemble MCMC (emcee) on SE(3).
+
+Parametrisation. The sampler runs over the tangent perturbation ``delta`` at an estimate,
+
+    X = X_est @ exp(delta_X),   Z = Z_est @ exp(delta_Z),   delta = (delta_X, delta_Z),
+
+each 6-block in jaxlie order (translation, rotation), the same layout as ``Estimate.covariance``
+(6 for ``A_k X = X B_k``, 12 for ``A_k X = Z B_k``, X first). With a flat prior on ``delta`` the
+log-posterior is the log-likelihood of the noise model,
+
+    log p(delta | A, B) = -1/2 ||r(delta)||^2 + const,   r = hecal.losses.whitened_residuals.
+
+Optionally (``sample_noise_scale=True``) one common factor ``s`` on every noise standard deviation
+is sampled too, as ``eta = log s`` with the scale-invariant (Jeffreys) prior ``p(s) ~ 1/s``:
+whitened residuals scale as ``r / s`` and the Gaussian normaliser adds ``-M log s``,
+
+    log p(delta, eta | A, B) = -1/2 ||r(delta)||^2 exp(-2 eta) - M eta + const.
+
+Sampler. emcee's ``EnsembleSampler`` (Goodman & Weare 2010, "Ensemble samplers with affine
+invariance"; Foreman-Mackey et al. 2013) with ``vectorize=True``: the log-probability is one
+``jax.jit(jax.vmap(...))`` call per (half-)ensemble update, compiled once per problem size and
+reused across calls. Walkers start from the Laplace approximation ``N(0, estimate.covariance)``,
+so with a well-identified problem the chain starts near stationarity and a short burn-in suffices.
+The integrated autocorrelation time comes from ``get_autocorr_time(tol=0)``; when the post-burn
+chain is shorter than ``50 tau`` (emcee's own rule of thumb) a ``ChainTooShortWarning`` is issued
+and ``Posterior.chain_too_short`` is set.
+
+Reproducibility. ``seed`` feeds a ``numpy.random.Generator`` that draws the initial walkers and
+the seed of emcee's internal ``RandomState`` (emcee 3.1 moves use the legacy ``RandomState``
+API), so the same seed gives the same chain bit for bit.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import warnings
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import emcee
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Float
+
+from .lie import exp, inverse, log
+
+__all__ = [
+    "ChainTooShortWarning",
+    "EnsembleRun",
+    "Posterior",
+    "posterior",
+    "default_moves",
+    "sample_ensemble",
+    "summarize_tangent",
+]
+
+#: emcee's rule of thumb: trust tau (and the samples) once the chain is this many tau long.
+TAU_FACTOR = 50.0
+
+
+class ChainTooShortWarning(UserWarning):
+    """The chain is shorter than ``50`` integrated autocorrelation times."""
+
+
+class EnsembleRun(NamedTuple):
+    """Raw output of :func:`sample_ensemble` (numpy arrays, float64).
+
+    ``chain`` ``(n_steps, n_walkers, ndim)`` after burn-in; ``samples`` the same flattened to
+    ``(n_steps * n_walkers, ndim)`` (steps major); ``log_prob`` ``(n_steps, n_walkers)``;
+    ``autocorr_time`` ``(ndim,)`` in steps; ``acceptance_fraction`` ``(n_walkers,)``.
+    """
+
+    chain: np.ndarray
+    samples: np.ndarray
+    log_prob: np.ndarray
+    autocorr_time: np.ndarray
+    acceptance_fraction: np.ndarray
+    n_steps: int
+    burn: int
+    chain_too_short: bool
+
+
+def _default_walkers(ndim: int) -> int:
+    # More walkers cost almost nothing with a vectorised log-prob and cut the variance of the
+    # ensemble estimates; emcee needs at least 2 * ndim.
+    n = max(32, 4 * ndim)
+    return n + (n % 2)
+
+
+def default_moves():
+    """Differential-evolution moves (80 %) with snooker updates (20 %).
+
+    Both are affine invariant like the stretch move, but on the 12-dimensional Gaussians of
+    AX = ZB they mix about twice as fast: integrated autocorrelation time about 35 steps against
+    about 65 for emcee's default stretch move (measured with 48 and 128 walkers).
+    """
+    return [(emcee.moves.DEMove(), 0.8), (emcee.moves.DESnookerMove(), 0.2)]
+
+
+def sample_ensemble(
+    log_prob_batch: Callable[[np.ndarray], np.ndarray],
+    init_mean: Float[np.ndarray, " ndim"],
+    init_cov: Float[np.ndarray, "ndim ndim"],
+    n_samples: int = 100_000,
+    n_walkers: int | None = None,
+    burn: int = 300,
+    seed: int | np.random.Generator | None = 0,
+    progress: bool = False,
+    moves: Any = None,
+) -> EnsembleRun:
+    """Run emcee with a vectorised log-probability, walkers started from ``N(mean, cov)``.
+
+    ``log_prob_batch`` maps ``(n_walkers, ndim)`` to ``(n_walkers,)`` (``-inf`` allowed, NaN not).
+    ``n_samples`` is the number of samples kept after ``burn`` steps per walker (rounded up to a
+    whole number of steps). ``moves`` defaults to :func:`default_moves`.
+    Issues :class:`ChainTooShortWarning` when the kept chain is shorter
+    than ``50`` times the largest integrated autocorrelation time.
+    """
+    init_mean = np.asarray(init_mean, dtype=np.float64)
+    init_cov = np.asarray(init_cov, dtype=np.float64)
+    ndim = init_mean.shape[0]
+    if init_cov.shape != (ndim, ndim):
+        raise ValueError(f"init_cov must have shape ({ndim}, {ndim}), got {init_cov.shape}.")
+    if n_walkers is None:
+        n_walkers = _default_walkers(ndim)
+    if n_walkers < 2 * ndim or n_walkers % 2:
+        raise ValueError(
+            f"n_walkers={n_walkers}: emcee needs an even number of walkers >= 2 * ndim = "
+            f"{2 * ndim}. Pass n_walkers=None for the default ({_default_walkers(ndim)})."
+        )
+    if n_samples < 1 or burn < 0:
+        raise ValueError(f"need n_samples >= 1 and burn >= 0, got {n_samples} and {burn}.")
+    if not np.isfinite(init_cov).all():
+        raise ValueError(
+            "the initial covariance has infinite or NaN entries: some direction is not "
+            "identified by the data, and a flat-prior posterior along it is improper. Add "
+            "motions about other axes (see hecal diagnostics) before sampling."
+        )
+    rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
+
+    # Symmetrise and take a factor that tolerates a merely semi-definite covariance.
+    cov = 0.5 * (init_cov + init_cov.T)
+    w, V = np.linalg.eigh(cov)
+    if w.min() < -1e-10 * max(w.max(), 1e-300):
+        raise ValueError(
+            f"the initial covariance is not positive semi-definite (smallest eigenvalue "
+            f"{w.min():.3e}); pass the Laplace covariance of a converged estimate."
+        )
+    L = V * np.sqrt(np.clip(w, 0.0, None))
+    p0 = init_mean + rng.standard_normal((n_walkers, ndim)) @ L.T
+
+    # emcee calls the vectorised function on the whole ensemble once, then on halves: pad to a
+    # fixed batch so that a jitted log-prob compiles for one shape only.
+    def padded(p):
+        k = p.shape[0]
+        if k < n_walkers:
+            p = np.concatenate([p, np.broadcast_to(p[:1], (n_walkers - k, ndim))], axis=0)
+        lp = np.asarray(log_prob_batch(p), dtype=np.float64)[:k]
+        # NaN is the signature of a numerical failure; emcee refuses it, a zero-probability
+        # point is the honest reading (the walker will not move there).
+        return np.where(np.isnan(lp), -np.inf, lp)
+
+    n_steps = int(math.ceil(n_samples / n_walkers))
+    if moves is None:
+        moves = default_moves()
+    sampler = emcee.EnsembleSampler(n_walkers, ndim, padded, vectorize=True, moves=moves)
+    sampler.random_state = np.random.RandomState(int(rng.integers(2**32))).get_state()
+    lp0 = padded(p0)
+    if not np.isfinite(lp0).any():
+        raise ValueError(
+            "the log-probability is -inf or NaN at every initial walker: the estimate is not a "
+            "valid starting point (check the noise model and that the estimate converged)."
+        )
+    state = emcee.State(p0, log_prob=lp0)
+    sampler.run_mcmc(
+        state,
+        burn + n_steps,
+        progress=progress,
+        progress_kwargs={"desc": "emcee", "unit": "step"},
+        # Walkers from a degenerate init would fail emcee's linear-independence check.
+        skip_initial_state_check=True,
+    )
+    chain = sampler.get_chain(discard=burn)
+    log_prob = sampler.get_log_prob(discard=burn)
+    tau = np.asarray(sampler.get_autocorr_time(discard=burn, tol=0), dtype=np.float64)
+    too_short = bool(not np.all(np.isfinite(tau)) or n_steps < TAU_FACTOR * np.max(tau))
+    if too_short:
+        warnings.warn(
+            f"emcee chain too short: {n_steps} steps kept after burn-in, but the integrated "
+            f"autocorrelation time is up to {np.nanmax(tau):.1f} steps; at least "
+            f"{TAU_FACTOR:.0f} tau = {TAU_FACTOR * np.nanmax(tau):.0f} steps are needed before the "
+            "intervals can be trusted. Increase n_samples (or n_walkers).",
+            ChainTooShortWarning,
+            stacklevel=3,
+        )
+    return EnsembleRun(
+        chain=chain,
+        samples=chain.reshape(-1, ndim),
+        log_prob=log_prob,
+        autocorr_time=tau,
+        acceptance_fraction=np.asarray(sampler.acceptance_fraction, dtype=np.float64),
+        n_steps=n_steps,
+        burn=burn,
+        chain_too_short=too_short,
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# Summaries in mm and degrees
+# --------------------------------------------------------------------------------------------
+
+
+def _interval_stats(x: np.ndarray) -> dict[str, np.ndarray]:
+    return {
+        "mean": x.mean(axis=0),
+        "std": x.std(axis=0, ddof=1),
+        "ci95_low": np.quantile(x, 0.025, axis=0),
+        "ci95_high": np.quantile(x, 0.975, axis=0),
+    }
+
+
+def summarize_tangent(samples: np.ndarray, names: tuple[str, ...] = ("X",)) -> dict[str, dict]:
+    """Per-transform summaries of tangent samples ``(S, 6 * len(names))``, in mm and degrees.
+
+    For each name: ``translation_mm`` and ``rotation_deg``, each a dict of ``mean``, ``std``,
+    ``ci95_low``, ``ci95_high`` (3-vectors, the 2.5 % and 97.5 % quantiles), for the components
+    of ``delta`` (jaxlie order: translation ``rho`` in m -> mm, rotation ``omega`` in rad -> deg).
+    """
+    out = {}
+    for i, name in enumerate(names):
+        blk = samples[:, 6 * i : 6 * i + 6]
+        out[name] = {
+            "translation_mm": _interval_stats(1e3 * blk[:, :3]),
+            "rotation_deg": _interval_stats(np.rad2deg(blk[:, 3:])),
+        }
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# The hand-eye posterior
+# --------------------------------------------------------------------------------------------
+
+
+class Posterior(NamedTuple):
+    """Samples and summaries of the hand-eye posterior (numpy arrays).
+
+    * ``X_samples`` ``(S, 4, 4)``: ``X_est @ exp(delta_X)``; ``Z_samples`` likewise or ``None``.
+    * ``tangent`` ``(S, d)``: the samples of ``delta`` (``d`` = 6 or 12, X first, jaxlie order).
+    * ``noise_scale`` ``(S,)`` or ``None``: the sampled common factor on the noise stds.
+    * ``mean`` ``(d,)``, ``covariance`` ``(d, d)``: sample moments of ``delta``, same layout and
+      units (m, rad) as ``Estimate.covariance``.
+    * ``summary``: :func:`summarize_tangent` of ``tangent`` (mm, degrees), plus ``position_mm``:
+      the same statistics of the translation of each sampled transform (its absolute position).
+    * ``autocorr_time`` ``(d or d+1,)`` steps, ``acceptance_fraction`` (mean over walkers),
+      ``chain_too_short`` (see module docstring), ``n_walkers``, ``n_steps``, ``burn``.
+    * ``X``, ``Z``: the transforms the tangent is taken at (the estimate).
+    """
+
+    X_samples: np.ndarray
+    Z_samples: np.ndarray | None
+    tangent: np.ndarray
+    noise_scale: np.ndarray | None
+    mean: np.ndarray
+    covariance: np.ndarray
+    summary: dict
+    autocorr_time: np.ndarray
+    acceptance_fraction: float
+    chain_too_short: bool
+    n_walkers: int
+    n_steps: int
+    burn: int
+    X: np.ndarray
+    Z: np.ndarray | None
+
+    def tangent_of(self, X_true, Z_true=None) -> np.ndarray:
+        """``delta`` of given transforms at the estimate: ``log(X_est^-1 X_true)`` (and Z)."""
+        d = [np.asarray(log(inverse(jnp.asarray(self.X)) @ jnp.asarray(X_true)))]
+        if self.Z is not None:
+            if Z_true is None:
+                raise ValueError("this posterior is over (X, Z): pass Z_true as well.")
+            d.append(np.asarray(log(inverse(jnp.asarray(self.Z)) @ jnp.asarray(Z_true))))
+        return np.concatenate(d)
+
+    def contains(self, X_true, Z_true=None, level: float = 0.95) -> bool:
+        """Whether given transforms lie in the ``level`` posterior region.
+
+        The region is the set of ``delta`` whose Mahalanobis distance (sample mean and
+        covariance) is below the ``level`` quantile of the samples' own distances: it is built
+        from the samples, not from a chi-square assumption.
+        """
+        dt = self.tangent_of(X_true, Z_true)
+        P = np.linalg.inv(self.covariance)
+
+        def m2(v):
+            c = v - self.mean
+            return np.einsum("...i,ij,...j->...", c, P, c)
+
+        return bool(m2(dt) <= np.quantile(m2(self.tangent), level))
+
+
+def _residuals_fn():
+    # Imported lazily: hecal.losses (issue 3, B1) owns the likelihood.
+    from .losses import whitened_residuals
+
+    return whitened_residuals
+
+
+def _log_prob_single(theta, X, Z, A, B, noise, ndelta: int, scale: bool):
+    r = _residuals_fn()(theta[:ndelta], X, Z, A, B, noise)
+    sq = jnp.sum(r**2)
+    if scale:
+        eta = theta[ndelta]
+        lp = -0.5 * sq * jnp.exp(-2.0 * eta) - r.shape[0] * eta
+    else:
+        lp = -0.5 * sq
+    return jnp.where(jnp.isfinite(lp), lp, -jnp.inf)
+
+
+@jax.jit
+def _sq_residual(delta, X, Z, A, B, noise):
+    r = _residuals_fn()(delta, X, Z, A, B, noise)
+    return jnp.sum(r**2), r.shape[0]
+
+
+# Module-level jit: compiled once per (problem size, dtype, options), reused across calls.
+@functools.partial(jax.jit, static_argnums=(6, 7))
+def _log_prob_batch(thetas, X, Z, A, B, noise, ndelta: int, scale: bool):
+    return jax.vmap(lambda th: _log_prob_single(th, X, Z, A, B, noise, ndelta, scale))(thetas)
+
+
+def posterior(
+    estimate,
+    A: Float[Array, "N 4 4"],
+    B: Float[Array, "N 4 4"],
+    noise=None,
+    n_samples: int = 100_000,
+    seed: int | np.random.Generator | None = 0,
+    n_walkers: int | None = None,
+    sample_noise_scale: bool = False,
+    burn: int = 300,
+    progress: bool = False,
+    moves: Any = None,
+) -> Posterior:
+    """Sample the posterior of X (and Z) around ``estimate`` (the output of ``hecal.refine``).
+
+    ``A``, ``B`` and ``noise`` must be those the estimate was refined on (same conventions as
+    ``hecal.refine``: without ``estimate.Z`` the model is ``A_k X = X B_k`` on motion pairs, with
+    it ``A_k X = Z B_k`` on absolute poses). ``noise`` defaults to ``estimate.noise`` when the
+    estimate carries one. See the module docstring for the model, the prior and the sampler.
+    """
+    from .lie import check_pose_pairs
+
+    A, B = check_pose_pairs(A, B, min_count=2)
+    if A.ndim != 3:
+        raise ValueError(
+            f"posterior samples one problem at a time: A and B must be (N, 4, 4), got {A.shape}."
+        )
+    if noise is None:
+        noise = getattr(estimate, "noise", None)
+    if noise is None:
+        raise ValueError("pass the noise model the estimate was refined with (noise=NoiseModel).")
+    X = np.asarray(estimate.X)
+    Z = None if getattr(estimate, "Z", None) is None else np.asarray(estimate.Z)
+    cov = getattr(estimate, "covariance", None)
+    ndelta = 6 if Z is None else 12
+    if cov is None or np.shape(cov) != (ndelta, ndelta):
+        raise ValueError(
+            f"estimate.covariance must be the {ndelta}x{ndelta} Laplace covariance "
+            f"(got {None if cov is None else np.shape(cov)}); refine the estimate first."
+        )
+    cov = np.asarray(cov, dtype=np.float64)
+    if not getattr(estimate, "converged", True):
+        warnings.warn(
+            "estimate.converged is False: the posterior is centred at a point that is not the "
+            "optimum; the walkers will drift and burn-in may be too short.",
+            RuntimeWarning,
+            stacklevel=2,
+        )
+
+    dtype = X.dtype
+    Xj, Aj, Bj = jnp.asarray(X), jnp.asarray(A, dtype=dtype), jnp.asarray(B, dtype=dtype)
+    Zj = None if Z is None else jnp.asarray(Z, dtype=dtype)
+
+    init_mean = np.zeros(ndelta)
+    init_cov = cov
+    if sample_noise_scale:
+        sq, m = _sq_residual(jnp.zeros(ndelta, dtype=dtype), Xj, Zj, Aj, Bj, noise)
+        m = int(m)
+        # Start eta at its maximum-likelihood value with the posterior's asymptotic spread.
+        s2 = float(sq) / m
+        eta0 = 0.5 * math.log(max(s2, 1e-300))
+        init_mean = np.concatenate([init_mean, [eta0]])
+        init_cov = np.zeros((ndelta + 1, ndelta + 1))
+        init_cov[:ndelta, :ndelta] = cov * s2
+        init_cov[ndelta, ndelta] = 1.0 / (2.0 * m)
+
+    def lp(p):
+        return _log_prob_batch(
+            jnp.asarray(p, dtype=dtype), Xj, Zj, Aj, Bj, noise, ndelta, sample_noise_scale
+        )
+
+    run = sample_ensemble(
+        lp,
+        init_mean,
+        init_cov,
+        n_samples=n_samples,
+        n_walkers=n_walkers,
+        burn=burn,
+        seed=seed,
+        progress=progress,
+        moves=moves,
+    )
+    tangent = run.samples[:, :ndelta]
+    Xs = np.asarray(Xj @ exp(jnp.asarray(tangent[:, :6], dtype=dtype)))
+    Zs = None if Zj is None else np.asarray(Zj @ exp(jnp.asarray(tangent[:, 6:], dtype=dtype)))
+    names = ("X",) if Z is None else ("X", "Z")
+    summary = summarize_tangent(tangent, names)
+    summary["X"]["position_mm"] = _interval_stats(1e3 * Xs[:, :3, 3])
+    if Zs is not None:
+        summary["Z"]["position_mm"] = _interval_stats(1e3 * Zs[:, :3, 3])
+    noise_scale = np.exp(run.samples[:, ndelta]) if sample_noise_scale else None
+    if noise_scale is not None:
+        summary["noise_scale"] = _interval_stats(noise_scale)
+    return Posterior(
+        X_samples=Xs,
+        Z_samples=Zs,
+        tangent=tangent,
+        noise_scale=noise_scale,
+        mean=tangent.mean(axis=0),
+        covariance=np.cov(tangent, rowvar=False),
+        summary=summary,
+        autocorr_time=run.autocorr_time,
+        acceptance_fraction=float(run.acceptance_fraction.mean()),
+        chain_too_short=run.chain_too_short,
+        n_walkers=run.chain.shape[1],
+        n_steps=run.n_steps,
+        burn=run.burn,
+        X=X,
+        Z=Z,
+    )
