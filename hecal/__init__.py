@@ -11,6 +11,8 @@ from .lie import check_pose_pairs, check_poses
 # --- closed form (issue 2) -------------------------------------------------------------------
 
 # --- refinement and uncertainty (issue 3) ----------------------------------------------------
+from . import losses, noise
+from .noise import NoiseModel
 
 __all__ = [
     "lie",
@@ -19,4 +21,7 @@ __all__ = [
     "check_pose_pairs",
     # --- closed form (issue 2)
     # --- refinement and uncertainty (issue 3)
+    "losses",
+    "noise",
+    "NoiseModel",
 ]

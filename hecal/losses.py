@@ -1,0 +1,225 @@
+r"""Differentiable SE(3) losses for ``A_k X = X B_k`` and ``A_k X = Z B_k`` (pure JAX).
+
+Residuals (jaxlie tangent order, translation first):
+
+* relative motions, ``A_k X = X B_k``:  ``e_k = log((A_k X)^-1 X B_k)``
+* absolute poses,  ``A_k X = Z B_k``:  ``e_k = log((Z B_k)^-1 A_k X)``
+
+Maximum likelihood with noise on both A and B
+---------------------------------------------
+Measured poses are right perturbations of the truth (``hecal.noise``): ``A_k = A_k* exp(a_k)``,
+``B_k = B_k* exp(b_k)``. For the absolute model ``A_k* X = Z B_k*``, so ``(Z B_k*)^-1 A_k* = X^-1``
+and, using ``T exp(v) T^-1 = exp(Ad_T v)``,
+
+    (Z B_k)^-1 A_k X = exp(-b_k) X^-1 exp(a_k) X = exp(-b_k) exp(Ad_{X^-1} a_k)
+    =>  e_k = Ad_{X^-1} a_k - b_k + O(|a|^2 + |b|^2).
+
+The relative model gives ``e_k = b_k - Ad_{X^-1} a_k + O(2)`` in the same way. Both have the
+first-order covariance
+
+    S_k(X) = Ad_{X^-1} Sigma_A_k Ad_{X^-1}^T + Sigma_B_k,
+
+and the whitened residual is ``r_k = L_k^-1 e_k`` with ``S_k = L_k L_k^T`` (Cholesky). This is the
+Gauss-Helmert (errors-in-variables) form of the full ML problem: for fixed (X, Z), minimising
+``|a_k|^2_{Sigma_A} + |b_k|^2_{Sigma_B}`` over the unknown true poses subject to the (linearised)
+constraint leaves exactly ``|r_k|^2``. So ``0.5 sum |r_k|^2`` is the negative profile
+log-likelihood, ``log p = -0.5 |r|^2 + const``; profiling the nuisance poses out of a Gaussian
+likelihood adds no log-determinant term. ``S_k`` is evaluated at the current X, so the weighting
+is re-linearised at every step. ``full_ml_residuals`` states the un-eliminated problem (X, Z and the
+true A poses as unknowns) for checking this derivation; it is not needed for solving.
+
+Relative motions built from absolute poses (``A_i^-1 A_{i+1}``) share a pose between neighbours
+and are correlated. The residuals here treat each given motion pair as an independent
+measurement whose noise is the noise model's. For motions derived from absolute poses the exact
+ML is the absolute formulation (``A_i X = Z B_i``, eye-in-hand with ``B_i`` the inverse of the
+camera pose), which has no correlation; ``hecal.refine`` with ``Z0`` solves it and X is read off
+with Z as a nuisance unknown. This is the recommended route and the one our evidence uses.
+
+Strobl-Hirzinger metric
+-----------------------
+``se3_distance`` is the weighted metric of Strobl and Hirzinger (IROS 2006, "Optimal hand-eye
+calibration"): ``d^2 = (angle / sigma_r)^2 + (|t_1 - t_2| / sigma_t)^2``, rotation against
+translation balanced by the noise scales; ``weighted_residuals`` is its residual-vector form on
+the SE(3) log. With an isotropic noise model and X = I it coincides with ``whitened_residuals``.
+
+An all-zero ``NoiseModel`` means unknown noise: ``S_k = I`` (1 rad weighs as 1 m).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import jaxlie
+from jaxtyping import Array, Float
+
+from .noise import NoiseModel
+
+__all__ = [
+    "motion_residuals",
+    "absolute_residuals",
+    "residual_covariances",
+    "whitened_residuals",
+    "weighted_residuals",
+    "se3_distance",
+    "strobl_weights",
+    "negative_log_likelihood",
+    "full_ml_residuals",
+    "retract",
+]
+
+
+def _se3(T):
+    return jaxlie.SE3.from_matrix(T)
+
+
+def retract(T: Float[Array, "4 4"], delta: Float[Array, "6"]) -> Float[Array, "4 4"]:
+    """``T @ exp(delta)`` (right retraction, jaxlie tangent order)."""
+    return (_se3(T) @ jaxlie.SE3.exp(delta)).as_matrix()
+
+
+def motion_residuals(
+    X: Float[Array, "4 4"], A: Float[Array, "N 4 4"], B: Float[Array, "N 4 4"]
+) -> Float[Array, "N 6"]:
+    """``e_k = log((A_k X)^-1 X B_k)`` for motion pairs; zero when ``A_k X = X B_k``."""
+    Xs = _se3(X)
+
+    def one(a, b):
+        return ((_se3(a) @ Xs).inverse() @ (Xs @ _se3(b))).log()
+
+    return jax.vmap(one)(A, B)
+
+
+def absolute_residuals(
+    X: Float[Array, "4 4"],
+    Z: Float[Array, "4 4"],
+    A: Float[Array, "N 4 4"],
+    B: Float[Array, "N 4 4"],
+) -> Float[Array, "N 6"]:
+    """``e_k = log((Z B_k)^-1 A_k X)`` for absolute poses; zero when ``A_k X = Z B_k``."""
+    Xs, Zs = _se3(X), _se3(Z)
+
+    def one(a, b):
+        return ((Zs @ _se3(b)).inverse() @ (_se3(a) @ Xs)).log()
+
+    return jax.vmap(one)(A, B)
+
+
+def residual_covariances(
+    X: Float[Array, "4 4"], noise: NoiseModel, n: int, dtype=None
+) -> Float[Array, "n 6 6"]:
+    """First-order residual covariances ``S_k = Ad_{X^-1} Sigma_A_k Ad_{X^-1}^T + Sigma_B_k``.
+
+    Identity for an all-zero (unknown) noise model.
+    """
+    dtype = dtype or X.dtype
+    SA, SB = noise.covariances(n, dtype)
+    Ad = _se3(X).inverse().adjoint()
+    S = Ad @ SA @ Ad.T + SB
+    eye = jnp.broadcast_to(jnp.eye(6, dtype=dtype), S.shape)
+    return jnp.where(noise.is_unspecified, eye, S)
+
+
+def _whiten(e: Float[Array, "N 6"], S: Float[Array, "N 6 6"]) -> Float[Array, "N 6"]:
+    L = jnp.linalg.cholesky(S)
+    return jax.vmap(lambda l, v: jax.scipy.linalg.solve_triangular(l, v, lower=True))(L, e)
+
+
+def whitened_residuals(
+    delta: Float[Array, " p"],
+    X: Float[Array, "4 4"],
+    Z: Float[Array, "4 4"] | None,
+    A: Float[Array, "N 4 4"],
+    B: Float[Array, "N 4 4"],
+    noise: NoiseModel,
+) -> Float[Array, "6N"]:
+    """Whitened ML residuals at ``X @ exp(delta[:6])`` (and ``Z @ exp(delta[6:12])``).
+
+    ``delta`` has shape ``(6,)`` when ``Z is None`` (``A_k X = X B_k`` on motion pairs) or
+    ``(12,)`` for ``(X, Z)`` (``A_k X = Z B_k`` on absolute poses), X first, each block in
+    jaxlie order (translation, rotation). Returns ``r`` of shape ``(6N,)`` with
+    ``log-likelihood = -0.5 |r|^2 + const`` (see the module docstring for the derivation).
+    """
+    Xd = retract(X, delta[:6])
+    n = A.shape[0]
+    if Z is None:
+        e = motion_residuals(Xd, A, B)
+    else:
+        Zd = retract(Z, delta[6:12])
+        e = absolute_residuals(Xd, Zd, A, B)
+    S = residual_covariances(Xd, noise, n, e.dtype)
+    return _whiten(e, S).reshape(-1)
+
+
+def negative_log_likelihood(delta, X, Z, A, B, noise) -> Float[Array, ""]:
+    """``0.5 |r|^2``: the negative log-likelihood up to a constant."""
+    r = whitened_residuals(delta, X, Z, A, B, noise)
+    return 0.5 * jnp.sum(r**2)
+
+
+def strobl_weights(noise: NoiseModel, n: int) -> tuple[Float[Array, ""], Float[Array, ""]]:
+    """Strobl-Hirzinger weights ``(1 / sigma_r, 1 / sigma_t)`` from a noise model.
+
+    ``sigma^2`` is the mean over measurements of the summed A and B variances of each block (the
+    lever-arm coupling is neglected, as in the paper's metric); an unknown (all-zero) model gives
+    unit weights.
+    """
+    sA, sB = noise.std_diagonals(n)
+    var = sA**2 + sB**2
+    var_t = jnp.mean(var[:, :3])
+    var_r = jnp.mean(var[:, 3:])
+    unknown = noise.is_unspecified
+    w_r = jnp.where(unknown, 1.0, 1.0 / jnp.sqrt(jnp.where(var_r > 0, var_r, 1.0)))
+    w_t = jnp.where(unknown, 1.0, 1.0 / jnp.sqrt(jnp.where(var_t > 0, var_t, 1.0)))
+    return w_r, w_t
+
+
+def se3_distance(T1, T2, rot_weight=1.0, trans_weight=1.0) -> Float[Array, "..."]:
+    """Strobl-Hirzinger metric ``sqrt((w_r angle)^2 + (w_t |t1 - t2|)^2)`` between poses."""
+    from .lie import rotation_error, translation_error
+
+    return jnp.sqrt(
+        (rot_weight * rotation_error(T1, T2)) ** 2 + (trans_weight * translation_error(T1, T2)) ** 2
+    )
+
+
+def weighted_residuals(delta, X, Z, A, B, rot_weight=1.0, trans_weight=1.0) -> Float[Array, "6N"]:
+    """Residual vector of the Strobl-Hirzinger metric: the SE(3) log, blocks scaled by weights."""
+    Xd = retract(X, delta[:6])
+    if Z is None:
+        e = motion_residuals(Xd, A, B)
+    else:
+        e = absolute_residuals(Xd, retract(Z, delta[6:12]), A, B)
+    w = jnp.concatenate(
+        [jnp.broadcast_to(trans_weight, (3,)), jnp.broadcast_to(rot_weight, (3,))]
+    ).astype(e.dtype)
+    return (e * w).reshape(-1)
+
+
+def full_ml_residuals(
+    params: tuple[Float[Array, "6"], Float[Array, "6"], Float[Array, "N 6"]],
+    X: Float[Array, "4 4"],
+    Z: Float[Array, "4 4"],
+    A: Float[Array, "N 4 4"],
+    B: Float[Array, "N 4 4"],
+    noise: NoiseModel,
+) -> Float[Array, "12N"]:
+    """The un-eliminated ML problem of ``A_k X = Z B_k``, for checking the Gauss-Helmert form.
+
+    Unknowns ``params = (dX, dZ, u)``: ``X' = X exp(dX)``, ``Z' = Z exp(dZ)`` and the true robot
+    poses ``A_k* = A_k exp(u_k)``; the true tracker poses follow as ``B_k* = Z'^-1 A_k* X'``.
+    Residuals: ``Sigma_A^-1/2 u_k`` (``a_k = -u_k``) and ``Sigma_B^-1/2 log(B_k*^-1 B_k)``.
+    Needs a positive-definite ``Sigma_A`` and ``Sigma_B``.
+    """
+    dX, dZ, u = params
+    Xs = _se3(retract(X, dX))
+    Zs = _se3(retract(Z, dZ))
+    n = A.shape[0]
+    SA, SB = noise.covariances(n, A.dtype)
+
+    def one(a, b, uk):
+        a_true = _se3(a) @ jaxlie.SE3.exp(uk)
+        b_true = Zs.inverse() @ a_true @ Xs
+        return (b_true.inverse() @ _se3(b)).log()
+
+    eb = jax.vmap(one)(A, B, u)
+    return jnp.concatenate([_whiten(u, SA).reshape(-1), _whiten(eb, SB).reshape(-1)])
