@@ -361,6 +361,15 @@ def posterior(
         noise = getattr(estimate, "noise", None)
     if noise is None:
         raise ValueError("pass the noise model the estimate was refined with (noise=NoiseModel).")
+    if hasattr(noise, "check"):
+        noise = noise.check(A.shape[0])
+    if bool(getattr(noise, "is_unspecified", False)):
+        raise ValueError(
+            "the noise model is all zero (unknown noise): the likelihood then weighs 1 rad like "
+            "1 m, so its posterior means nothing. Pass the sensor noise, "
+            "hecal.NoiseModel(rot_A=..., trans_A=..., rot_B=..., trans_B=...) in rad and m "
+            "(with sample_noise_scale=True only their ratios need to be right)."
+        )
     X = np.asarray(estimate.X)
     Z = None if getattr(estimate, "Z", None) is None else np.asarray(estimate.Z)
     cov = getattr(estimate, "covariance", None)
