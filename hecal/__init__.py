@@ -9,6 +9,8 @@ from . import lie, synthetic
 from .lie import check_pose_pairs, check_poses
 
 # --- closed form (issue 2) -------------------------------------------------------------------
+from . import diagnostics
+from .diagnostics import MotionDiagnostics, check_observability, motion_diagnostics
 
 # --- refinement and uncertainty (issue 3) ----------------------------------------------------
 from . import losses, noise
@@ -20,6 +22,10 @@ __all__ = [
     "check_poses",
     "check_pose_pairs",
     # --- closed form (issue 2)
+    "diagnostics",
+    "MotionDiagnostics",
+    "motion_diagnostics",
+    "check_observability",
     # --- refinement and uncertainty (issue 3)
     "losses",
     "noise",
