@@ -11,6 +11,18 @@ from .lie import check_pose_pairs, check_poses
 # --- closed form (issue 2) -------------------------------------------------------------------
 from . import diagnostics
 from .diagnostics import MotionDiagnostics, check_observability, motion_diagnostics
+from . import axxb, axzb
+from .solve import (
+    AXXB_METHODS,
+    AXZB_METHODS,
+    calibrate_hand_eye,
+    eye_in_hand,
+    eye_to_hand,
+    relative_motions,
+    robot_world,
+    solve_axxb,
+    solve_axzb,
+)
 
 # --- refinement and uncertainty (issue 3) ----------------------------------------------------
 from . import losses, noise
@@ -26,6 +38,17 @@ __all__ = [
     "MotionDiagnostics",
     "motion_diagnostics",
     "check_observability",
+    "axxb",
+    "axzb",
+    "solve_axxb",
+    "solve_axzb",
+    "AXXB_METHODS",
+    "AXZB_METHODS",
+    "calibrate_hand_eye",
+    "relative_motions",
+    "eye_in_hand",
+    "eye_to_hand",
+    "robot_world",
     # --- refinement and uncertainty (issue 3)
     "losses",
     "noise",

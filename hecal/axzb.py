@@ -1,0 +1,137 @@
+"""Closed-form solvers of the robot-world / hand-eye equation ``A_k X = Z B_k``, pure JAX.
+
+Here ``A_k`` and ``B_k`` are *absolute* poses (in the seed's frames ``A_k = T_r_h(k)`` robot
+forward kinematics, ``B_k = T_c_e(k)`` tracker, ``X = T_h_e``, ``Z = T_r_c``; see
+``hecal.eye_in_hand``, ``hecal.eye_to_hand``, ``hecal.robot_world`` for the other setups).
+Splitting into rotation and translation,
+
+    R_A R_X = R_Z R_B                          (rotation)
+    R_A t_X + t_A = R_Z t_B + t_Z              (translation).
+
+Methods (``METHODS``):
+
+* ``"shah"``: Shah (2013), Kronecker product. With column-major ``vec``,
+  ``(R_B (x) R_A) vec(R_X) = vec(R_A R_X R_B^T) = vec(R_Z)``, so ``vec(R_X)`` and ``vec(R_Z)`` are
+  the first right and left singular vectors of ``sum_k R_B (x) R_A`` (singular value ``N`` without
+  noise); both are orthonormalised (determinant scaled to +1, SVD), then ``(t_X, t_Z)`` solve the
+  stacked translation equations by least squares.
+* ``"li"``: Li, Wang & Wu (2010), the linear Kronecker form: ``R_A R_X - R_Z R_B = 0`` and
+  ``R_Z t_B - R_A t_X + t_Z = t_A`` solved jointly for all 24 unknowns (the form OpenCV
+  implements), then both rotations orthonormalised; translations from the same solve.
+* ``"dornaika"``: Dornaika & Horaud (1998), closed form with unit quaternions: minimise
+  ``sum |q_A q_X - q_Z q_B|^2 = 2N - 2 q_X^T C q_Z`` with ``C = sum Q(q_A)^T W(q_B)``, so ``q_X``
+  and ``q_Z`` are the first left and right singular vectors of the 4x4 ``C``; translations as Shah.
+  The signs of ``q_B`` are aligned with a sign-free first estimate (Shah's rotations), which keeps
+  the method exact when motions turn by nearly 180 degrees.
+
+All least-squares problems are accumulated as normal matrices (6x6, 24x24), so the cost is linear
+in ``N``. Functions take one problem, ``(N, 4, 4)`` stacks, are jit / vmap friendly and validate
+nothing (``hecal.solve_axzb`` is the checked, batched entry point). Quaternions are ``wxyz``.
+"""
+
+from __future__ import annotations
+
+from functools import partial
+
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, Float
+
+from ._quat import project_so3, quat_from_matrix, quat_left, quat_mul, quat_right, quat_to_matrix
+
+__all__ = ["METHODS", "solve", "translation_lstsq"]
+
+METHODS: tuple[str, ...] = ("shah", "li", "dornaika")
+
+
+def _pose(R: Float[Array, "3 3"], t: Float[Array, "3"]) -> Float[Array, "4 4"]:
+    T = jnp.eye(4, dtype=R.dtype)
+    return T.at[:3, :3].set(R).at[:3, 3].set(t)
+
+
+def _normalize_rotation(M: Float[Array, "3 3"]) -> Float[Array, "3 3"]:
+    """Positive determinant by the sign of the scale, then the closest rotation (OpenCV's rule)."""
+    M = M * jnp.where(jnp.linalg.det(M) < 0, -1.0, 1.0).astype(M.dtype)
+    return project_so3(M)
+
+
+def translation_lstsq(
+    RA: Float[Array, "N 3 3"],
+    tA: Float[Array, "N 3"],
+    RZ: Float[Array, "3 3"],
+    tB: Float[Array, "N 3"],
+) -> tuple[Float[Array, "3"], Float[Array, "3"]]:
+    """Least-squares ``(t_X, t_Z)`` of ``-R_A t_X + t_Z = t_A - R_Z t_B`` (6x6 normal equations)."""
+    n = RA.shape[0]
+    I3 = jnp.broadcast_to(jnp.eye(3, dtype=RA.dtype), (n, 3, 3))
+    C = jnp.concatenate([-RA, I3], axis=-1)  # (N, 3, 6)
+    d = tA - jnp.einsum("ij,kj->ki", RZ, tB)
+    t = jnp.linalg.solve(jnp.einsum("kji,kjl->il", C, C), jnp.einsum("kji,kj->i", C, d))
+    return t[:3], t[3:]
+
+
+def _shah_rotations(RA, RB):
+    S = jnp.einsum("kij,kab->kiajb", RB, RA).reshape(-1, 9, 9).sum(0)  # sum R_B (x) R_A
+    U, _, Vt = jnp.linalg.svd(S)
+    RX = Vt[0].reshape(3, 3).T  # column-major vec
+    RZ = U[:, 0].reshape(3, 3).T
+    return _normalize_rotation(RX), _normalize_rotation(RZ)
+
+
+def _li(RA, tA, RB, tB):
+    n = RA.shape[0]
+    dt = RA.dtype
+    I3 = jnp.eye(3, dtype=dt)
+    # row-major vec: (R_A (x) I) vec(R_X) = vec(R_A R_X), (I (x) R_B^T) vec(R_Z) = vec(R_Z R_B)
+    kA = jnp.broadcast_to(jnp.einsum("kij,ab->kiajb", RA, I3).reshape(n, 9, 9), (n, 9, 9))
+    kB = jnp.einsum("ij,kba->kiajb", I3, RB).reshape(n, 9, 9)
+    top = jnp.concatenate([kA, -kB, jnp.zeros((n, 9, 6), dt)], axis=-1)
+    kt = jnp.einsum("ij,kb->kijb", I3, tB).reshape(n, 3, 9)  # (I (x) t_B^T) vec(R_Z) = R_Z t_B
+    bottom = jnp.concatenate(
+        [jnp.zeros((n, 3, 9), dt), kt, -RA, jnp.broadcast_to(I3, (n, 3, 3))], axis=-1
+    )
+    J = jnp.concatenate([top, bottom], axis=-2)  # (N, 12, 24)
+    rhs = jnp.concatenate([jnp.zeros((n, 9), dt), tA], axis=-1)
+    y = jnp.linalg.solve(jnp.einsum("kji,kjl->il", J, J), jnp.einsum("kji,kj->i", J, rhs))
+    RX = _normalize_rotation(y[:9].reshape(3, 3))
+    RZ = _normalize_rotation(y[9:18].reshape(3, 3))
+    return RX, y[18:21], RZ, y[21:24]
+
+
+def _dornaika_rotations(RA, RB):
+    RX0, RZ0 = _shah_rotations(RA, RB)
+    qA = quat_from_matrix(RA)
+    qB = quat_from_matrix(RB)
+    lhs = quat_mul(qA, quat_from_matrix(RX0))
+    rhs = quat_mul(quat_from_matrix(RZ0), qB)
+    # q_A q_X = +- q_Z q_B: make it + for every pose, using the sign-free Kronecker estimate.
+    s = jnp.where(jnp.sum(lhs * rhs, axis=-1) < 0, -1.0, 1.0).astype(qB.dtype)
+    qB = qB * s[:, None]
+    C = jnp.einsum("kji,kjl->il", quat_left(qA), quat_right(qB))
+    U, _, Vt = jnp.linalg.svd(C)
+    return quat_to_matrix(U[:, 0]), quat_to_matrix(Vt[0])
+
+
+@partial(jax.jit, static_argnames="method")
+def solve(
+    A: Float[Array, "N 4 4"], B: Float[Array, "N 4 4"], method: str = "shah"
+) -> tuple[Float[Array, "4 4"], Float[Array, "4 4"]]:
+    """Closed-form ``(X, Z)`` of ``A_k X = Z B_k`` from ``N`` absolute pose pairs, no validation.
+
+    Pure JAX core for use inside ``jit`` / ``vmap`` (``method`` static, one of ``METHODS``).
+    ``A`` and ``B`` are ``(N, 4, 4)``, ``N >= 3`` with motions about non-parallel axes; nothing is
+    checked (use ``hecal.solve_axzb`` at the boundary). See the module docstring for the math.
+    """
+    RA, tA = A[:, :3, :3], A[:, :3, 3]
+    RB, tB = B[:, :3, :3], B[:, :3, 3]
+    if method == "li":
+        RX, tX, RZ, tZ = _li(RA, tA, RB, tB)
+        return _pose(RX, tX), _pose(RZ, tZ)
+    if method == "shah":
+        RX, RZ = _shah_rotations(RA, RB)
+    elif method == "dornaika":
+        RX, RZ = _dornaika_rotations(RA, RB)
+    else:
+        raise ValueError(f"unknown AX=ZB method {method!r}; expected one of {METHODS}")
+    tX, tZ = translation_lstsq(RA, tA, RZ, tB)
+    return _pose(RX, tX), _pose(RZ, tZ)

@@ -1,0 +1,285 @@
+"""User-facing closed-form hand-eye calibration: builders, pair schemes, checked batched solvers.
+
+Conventions (``shared/DESIGN.md``): ``T_a_b`` maps frame ``b`` coordinates to frame ``a``,
+``p_a = T_a_b p_b``. Two equations:
+
+* ``A_i X = Z B_i`` for *absolute* poses (robot-world / hand-eye, ``solve_axzb``);
+* ``A_ij X = X B_ij`` for *relative motions* ``A_ij = A_i^-1 A_j``, ``B_ij = B_i^-1 B_j``
+  (hand-eye, ``solve_axxb``; ``relative_motions`` builds them).
+
+The builders turn what a robot and a camera / tracker report into the ``(A, B)`` stacks of
+``A_i X = Z B_i`` and say what ``X`` and ``Z`` then are. Their arguments use our ``T_a_b`` names;
+OpenCV's names for the same arrays are given beside (OpenCV's ``R_gripper2base`` maps gripper
+coordinates to base coordinates, which is our ``T_base_gripper``):
+
+================  ==============================  ======================  ======================
+builder           (A_i, B_i)                      X                       Z
+================  ==============================  ======================  ======================
+``eye_in_hand``   ``T_base_gripper``,             ``T_gripper_cam``       ``T_base_target``
+                  ``T_cam_target^-1``             (OpenCV cam2gripper)
+``eye_to_hand``   ``T_base_gripper``,             ``T_gripper_target``    ``T_base_cam``
+                  ``T_cam_target``                (DESIGN: ``T_h_e``)     (OpenCV cam2base;
+                                                                          DESIGN: ``T_r_c``)
+``robot_world``   ``T_cam_world``,                ``T_world_base``        ``T_cam_gripper``
+                  ``T_base_gripper^-1``           (OpenCV base2world)     (OpenCV gripper2cam)
+================  ==============================  ======================  ======================
+
+The seed's rig (DESIGN.md: a fixed tracker ``{c}`` observing markers ``{e}`` on the specimen held
+by the robot hand ``{h}``) is OpenCV's *eye-to-hand* geometry: ``eye_to_hand(T_r_h, T_c_e)``
+returns ``A = T_r_h``, ``B = T_c_e`` unchanged, with ``X = T_h_e`` and ``Z = T_r_c``.
+
+The checked solvers validate concrete input once (``hecal.lie.check_pose_pairs``: shapes, NaN,
+orthonormality, counts; ``hecal.diagnostics.check_observability``: pure translation, parallel
+axes, rotations too small for the noise) and then run one module-level jitted, vmapped core over
+all batch dimensions. Inside your own ``jit`` / ``vmap`` use ``hecal.axxb.solve`` and
+``hecal.axzb.solve`` directly (no checks).
+"""
+
+from __future__ import annotations
+
+from functools import partial
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Float
+
+from . import axxb, axzb
+from .diagnostics import check_observability
+from .lie import check_pose_pairs, inverse
+
+__all__ = [
+    "AXXB_METHODS",
+    "AXZB_METHODS",
+    "PAIR_SCHEMES",
+    "SETUPS",
+    "solve_axxb",
+    "solve_axzb",
+    "relative_motions",
+    "eye_in_hand",
+    "eye_to_hand",
+    "robot_world",
+    "calibrate_hand_eye",
+]
+
+#: methods of ``solve_axxb`` (see ``hecal.axxb`` for each one's math and reference)
+AXXB_METHODS: tuple[str, ...] = axxb.METHODS
+#: methods of ``solve_axzb`` (see ``hecal.axzb``)
+AXZB_METHODS: tuple[str, ...] = axzb.METHODS
+#: pair schemes of ``relative_motions``
+PAIR_SCHEMES: tuple[str, ...] = ("consecutive", "all", "star")
+#: setups of ``calibrate_hand_eye``
+SETUPS: tuple[str, ...] = ("eye_in_hand", "eye_to_hand")
+
+
+def _check_choice(value, allowed: tuple[str, ...], what: str) -> str:
+    if not isinstance(value, str) or value not in allowed:
+        raise ValueError(f"unknown {what} {value!r}; expected one of {', '.join(allowed)}.")
+    return value
+
+
+# --------------------------------------------------------------------------------------------
+# Pair schemes and builders (pure JAX, any batch shape (..., N, 4, 4))
+# --------------------------------------------------------------------------------------------
+
+
+def _pair_indices(n: int, pairs: str) -> tuple[np.ndarray, np.ndarray]:
+    if pairs == "consecutive":
+        i = np.arange(n - 1)
+        return i, i + 1
+    if pairs == "star":
+        j = np.arange(1, n)
+        return np.zeros_like(j), j
+    i, j = np.triu_indices(n, k=1)
+    return i, j
+
+
+def relative_motions(
+    A: Float[Array, "... N 4 4"], B: Float[Array, "... N 4 4"], pairs: str = "consecutive"
+) -> tuple[Float[Array, "... K 4 4"], Float[Array, "... K 4 4"]]:
+    """Motion pairs ``A_ij = A_i^-1 A_j``, ``B_ij = B_i^-1 B_j`` from absolute poses.
+
+    If ``A_i X = Z B_i`` for all ``i``, then ``A_ij X = X B_ij``. ``pairs`` picks the ``(i, j)``:
+
+    * ``"consecutive"``: ``(k, k+1)``, ``K = N - 1`` (cost linear in ``N``; the default);
+    * ``"star"``: ``(0, k)``, ``K = N - 1``;
+    * ``"all"``: every ``i < j``, ``K = N (N - 1) / 2`` (what OpenCV's ``calibrateHandEye`` uses,
+      which makes its cost quadratic in ``N``).
+
+    Pure JAX (works under ``jit``, ``N`` static), any leading batch shape.
+    """
+    _check_choice(pairs, PAIR_SCHEMES, "pair scheme")
+    A = jnp.asarray(A)
+    B = jnp.asarray(B)
+    i, j = _pair_indices(A.shape[-3], pairs)
+    Ai = inverse(A[..., i, :, :])
+    Bi = inverse(B[..., i, :, :])
+    return Ai @ A[..., j, :, :], Bi @ B[..., j, :, :]
+
+
+def eye_in_hand(
+    T_base_gripper: Float[Array, "... N 4 4"], T_cam_target: Float[Array, "... N 4 4"]
+) -> tuple[Float[Array, "... N 4 4"], Float[Array, "... N 4 4"]]:
+    """Camera on the gripper, target fixed in the world: ``(A, B)`` of ``A_i X = Z B_i``.
+
+    Args:
+        T_base_gripper: robot forward kinematics (OpenCV ``R_gripper2base, t_gripper2base``).
+        T_cam_target: target pose seen by the camera (OpenCV ``R_target2cam, t_target2cam``).
+
+    Returns ``A = T_base_gripper`` and ``B = T_cam_target^-1 = T_target_cam`` (the inverse this
+    setup takes), so that ``X = T_gripper_cam`` (what ``cv2.calibrateHandEye`` returns as
+    ``cam2gripper``) and ``Z = T_base_target``.
+    """
+    return jnp.asarray(T_base_gripper), inverse(jnp.asarray(T_cam_target))
+
+
+def eye_to_hand(
+    T_base_gripper: Float[Array, "... N 4 4"], T_cam_target: Float[Array, "... N 4 4"]
+) -> tuple[Float[Array, "... N 4 4"], Float[Array, "... N 4 4"]]:
+    """Camera fixed in the world, target on the gripper: ``(A, B)`` of ``A_i X = Z B_i``.
+
+    Args:
+        T_base_gripper: robot forward kinematics (DESIGN ``A_i = T_r_h``; OpenCV users pass the
+            *inverse* ``T_gripper_base`` as ``R_gripper2base`` for this setup).
+        T_cam_target: target (marker cluster) seen by the camera / tracker (DESIGN
+            ``B_i = T_c_e``; OpenCV ``R_target2cam``).
+
+    Returns them unchanged, ``A = T_base_gripper``, ``B = T_cam_target``: then
+    ``X = T_gripper_target`` (DESIGN ``T_h_e``) and ``Z = T_base_cam`` (DESIGN ``T_r_c``; what
+    ``cv2.calibrateHandEye`` returns, as ``cam2gripper``, when given ``T_gripper_base``). This is
+    the seed's rig. Solving ``A_ij X = X B_ij`` on these gives ``X``; ``Z`` is the ``X`` of the
+    inverted poses (``A_i^-1 Z = X B_i^-1``), which is how ``calibrate_hand_eye`` gets it.
+    """
+    return jnp.asarray(T_base_gripper), jnp.asarray(T_cam_target)
+
+
+def robot_world(
+    T_base_gripper: Float[Array, "... N 4 4"], T_cam_world: Float[Array, "... N 4 4"]
+) -> tuple[Float[Array, "... N 4 4"], Float[Array, "... N 4 4"]]:
+    """OpenCV's robot-world / hand-eye problem (``cv2.calibrateRobotWorldHandEye``).
+
+    Camera on the gripper observing a world target; both the camera mount and the world frame
+    are unknown. Args:
+
+        T_base_gripper: robot forward kinematics (OpenCV passes its inverse, ``R_base2gripper``).
+        T_cam_world: world target seen by the camera (OpenCV ``R_world2cam``).
+
+    Returns ``A = T_cam_world`` and ``B = T_base_gripper^-1 = T_gripper_base``, OpenCV's own
+    ``A`` and ``B``, so that ``solve_axzb`` returns OpenCV's outputs directly:
+    ``X = T_world_base`` (OpenCV ``base2world``) and ``Z = T_cam_gripper`` (OpenCV
+    ``gripper2cam``). (The same geometry as ``eye_in_hand`` with every pose inverted, which
+    swaps and inverts ``X`` and ``Z``: ``eye_in_hand`` gives ``X = T_gripper_cam``,
+    ``Z = T_base_world``.)
+    """
+    return jnp.asarray(T_cam_world), inverse(jnp.asarray(T_base_gripper))
+
+
+# --------------------------------------------------------------------------------------------
+# Checked, batched solvers
+# --------------------------------------------------------------------------------------------
+
+
+@partial(jax.jit, static_argnames="method")
+def _axxb_batched(A, B, method):
+    return jax.vmap(lambda a, b: axxb.solve(a, b, method))(A, B)
+
+
+@partial(jax.jit, static_argnames="method")
+def _axzb_batched(A, B, method):
+    return jax.vmap(lambda a, b: axzb.solve(a, b, method))(A, B)
+
+
+def _as_jax(A: np.ndarray, B: np.ndarray):
+    dtype = jnp.result_type(A.dtype, B.dtype)
+    return jnp.asarray(A, dtype=dtype), jnp.asarray(B, dtype=dtype)
+
+
+def solve_axxb(
+    A: Float[Array, "... N 4 4"], B: Float[Array, "... N 4 4"], method: str = "park"
+) -> Float[Array, "... 4 4"]:
+    """Closed-form hand-eye ``X`` of ``A_k X = X B_k`` from motion pairs.
+
+    Args:
+        A, B: *relative motions* (not absolute poses) of shape ``(..., N, 4, 4)``, ``N >= 2``,
+            e.g. from ``relative_motions``. Leading dimensions are independent problems.
+        method: one of ``AXXB_METHODS`` (``hecal.axxb`` gives the math and references).
+
+    Returns ``X`` of shape ``(..., 4, 4)``, in the dtype of the input (float32 or float64).
+
+    Raises ``ValueError`` for an unknown method, mismatched shapes, fewer than 2 motions, NaN,
+    non-orthonormal rotations, and for motions that do not determine ``X`` (pure translation,
+    parallel rotation axes, rotations below the noise), naming the unobservable direction.
+    """
+    _check_choice(method, AXXB_METHODS, "AX=XB method")
+    A, B = check_pose_pairs(A, B, min_count=2, names=("A (motions)", "B (motions)"))
+    check_observability(A, B)
+    batch, n = A.shape[:-3], A.shape[-3]
+    Aj, Bj = _as_jax(A.reshape((-1, n, 4, 4)), B.reshape((-1, n, 4, 4)))
+    return _axxb_batched(Aj, Bj, method).reshape(batch + (4, 4))
+
+
+def solve_axzb(
+    A: Float[Array, "... N 4 4"], B: Float[Array, "... N 4 4"], method: str = "shah"
+) -> tuple[Float[Array, "... 4 4"], Float[Array, "... 4 4"]]:
+    """Closed-form ``(X, Z)`` of ``A_i X = Z B_i`` from absolute pose pairs.
+
+    Args:
+        A, B: absolute poses of shape ``(..., N, 4, 4)``, ``N >= 3`` (e.g. from a builder:
+            ``eye_to_hand`` for the seed's rig, ``robot_world`` for OpenCV's robot-world setup).
+        method: one of ``AXZB_METHODS`` (``hecal.axzb`` gives the math and references).
+
+    Returns ``(X, Z)``, each ``(..., 4, 4)``. Raises ``ValueError`` like ``solve_axxb``; the
+    observability check runs on the motions ``A_0^-1 A_k``, ``B_0^-1 B_k`` of each problem.
+    """
+    _check_choice(method, AXZB_METHODS, "AX=ZB method")
+    A, B = check_pose_pairs(A, B, min_count=3, names=("A", "B"))
+    batch, n = A.shape[:-3], A.shape[-3]
+    Am, Bm = relative_motions(A, B, "star")
+    check_observability(np.asarray(Am), np.asarray(Bm))
+    Aj, Bj = _as_jax(A.reshape((-1, n, 4, 4)), B.reshape((-1, n, 4, 4)))
+    X, Z = _axzb_batched(Aj, Bj, method)
+    return X.reshape(batch + (4, 4)), Z.reshape(batch + (4, 4))
+
+
+def calibrate_hand_eye(
+    T_base_gripper: Float[Array, "... N 4 4"],
+    T_cam_target: Float[Array, "... N 4 4"],
+    setup: str = "eye_in_hand",
+    method: str = "park",
+    pairs: str = "all",
+) -> Float[Array, "... 4 4"]:
+    """What ``cv2.calibrateHandEye`` returns for the same setup, as a 4x4 (OpenCV-compatible).
+
+    Args:
+        T_base_gripper: robot forward kinematics, ``(..., N, 4, 4)``, ``N >= 3``. For
+            eye-to-hand do *not* invert it yourself (OpenCV wants ``T_gripper_base`` there; we
+            take the forward kinematics in both setups and invert internally).
+        T_cam_target: calibration target seen by the camera (OpenCV ``target2cam``).
+        setup: ``"eye_in_hand"`` (camera on the gripper) returns ``T_gripper_cam`` (OpenCV
+            ``cam2gripper``); ``"eye_to_hand"`` (camera fixed, target on the gripper) returns
+            ``T_base_cam`` (OpenCV ``cam2base``).
+        method: one of ``AXXB_METHODS``; ``"tsai"``, ``"park"``, ``"horaud"``, ``"andreff"``,
+            ``"daniilidis"`` are OpenCV's ``CALIB_HAND_EYE_*`` (see ``hecal.axxb`` for where
+            ours differs by design).
+        pairs: ``"all"`` (default) uses every pair ``i < j`` as OpenCV does, in OpenCV's order and
+            direction (``A = A_j^-1 A_i``), so the result matches OpenCV on noisy data too;
+            ``"consecutive"`` or ``"star"`` make the cost linear in ``N``.
+
+    Raises ``ValueError`` on bad input (see ``solve_axxb``).
+    """
+    _check_choice(setup, SETUPS, "setup")
+    _check_choice(method, AXXB_METHODS, "AX=XB method")
+    _check_choice(pairs, PAIR_SCHEMES, "pair scheme")
+    Tbg, Tct = check_pose_pairs(
+        T_base_gripper, T_cam_target, min_count=3, names=("T_base_gripper", "T_cam_target")
+    )
+    if setup == "eye_in_hand":
+        A, B = eye_in_hand(Tbg, Tct)
+    else:
+        # Z = T_base_cam is the X of the inverted poses: A_i^-1 Z = X B_i^-1.
+        A, B = eye_to_hand(Tbg, Tct)
+        A, B = inverse(A), inverse(B)
+    # OpenCV's pair (i < j) is the motion A_j^-1 A_i: the "i < j" pairs of the reversed sequence.
+    A, B = A[..., ::-1, :, :], B[..., ::-1, :, :]
+    Am, Bm = relative_motions(A, B, pairs)
+    return solve_axxb(np.asarray(Am), np.asarray(Bm), method)
