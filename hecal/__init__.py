@@ -11,6 +11,18 @@ from .lie import check_pose_pairs, check_poses
 # --- closed form (issue 2) -------------------------------------------------------------------
 from . import diagnostics
 from .diagnostics import MotionDiagnostics, check_observability, motion_diagnostics
+from . import io, pairing
+from .io import (
+    from_opencv,
+    read_pose_csv,
+    read_pose_json,
+    read_pose_numpy,
+    to_opencv,
+    write_pose_csv,
+    write_pose_json,
+    write_pose_numpy,
+)
+from .pairing import estimate_time_offset, interpolate_poses, pair_streams
 from . import axxb, axzb
 from .solve import (
     AXXB_METHODS,
@@ -38,6 +50,19 @@ __all__ = [
     "MotionDiagnostics",
     "motion_diagnostics",
     "check_observability",
+    "io",
+    "pairing",
+    "read_pose_csv",
+    "write_pose_csv",
+    "read_pose_json",
+    "write_pose_json",
+    "read_pose_numpy",
+    "write_pose_numpy",
+    "to_opencv",
+    "from_opencv",
+    "interpolate_poses",
+    "pair_streams",
+    "estimate_time_offset",
     "axxb",
     "axzb",
     "solve_axxb",

@@ -1,0 +1,293 @@
+"""Pairing two pose streams sampled at different instants, by interpolation on SE(3).
+
+A robot controller and a tracker (or camera) log their poses on their own clocks and rates (e.g.
+the ethz hand-eye data: hand at 50 Hz, eye at 30 Hz). To build the pairs ``(A_i, B_i)`` of
+``A_i X = Z B_i``, one stream is interpolated at the instants of the other.
+
+Interpolation is geodesic with the left-invariant (body-frame) metric: between samples ``T_k`` at
+``t_k`` and ``T_{k+1}`` at ``t_{k+1}``,
+
+    T(t) = T_k exp(s log(T_k^-1 T_{k+1})),   s = (t - t_k) / (t_{k+1} - t_k),
+
+i.e. the motion between samples is taken as a constant body twist (exact on such trajectories;
+``exp``/``log`` are jaxlie's SE(3) maps). Instants outside the stream, or inside a gap between two
+samples longer than ``max_gap``, are not interpolated.
+
+Time offsets follow one convention everywhere here: ``time_offset`` is added to the time stamps of
+stream ``b`` to express them on the clock of stream ``a``: the ``b`` sample stamped ``t_b`` was
+taken at ``t_b + time_offset`` on ``a``'s clock.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import jaxlie
+import numpy as np
+from jaxtyping import Float
+
+from .diagnostics import rotation_vectors
+from .lie import check_poses
+
+__all__ = [
+    "PairedPoses",
+    "TimeOffsetEstimate",
+    "interpolate_poses",
+    "pair_streams",
+    "angular_speed",
+    "estimate_time_offset",
+]
+
+#: default gap threshold, as a multiple of the stream's median sampling interval
+GAP_FACTOR = 5.0
+
+
+@jax.jit
+def _geodesic(T0, T1, s):
+    def one(a, b, s):
+        Ta = jaxlie.SE3.from_matrix(a)
+        delta = (Ta.inverse() @ jaxlie.SE3.from_matrix(b)).log()
+        return (Ta @ jaxlie.SE3.exp(s * delta)).as_matrix()
+
+    return jax.vmap(one)(T0, T1, s)
+
+
+def _bucket(n: int) -> int:
+    # pad to a power of two so that streams of many lengths share a few compiled shapes
+    return max(16, 1 << (n - 1).bit_length())
+
+
+def _geodesic_np(T0: np.ndarray, T1: np.ndarray, s: np.ndarray) -> np.ndarray:
+    m = T0.shape[0]
+    if m == 0:
+        return np.zeros((0, 4, 4), dtype=T0.dtype)
+    n = _bucket(m)
+    pad = n - m
+    eye = np.broadcast_to(np.eye(4, dtype=T0.dtype), (pad, 4, 4))
+    out = _geodesic(
+        jnp.asarray(np.concatenate([T0, eye])),
+        jnp.asarray(np.concatenate([T1, eye])),
+        jnp.asarray(np.concatenate([s, np.zeros(pad, dtype=s.dtype)])),
+    )
+    return np.asarray(out[:m])
+
+
+def _check_stream(t, poses, name: str):
+    t = np.asarray(t, dtype=np.float64)
+    T = check_poses(poses, name)
+    if t.ndim != 1 or T.ndim != 3 or T.shape[0] != t.shape[0]:
+        raise ValueError(
+            f"{name}: times of shape {t.shape} and poses of shape {T.shape} do not match; "
+            "expected t (N,) and poses (N, 4, 4)."
+        )
+    if t.shape[0] < 2:
+        raise ValueError(f"{name}: at least 2 samples are needed to interpolate, got {t.shape[0]}.")
+    if not np.isfinite(t).all():
+        raise ValueError(f"{name}: the times contain NaN or infinity.")
+    if (np.diff(t) <= 0).any():
+        k = int(np.argwhere(np.diff(t) <= 0)[0, 0])
+        raise ValueError(
+            f"{name}: times must increase strictly (sample {k + 1}: {t[k]!r} then {t[k + 1]!r}). "
+            "Sort the stream and drop repeated samples (hecal.io.read_pose_csv(..., sort=True))."
+        )
+    return t, T
+
+
+def _max_gap(t: np.ndarray, max_gap) -> float:
+    if max_gap is None:
+        return GAP_FACTOR * float(np.median(np.diff(t)))
+    return float(max_gap)
+
+
+def interpolate_poses(
+    t: Float[np.ndarray, " N"],
+    poses: Float[np.ndarray, "N 4 4"],
+    t_query: Float[np.ndarray, " M"],
+    max_gap: float | None = None,
+):
+    """Interpolate a pose stream at the instants ``t_query`` (geodesic on SE(3), module docstring).
+
+    Args:
+        t: strictly increasing sample times ``(N,)`` (s).
+        poses: ``(N, 4, 4)`` poses ``T_a_b(t)``.
+        t_query: ``(M,)`` instants (same clock as ``t``).
+        max_gap: no interpolation across two samples further apart than this (s); default
+            ``5 x`` the median sampling interval.
+
+    Returns:
+        ``(poses_q, valid)``: ``(M, 4, 4)`` poses and an ``(M,)`` boolean mask; where ``valid`` is
+        False (outside ``[t[0], t[-1]]`` or inside a longer gap) the pose is the identity and must
+        not be used.
+    """
+    t, T = _check_stream(t, poses, "poses")
+    tq = np.asarray(t_query, dtype=np.float64).reshape(-1)
+    gap = _max_gap(t, max_gap)
+    k = np.clip(np.searchsorted(t, tq, side="right") - 1, 0, t.shape[0] - 2)
+    dt = t[k + 1] - t[k]
+    s = (tq - t[k]) / dt
+    valid = np.isfinite(tq) & (tq >= t[0]) & (tq <= t[-1]) & (dt <= gap)
+    out = np.broadcast_to(np.eye(4, dtype=T.dtype), (tq.shape[0], 4, 4)).copy()
+    idx = np.flatnonzero(valid)
+    out[idx] = _geodesic_np(T[k[idx]], T[k[idx] + 1], s[idx].astype(T.dtype))
+    return out, valid
+
+
+class PairedPoses(NamedTuple):
+    """Matched samples of two streams: ``A[i]`` and ``B[i]`` were taken at ``t[i]`` (a's clock)."""
+
+    t: np.ndarray
+    A: np.ndarray
+    B: np.ndarray
+
+
+def pair_streams(
+    t_a,
+    poses_a,
+    t_b,
+    poses_b,
+    time_offset: float = 0.0,
+    max_gap: float | None = None,
+) -> PairedPoses:
+    """Pair stream ``a`` with stream ``b`` by interpolating ``a`` at the instants of ``b``.
+
+    The ``b`` sample stamped ``t_b`` is paired with ``a`` interpolated at ``t_b + time_offset``
+    (``a``'s clock). Samples of ``b`` outside ``a``'s time range, or in a gap of ``a`` longer than
+    ``max_gap`` (default ``5 x`` its median sampling interval), are dropped. Interpolate the
+    faster stream (pass it as ``a``): its samples are closer together.
+
+    Raises ``ValueError`` when the two time ranges do not overlap (both ranges are given, with the
+    offset), or when no sample can be paired.
+
+    Returns:
+        :class:`PairedPoses` ``(t, A, B)``, ``A`` from stream ``a``, ``B`` from stream ``b``.
+    """
+    t_a, T_a = _check_stream(t_a, poses_a, "stream a")
+    t_b, T_b = _check_stream(t_b, poses_b, "stream b")
+    if not np.isfinite(time_offset):
+        raise ValueError(f"time_offset must be finite, got {time_offset}.")
+    tq = t_b + float(time_offset)
+    if tq[-1] < t_a[0] or tq[0] > t_a[-1]:
+        raise ValueError(
+            f"the two pose streams do not overlap in time: stream a spans [{t_a[0]:.6f}, "
+            f"{t_a[-1]:.6f}] s, stream b spans [{t_b[0]:.6f}, {t_b[-1]:.6f}] s"
+            + (f" (shifted by time_offset = {time_offset:g} s)" if time_offset else "")
+            + ". Check that the files belong to the same recording and that both use the same "
+            "time unit and epoch (or pass the right time_offset)."
+        )
+    A, valid = interpolate_poses(t_a, T_a, tq, max_gap)
+    if not valid.any():
+        raise ValueError(
+            "no sample of stream b falls inside stream a without a gap longer than max_gap = "
+            f"{_max_gap(t_a, max_gap):g} s; increase max_gap or check the streams."
+        )
+    return PairedPoses(t=tq[valid], A=A[valid], B=T_b[valid])
+
+
+def angular_speed(t, poses, dt: float, horizon: float | None = None):
+    """Angular speed magnitude (rad/s) of a pose stream, on a uniform grid of step ``dt``.
+
+    ``|omega|(tau) = angle(T(tau)^-1 T(tau + h)) / h`` with ``h = horizon`` (default ``2 dt``),
+    the stream interpolated on SE(3). The magnitude does not depend on the frames: it is the same
+    for the hand in the base and for a camera rigidly on it, whichever way the poses map, which is
+    what makes it usable to align two streams before ``X`` is known.
+
+    Returns ``(tau, speed)``, both ``(M,)``; grid points across gaps are NaN.
+    """
+    t, T = _check_stream(t, poses, "poses")
+    h = 2.0 * dt if horizon is None else float(horizon)
+    tau = np.arange(t[0], t[-1] - h, dt)
+    P0, v0 = interpolate_poses(t, T, tau)
+    P1, v1 = interpolate_poses(t, T, tau + h)
+    rel = np.swapaxes(P0[:, :3, :3], -1, -2) @ P1[:, :3, :3]
+    speed = np.linalg.norm(rotation_vectors(rel), axis=-1) / h
+    return tau, np.where(v0 & v1, speed, np.nan)
+
+
+class TimeOffsetEstimate(NamedTuple):
+    """Result of :func:`estimate_time_offset`.
+
+    Attributes:
+        offset: the estimate (s), in the convention of :func:`pair_streams`.
+        correlation: Pearson correlation of the angular speeds at ``offset`` (1 = perfect).
+        offsets: ``(K,)`` offsets tried on the grid (s).
+        correlations: ``(K,)`` correlation at each.
+    """
+
+    offset: float
+    correlation: float
+    offsets: np.ndarray
+    correlations: np.ndarray
+
+
+def estimate_time_offset(
+    t_a,
+    poses_a,
+    t_b,
+    poses_b,
+    search: float = 1.0,
+    dt: float | None = None,
+    horizon: float | None = None,
+    min_overlap: float = 0.5,
+) -> TimeOffsetEstimate:
+    """Estimate the clock offset between two pose streams of the same rigid motion.
+
+    Method (simple and frame-free): both streams give the angular speed magnitude ``|omega|(t)``
+    of the moving body (:func:`angular_speed`; equal for ``A`` and ``B`` since ``A_ij`` and
+    ``B_ij = X^-1 A_ij X`` rotate by the same angle). The offset maximises the Pearson correlation
+    of ``|omega_a|(t_b + offset)`` with ``|omega_b|(t_b)``, over a grid of offsets of step ``dt``
+    in ``[-search, search]``; the peak is refined by fitting a parabola through the best grid
+    point and its two neighbours (sub-step resolution).
+
+    It needs the motion to speed up and slow down (a stop-and-go or varying trajectory); a
+    constant angular speed has no feature to align. Check ``correlation`` (close to 1 when the
+    streams agree).
+
+    Args:
+        t_a, poses_a, t_b, poses_b: the two streams (times in s, poses ``(N, 4, 4)``).
+        search: largest offset magnitude tried (s).
+        dt: grid step (s); default the larger of the two median sampling intervals.
+        horizon: finite-difference horizon of the angular speed; default ``2 dt``.
+        min_overlap: fraction of ``b``'s samples that must overlap ``a`` at an offset for it to
+            be scored.
+
+    Returns:
+        :class:`TimeOffsetEstimate`.
+    """
+    t_a, T_a = _check_stream(t_a, poses_a, "stream a")
+    t_b, T_b = _check_stream(t_b, poses_b, "stream b")
+    if dt is None:
+        dt = float(max(np.median(np.diff(t_a)), np.median(np.diff(t_b))))
+    tau_a, w_a = angular_speed(t_a, T_a, dt, horizon)
+    tau_b, w_b = angular_speed(t_b, T_b, dt, horizon)
+    offsets = np.arange(-np.floor(search / dt), np.floor(search / dt) + 1) * dt
+    ok_a = np.isfinite(w_a)
+    corr = np.full(offsets.shape, -np.inf)
+    for i, off in enumerate(offsets):
+        tq = tau_b + off
+        inside = (tq >= tau_a[0]) & (tq <= tau_a[-1]) & np.isfinite(w_b)
+        if inside.sum() < max(3, min_overlap * tau_b.shape[0]):
+            continue
+        # linear interpolation of a's speed; a grid point next to a NaN (gap) is dropped
+        wa = np.interp(tq[inside], tau_a[ok_a], w_a[ok_a])
+        wb = w_b[inside]
+        if wa.std() == 0 or wb.std() == 0:
+            continue
+        corr[i] = np.corrcoef(wa, wb)[0, 1]
+    if not np.isfinite(corr).any():
+        raise ValueError(
+            f"cannot estimate the time offset: the streams span [{t_a[0]:.6f}, {t_a[-1]:.6f}] s "
+            f"and [{t_b[0]:.6f}, {t_b[-1]:.6f}] s and overlap by less than {min_overlap:.0%} of "
+            f"stream b for every offset in [-{search:g}, {search:g}] s, or do not rotate."
+        )
+    k = int(np.argmax(corr))
+    best = float(offsets[k])
+    if 0 < k < len(offsets) - 1 and np.isfinite(corr[k - 1]) and np.isfinite(corr[k + 1]):
+        c0, c1, c2 = corr[k - 1], corr[k], corr[k + 1]
+        denom = c0 - 2 * c1 + c2
+        if denom < 0:
+            best += 0.5 * dt * (c0 - c2) / denom
+    return TimeOffsetEstimate(
+        offset=best, correlation=float(corr[k]), offsets=offsets, correlations=corr
+    )
