@@ -9,8 +9,27 @@ inertia and friction (viscous, Coulomb, offset).
 # --- models, kinematics, dynamics, regressor, base parameters (issue 4) ----------------------
 
 # --- excitation, logs, preprocessing, identification (issue 5) -------------------------------
+from dynid.excitation import (  # noqa: E402
+    ExcitationResult,
+    FourierTrajectory,
+    fourier_trajectory,
+    load_gaz_trajectory,
+    optimize_excitation,
+)
+from dynid.log import JointLog, SamplingModel, simulate_controller_log  # noqa: E402
+from dynid.preprocess import Samples, preprocess  # noqa: E402
 
 __all__ = [
     # --- issue 4
     # --- issue 5
+    "fourier_trajectory",
+    "FourierTrajectory",
+    "load_gaz_trajectory",
+    "optimize_excitation",
+    "ExcitationResult",
+    "JointLog",
+    "SamplingModel",
+    "simulate_controller_log",
+    "preprocess",
+    "Samples",
 ]
