@@ -80,8 +80,10 @@ class MotionDiagnostics(NamedTuple):
             without noise.
         angle_mismatch_deg: ``(...)`` RMS of ``angles_A - angles_B`` (deg): a noise estimate (it is
             invariant to which direction the poses map, so it also works before that is settled).
-        axis_singular_values: ``(..., 3)`` singular values of the stacked unit axes of ``A_k``
-            (their squares sum to 1). ``[1, 0, 0]`` means all axes parallel.
+        axis_singular_values: ``(..., 3)`` singular values of the stacked unit axes of the
+            informative ``A_k`` (angle above the threshold of :func:`check_observability`; the
+            axis of a rotation at the noise level is random); their squares sum to 1 (0 if no
+            motion is informative). ``[1, 0, 0]`` means all axes parallel.
         axis_spread: ``(...)`` second over first axis singular value, in [0, 1]: 0 for parallel
             axes (planar motion), about 1 for axes spread over at least a plane.
         principal_axis: ``(..., 3)`` dominant rotation axis of the ``A_k`` (in A's frame): the
@@ -148,8 +150,12 @@ def motion_diagnostics(A, B) -> MotionDiagnostics:
     wA, wB = rotation_vectors(RA), rotation_vectors(RB)
     thA, thB = np.linalg.norm(wA, axis=-1), np.linalg.norm(wB, axis=-1)
     mismatch = np.sqrt(np.mean((thA - thB) ** 2, axis=-1))
-    axes = wA / np.maximum(thA, np.finfo(A.dtype).tiny)[..., None]
-    s_ax, vt_ax = _svd_rms(axes, n)
+    # the axis of a rotation at the noise level is random: only informative motions count
+    thr = np.maximum(_angle_floor(A.dtype), NOISE_FACTOR * mismatch)
+    informative = (np.minimum(thA, thB) > thr[..., None])[..., None]
+    axes = np.where(informative, wA / np.maximum(thA, np.finfo(A.dtype).tiny)[..., None], 0.0)
+    s_ax, vt_ax = _svd_rms(axes, 1)
+    s_ax = s_ax / np.sqrt(np.maximum(informative.sum(axis=(-2, -1)), 1))[..., None]
     spread = s_ax[..., 1] / np.maximum(s_ax[..., 0], np.finfo(A.dtype).tiny)
     eye = np.eye(3, dtype=A.dtype)
     # row-major vec: vec(R_A R_X) = (R_A ⊗ I) vec R_X, vec(R_X R_B) = (I ⊗ R_B^T) vec R_X

@@ -9,9 +9,12 @@ Interpolation is geodesic with the left-invariant (body-frame) metric: between s
 
     T(t) = T_k exp(s log(T_k^-1 T_{k+1})),   s = (t - t_k) / (t_{k+1} - t_k),
 
-i.e. the motion between samples is taken as a constant body twist (exact on such trajectories;
-``exp``/``log`` are jaxlie's SE(3) maps). Instants outside the stream, or inside a gap between two
-samples longer than ``max_gap``, are not interpolated.
+i.e. the motion between samples is taken as a constant body twist (exact on such trajectories).
+``exp`` / ``log`` are jaxlie's SE(3) maps (tangent ``(rho, omega)``), written here in closed form
+in numpy: this runs once at the data boundary on concrete arrays, where a jitted version would
+cost seconds of compilation per process for no gain (the tests check it against jaxlie).
+Instants outside the stream, or inside a gap between two samples longer than ``max_gap``, are
+not interpolated.
 
 Time offsets follow one convention everywhere here: ``time_offset`` is added to the time stamps of
 stream ``b`` to express them on the clock of stream ``a``: the ``b`` sample stamped ``t_b`` was
@@ -22,9 +25,6 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-import jax
-import jax.numpy as jnp
-import jaxlie
 import numpy as np
 from jaxtyping import Float
 
@@ -44,34 +44,72 @@ __all__ = [
 GAP_FACTOR = 5.0
 
 
-@jax.jit
-def _geodesic(T0, T1, s):
-    def one(a, b, s):
-        Ta = jaxlie.SE3.from_matrix(a)
-        delta = (Ta.inverse() @ jaxlie.SE3.from_matrix(b)).log()
-        return (Ta @ jaxlie.SE3.exp(s * delta)).as_matrix()
+def _skew(w: np.ndarray) -> np.ndarray:
+    z = np.zeros_like(w[..., 0])
+    return np.stack(
+        [
+            np.stack([z, -w[..., 2], w[..., 1]], -1),
+            np.stack([w[..., 2], z, -w[..., 0]], -1),
+            np.stack([-w[..., 1], w[..., 0], z], -1),
+        ],
+        axis=-2,
+    )
 
-    return jax.vmap(one)(T0, T1, s)
+
+def _coefficients(th: np.ndarray):
+    """``sin/th``, ``(1 - cos)/th^2``, ``(th - sin)/th^3``, ``(1 - th sin / (2 (1 - cos)))/th^2``.
+
+    Written without cancellation where possible (``1 - cos = 2 sin^2(th/2)``, the last one as
+    ``(1 - (th/2) cot(th/2)) / th^2``); the two that still cancel use their Taylor series below
+    0.1 rad (truncation error below 1e-15).
+    """
+    small = th < 0.1
+    t = np.where(th > 0, th, 1.0)
+    t2 = th * th
+    a = np.where(th > 0, np.sin(t) / t, 1.0)
+    half = np.where(th > 0, np.sin(0.5 * t) / (0.5 * t), 1.0)
+    b = 0.5 * half * half
+    c_series = 1 / 6 - t2 / 120 + t2**2 / 5040 - t2**3 / 362880
+    d_series = 1 / 12 + t2 / 720 + t2**2 / 30240 + t2**3 / 1209600
+    ts = np.where(small, 1.0, t)
+    c = np.where(small, c_series, (ts - np.sin(ts)) / ts**3)
+    d = np.where(small, d_series, (1 - 0.5 * ts / np.tan(0.5 * ts)) / ts**2)
+    return a, b, c, d
 
 
-def _bucket(n: int) -> int:
-    # pad to a power of two so that streams of many lengths share a few compiled shapes
-    return max(16, 1 << (n - 1).bit_length())
+def _se3_log(T: np.ndarray) -> np.ndarray:
+    """jaxlie's SE(3) log ``(rho, omega)`` in closed form (numpy): ``rho = V(omega)^-1 t``."""
+    w = rotation_vectors(T[..., :3, :3])
+    _, _, _, d = _coefficients(np.linalg.norm(w, axis=-1))
+    W = _skew(w)
+    Vinv = np.eye(3) - 0.5 * W + d[..., None, None] * (W @ W)
+    return np.concatenate([np.einsum("...ij,...j->...i", Vinv, T[..., :3, 3]), w], axis=-1)
+
+
+def _se3_exp(xi: np.ndarray) -> np.ndarray:
+    """jaxlie's SE(3) exp of ``(rho, omega)`` (numpy): ``R = exp([w]), t = V(w) rho``."""
+    rho, w = xi[..., :3], xi[..., 3:]
+    th = np.linalg.norm(w, axis=-1)
+    a, b, c, _ = _coefficients(th)
+    W = _skew(w)
+    W2 = W @ W
+    R = np.eye(3) + a[..., None, None] * W + b[..., None, None] * W2
+    V = np.eye(3) + b[..., None, None] * W + c[..., None, None] * W2
+    T = np.zeros(xi.shape[:-1] + (4, 4), dtype=xi.dtype)
+    T[..., :3, :3] = R
+    T[..., :3, 3] = np.einsum("...ij,...j->...i", V, rho)
+    T[..., 3, 3] = 1.0
+    return T
 
 
 def _geodesic_np(T0: np.ndarray, T1: np.ndarray, s: np.ndarray) -> np.ndarray:
-    m = T0.shape[0]
-    if m == 0:
-        return np.zeros((0, 4, 4), dtype=T0.dtype)
-    n = _bucket(m)
-    pad = n - m
-    eye = np.broadcast_to(np.eye(4, dtype=T0.dtype), (pad, 4, 4))
-    out = _geodesic(
-        jnp.asarray(np.concatenate([T0, eye])),
-        jnp.asarray(np.concatenate([T1, eye])),
-        jnp.asarray(np.concatenate([s, np.zeros(pad, dtype=s.dtype)])),
-    )
-    return np.asarray(out[:m])
+    """``T0 exp(s log(T0^-1 T1))``, batched (numpy: no compilation at the data boundary)."""
+    R0t = np.swapaxes(T0[..., :3, :3], -1, -2)
+    D = np.zeros_like(T0)
+    D[..., :3, :3] = R0t @ T1[..., :3, :3]
+    D[..., :3, 3] = np.einsum("...ij,...j->...i", R0t, T1[..., :3, 3] - T0[..., :3, 3])
+    D[..., 3, 3] = 1.0
+    return T0 @ _se3_exp(s[..., None] * _se3_log(D))
 
 
 def _check_stream(t, poses, name: str):
@@ -188,7 +226,8 @@ def pair_streams(
 def angular_speed(t, poses, dt: float, horizon: float | None = None):
     """Angular speed magnitude (rad/s) of a pose stream, on a uniform grid of step ``dt``.
 
-    ``|omega|(tau) = angle(T(tau)^-1 T(tau + h)) / h`` with ``h = horizon`` (default ``2 dt``),
+    ``|omega|(tau) = angle(T(tau)^-1 T(tau + h)) / h`` with ``h = horizon`` (default ``6 dt``:
+    a longer horizon averages out measurement noise, a shorter one keeps sharper features),
     the stream interpolated on SE(3). The magnitude does not depend on the frames: it is the same
     for the hand in the base and for a camera rigidly on it, whichever way the poses map, which is
     what makes it usable to align two streams before ``X`` is known.
@@ -196,7 +235,7 @@ def angular_speed(t, poses, dt: float, horizon: float | None = None):
     Returns ``(tau, speed)``, both ``(M,)``; grid points across gaps are NaN.
     """
     t, T = _check_stream(t, poses, "poses")
-    h = 2.0 * dt if horizon is None else float(horizon)
+    h = 6.0 * dt if horizon is None else float(horizon)
     tau = np.arange(t[0], t[-1] - h, dt)
     P0, v0 = interpolate_poses(t, T, tau)
     P1, v1 = interpolate_poses(t, T, tau + h)
@@ -248,7 +287,8 @@ def estimate_time_offset(
         t_a, poses_a, t_b, poses_b: the two streams (times in s, poses ``(N, 4, 4)``).
         search: largest offset magnitude tried (s).
         dt: grid step (s); default the larger of the two median sampling intervals.
-        horizon: finite-difference horizon of the angular speed; default ``2 dt``.
+        horizon: finite-difference horizon of the angular speed; default ``6 dt`` (0.2 s on
+            the ethz data, where the camera poses are too noisy for a 2-sample difference).
         min_overlap: fraction of ``b``'s samples that must overlap ``a`` at an offset for it to
             be scored.
 
