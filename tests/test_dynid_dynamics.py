@@ -1,0 +1,189 @@
+"""Dynamics of dynid.Robot against Pinocchio on the same URDFs (float64, 1e-9 N m).
+
+Every jitted function is called with the same batch shape (N_STATES samples) so that each robot
+compiles it once.
+"""
+
+import hypothesis.extra.numpy as hnp
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import dynid
+from dynid import robot as R
+
+pin = pytest.importorskip("pinocchio")
+
+N_STATES = 4
+TOL = 1e-9
+
+
+def _states(n, seed=0):
+    rng = np.random.default_rng(seed)
+    q = rng.uniform(-np.pi, np.pi, size=(N_STATES, n))
+    qd = rng.normal(size=(N_STATES, n)) * 2.0
+    qdd = rng.normal(size=(N_STATES, n)) * 5.0
+    return q, qd, qdd
+
+
+@pytest.fixture(scope="module", params=["staubli_tx90.urdf", "panda_gaz_nohand.urdf", "tx90()"])
+def case(request, shared_data):
+    """(dynid robot, pinocchio model) on the same description."""
+    urdf = (
+        shared_data
+        / "robots"
+        / ("staubli_tx90.urdf" if request.param == "tx90()" else request.param)
+    )
+    robot = dynid.models.tx90() if request.param == "tx90()" else dynid.Robot.from_urdf(urdf)
+    return robot, pin.buildModelFromUrdf(str(urdf))
+
+
+def _pin_rnea(model, q, qd, qdd):
+    data = model.createData()
+    return np.stack([pin.rnea(model, data, q[k], qd[k], qdd[k]).copy() for k in range(len(q))])
+
+
+def test_regressor_times_parameters_equals_rnea_and_pinocchio(case):
+    robot, model = case
+    q, qd, qdd = _states(robot.n_joints)
+    W = np.asarray(robot.regressor(q, qd, qdd))
+    tau = np.asarray(robot.inverse_dynamics(q, qd, qdd))
+    assert W.shape == (N_STATES, robot.n_joints, 14 * robot.n_joints)
+    np.testing.assert_allclose(W @ np.asarray(robot.parameters), tau, rtol=0, atol=TOL)
+    # pin.rnea has no friction: URDF <dynamics damping> is our viscous term
+    tau_pin = _pin_rnea(model, q, qd, qdd) + np.asarray(robot.viscous) * qd
+    np.testing.assert_allclose(tau, tau_pin, rtol=0, atol=TOL)
+
+
+def test_inertial_parameters_and_columns_match_pinocchio(case):
+    robot, model = case
+    n = robot.n_joints
+    pin_params = np.concatenate(
+        [model.inertias[i].toDynamicParameters() for i in range(1, model.njoints)]
+    )
+    np.testing.assert_allclose(np.asarray(robot.parameters[: 10 * n]), pin_params, atol=1e-12)
+    q, qd, qdd = _states(n, seed=1)
+    W = np.asarray(robot.regressor(q, qd, qdd))
+    data = model.createData()
+    for k in range(N_STATES):
+        Wp = pin.computeJointTorqueRegressor(model, data, q[k], qd[k], qdd[k])
+        # same column order (Pinocchio's dynamic parameters), no reordering needed
+        np.testing.assert_allclose(W[k, :, : 10 * n], Wp, rtol=0, atol=TOL)
+
+
+def test_armature_and_friction_columns(case):
+    """Random joint terms: W p equals inverse dynamics; armature also against pin.armature."""
+    robot, model = case
+    n = robot.n_joints
+    rng = np.random.default_rng(2)
+    joint = rng.uniform(0.1, 1.0, size=(n, 4))
+    p = np.concatenate([np.asarray(robot.inertial).ravel(), joint.ravel()])
+    r2 = robot.with_parameters(p)
+    q, qd, qdd = _states(n, seed=3)
+    tau = np.asarray(r2.inverse_dynamics(q, qd, qdd))
+    np.testing.assert_allclose(np.asarray(r2.regressor(q, qd, qdd)) @ p, tau, atol=TOL)
+    m2 = model.copy()
+    m2.armature = joint[:, 0]
+    tau_pin = _pin_rnea(m2, q, qd, qdd)
+    expected = tau_pin + joint[:, 1] * qd + joint[:, 2] * np.sign(qd) + joint[:, 3]
+    np.testing.assert_allclose(tau, expected, rtol=0, atol=TOL)
+
+
+def test_mass_matrix_gravity_coriolis_forward_dynamics(case):
+    robot, model = case
+    n = robot.n_joints
+    q, qd, qdd = _states(n, seed=4)
+    data = model.createData()
+    M = np.asarray(robot.mass_matrix(q))
+    g = np.asarray(robot.gravity(q))
+    c = np.asarray(robot.coriolis(q, qd))
+    tau = np.asarray(robot.inverse_dynamics(q, qd, qdd))
+    qdd_fd = np.asarray(robot.forward_dynamics(q, qd, tau))
+    for k in range(N_STATES):
+        Mp = pin.crba(model, data, q[k])
+        Mp = np.triu(Mp) + np.triu(Mp, 1).T
+        np.testing.assert_allclose(M[k], Mp, atol=TOL)
+        np.testing.assert_allclose(g[k], pin.computeGeneralizedGravity(model, data, q[k]), atol=TOL)
+        nle = pin.nonLinearEffects(model, data, q[k], qd[k])
+        np.testing.assert_allclose(c[k], nle - g[k], atol=TOL)
+        # pin.aba on the rigid-body torque (our tau minus the viscous term pin does not model)
+        tau_rb = tau[k] - np.asarray(robot.viscous) * qd[k]
+        np.testing.assert_allclose(pin.aba(model, data, q[k], qd[k], tau_rb), qdd[k], atol=1e-8)
+    np.testing.assert_allclose(qdd_fd, qdd, atol=1e-8)
+
+
+def test_coriolis_matrix_matches_pinocchio(shared_data):
+    urdf = shared_data / "robots" / "staubli_tx90.urdf"
+    robot = dynid.Robot.from_urdf(urdf)
+    model = pin.buildModelFromUrdf(str(urdf))
+    data = model.createData()
+    q, qd, _ = _states(6, seed=5)
+    C = np.asarray(robot.coriolis(q, qd, matrix=True))
+    for k in range(N_STATES):
+        Cp = pin.computeCoriolisMatrix(model, data, q[k], qd[k])
+        np.testing.assert_allclose(C[k], Cp, atol=TOL)
+    np.testing.assert_allclose(np.einsum("nij,nj->ni", C, qd), robot.coriolis(q, qd), atol=TOL)
+    # Christoffel form: M_dot - 2 C is skew-symmetric (M_dot by central differences along qd)
+    h = 1e-6
+    Mdot = (
+        np.asarray(robot.mass_matrix(q + h * qd)) - np.asarray(robot.mass_matrix(q - h * qd))
+    ) / (2 * h)
+    S = Mdot - 2 * C
+    np.testing.assert_allclose(S, -np.swapaxes(S, 1, 2), atol=1e-6)
+
+
+@pytest.fixture(scope="module")
+def tx90():
+    return dynid.models.tx90()
+
+
+@settings(max_examples=10, deadline=None)
+@given(
+    q=hnp.arrays(np.float64, (N_STATES, 6), elements=st.floats(-np.pi, np.pi)),
+    qd=hnp.arrays(np.float64, (N_STATES, 6), elements=st.floats(-5, 5)),
+)
+def test_mass_matrix_spd_and_power_balance(tx90, q, qd):
+    """M symmetric positive definite; with no friction, d/dt (qd^T M qd / 2) = qd^T (tau - g)."""
+    M = np.asarray(tx90.mass_matrix(q))
+    np.testing.assert_allclose(M, np.swapaxes(M, 1, 2), atol=1e-12)
+    assert np.all(np.linalg.eigvalsh(M)[:, 0] > 0)
+    rng = np.random.default_rng(0)
+    qdd = rng.normal(size=q.shape)
+    tau = np.asarray(tx90.inverse_dynamics(q, qd, qdd))
+    g = np.asarray(tx90.gravity(q))
+    # M_dot qd from the Coriolis vector identity: qd^T c = qd^T M_dot qd / 2 (passivity)
+    c = np.asarray(tx90.coriolis(q, qd))
+    h = 1e-6
+    Mp = np.asarray(tx90.mass_matrix(q + h * qd))
+    Mm = np.asarray(tx90.mass_matrix(q - h * qd))
+    Mdot = (Mp - Mm) / (2 * h)
+    lhs = np.einsum("ni,nij,nj->n", qd, M, qdd) + 0.5 * np.einsum("ni,nij,nj->n", qd, Mdot, qd)
+    rhs = np.einsum("ni,ni->n", qd, tau - g)
+    np.testing.assert_allclose(lhs, rhs, rtol=1e-6, atol=1e-6 * (1 + np.abs(rhs).max()))
+    np.testing.assert_allclose(
+        np.einsum("ni,ni->n", qd, c),
+        0.5 * np.einsum("ni,nij,nj->n", qd, Mdot, qd),
+        rtol=1e-6,
+        atol=1e-6 * (1 + np.abs(c).max()),
+    )
+
+
+def test_normal_equations_match_stacked_regressor(tx90):
+    q, qd, qdd = _states(6, seed=6)
+    tau = np.asarray(tx90.inverse_dynamics(q, qd, qdd))
+    ne = dynid.regressor_normal_equations(tx90, q, qd, qdd, tau, chunk=3)  # 2 chunks, padded
+    W = np.asarray(tx90.regressor(q, qd, qdd)).reshape(-1, 84)
+    np.testing.assert_allclose(ne.WtW, W.T @ W, rtol=1e-12, atol=1e-9)
+    np.testing.assert_allclose(ne.Wty, W.T @ tau.ravel(), rtol=1e-12, atol=1e-9)
+    np.testing.assert_allclose(ne.yty, tau.ravel() @ tau.ravel(), rtol=1e-12)
+    assert int(ne.n_rows) == tau.size
+
+
+def test_jit_functions_take_the_robot_as_pytree(tx90):
+    """New parameter values reuse the compiled function (no retrace)."""
+    q, qd, qdd = _states(6)
+    R.inverse_dynamics(tx90, q, qd, qdd)
+    before = R.inverse_dynamics._cache_size()
+    R.inverse_dynamics(tx90.with_parameters(2 * tx90.parameters), q, qd, qdd)
+    assert R.inverse_dynamics._cache_size() == before
