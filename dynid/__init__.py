@@ -7,7 +7,24 @@ inertia and friction (viscous, Coulomb, offset).
 """
 
 # --- models, kinematics, dynamics, regressor, base parameters (issue 4) ----------------------
+from dynid import models  # noqa: E402
+from dynid.base import BaseParameters, base_parameters  # noqa: E402
+from dynid.robot import (  # noqa: E402
+    NormalEquations,
+    Robot,
+    coriolis,
+    coriolis_matrix,
+    forward_dynamics,
+    forward_kinematics,
+    gravity,
+    inverse_dynamics,
+    jacobian,
+    mass_matrix,
+    regressor,
+    regressor_normal_equations,
+)
 
+# isort: split
 # --- excitation, logs, preprocessing, identification (issue 5) -------------------------------
 from dynid.excitation import (  # noqa: E402
     ExcitationResult,
@@ -21,6 +38,21 @@ from dynid.preprocess import Samples, preprocess  # noqa: E402
 
 __all__ = [
     # --- issue 4
+    "Robot",
+    "models",
+    "base_parameters",
+    "BaseParameters",
+    "NormalEquations",
+    "forward_kinematics",
+    "jacobian",
+    "inverse_dynamics",
+    "regressor",
+    "regressor_normal_equations",
+    "mass_matrix",
+    "gravity",
+    "coriolis",
+    "coriolis_matrix",
+    "forward_dynamics",
     # --- issue 5
     "fourier_trajectory",
     "FourierTrajectory",
