@@ -63,9 +63,15 @@ def general_robot(rng, n=N, max_angle=np.pi):
     )
 
 
-def motions(A, B):
-    Am, Bm = hecal.relative_motions(A, B, pairs="consecutive")
-    return np.asarray(Am), np.asarray(Bm)
+def motions(A, B, pairs="consecutive"):
+    """``A_i^-1 A_j`` for consecutive or all ``i < j`` (numpy: no JAX dispatch in these tests)."""
+    A, B = np.asarray(A), np.asarray(B)
+    n = A.shape[-3]
+    i, j = (np.arange(n - 1), np.arange(1, n)) if pairs == "consecutive" else np.triu_indices(n, 1)
+    return (
+        np.linalg.inv(A[..., i, :, :]) @ A[..., j, :, :],
+        np.linalg.inv(B[..., i, :, :]) @ B[..., j, :, :],
+    )
 
 
 # --- planar motion -----------------------------------------------------------------------------
@@ -269,8 +275,7 @@ def test_a_batch_names_the_degenerate_problem():
     with pytest.raises(ValueError, match=r"planar motion \(problem \(1, 2\) of the batch\)"):
         hecal.calibrate_hand_eye(Tbg.reshape(2, 3, N, 4, 4), Tct.reshape(2, 3, N, 4, 4))
     # the five good problems pass the check (solving batches: tests/test_hecal_solvers.py)
-    A, B = hecal.eye_in_hand(Tbg[:5], Tct[:5])
-    check_observability(*(np.asarray(M) for M in hecal.relative_motions(A, B, pairs="all")))
+    check_observability(*motions(Tbg[:5], np.linalg.inv(Tct[:5]), pairs="all"))
 
 
 # --- what must NOT be refused ---------------------------------------------------------------
@@ -286,10 +291,9 @@ def test_small_real_rotations_with_tracker_noise_are_accepted(dtype):
         noise = Rotation.from_rotvec(rng.normal(scale=np.deg2rad(0.02), size=(N, 3))).as_matrix()
         Tct[:, :3, :3] = Tct[:, :3, :3] @ noise
         Tct[:, :3, 3] += rng.normal(scale=2.5e-4, size=(N, 3))
-        A, B = hecal.eye_in_hand(Tbg, Tct)
         for pairs in ("consecutive", "all"):
-            Am, Bm = hecal.relative_motions(A, B, pairs=pairs)
-            check_observability(np.asarray(Am, dtype=dtype), np.asarray(Bm, dtype=dtype))
+            Am, Bm = motions(Tbg, np.linalg.inv(Tct), pairs)
+            check_observability(Am.astype(dtype), Bm.astype(dtype))
     if dtype == np.float64:  # and it solves to a sensible answer (float32 solving: solver tests)
         Xh = np.asarray(hecal.calibrate_hand_eye(Tbg, Tct, method="park"))
         assert np.degrees(Rotation.from_matrix(Xh[:3, :3].T @ X[:3, :3]).magnitude()) < 2.0
