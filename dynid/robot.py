@@ -394,7 +394,8 @@ class Robot(eqx.Module):
         )
 
     def with_gravity(self, g) -> Robot:
-        return eqx.tree_at(lambda r: r.gravity_vector, self, jnp.asarray(g, dtype=float))
+        g = jnp.asarray(g, dtype=self.gravity_vector.dtype)
+        return eqx.tree_at(lambda r: r.gravity_vector, self, g)
 
     def link_index(self, link: str | int) -> tuple[int, Array | None]:
         """Resolve a link or frame name (or index) to ``(link index, T_link_frame or None)``."""
@@ -663,6 +664,52 @@ def _link_wrench(pi, w, v, dw, dv):
     return jnp.concatenate([n, f])
 
 
+def _cross_matrix(x):
+    """``[x]_x`` with ``[x]_x y = x cross y``, batched over leading axes."""
+    z = jnp.zeros_like(x[..., 0])
+    return jnp.stack(
+        [
+            jnp.stack([z, -x[..., 2], x[..., 1]], -1),
+            jnp.stack([x[..., 2], z, -x[..., 0]], -1),
+            jnp.stack([-x[..., 1], x[..., 0], z], -1),
+        ],
+        -2,
+    )
+
+
+def _link_regressor(w, v, dw, dv):
+    """``Y (..., 6, 10)`` with ``_link_wrench(pi, w, v, dw, dv) = Y pi`` (closed form).
+
+    From ``n = I dw + w x I w + h x dv + w x (h x v) - v x (h x w)`` and
+    ``f = m (dv + w x v) - h x dw - w x (h x w)``: the ``h`` blocks are
+    ``-[dv] - [w][v] + [v][w]`` (moment) and ``[dw] + [w][w]`` (force), the inertia block is
+    ``L(dw) + [w] L(w)`` with ``I x = L(x) (I_xx, I_xy, I_yy, I_xz, I_yz, I_zz)``.
+    """
+    Wx, Vx, DWx, DVx = (_cross_matrix(x) for x in (w, v, dw, dv))
+    z = jnp.zeros_like(w[..., 0])
+
+    def L(x):
+        x0, x1, x2 = x[..., 0], x[..., 1], x[..., 2]
+        return jnp.stack(
+            [
+                jnp.stack([x0, x1, z, x2, z, z], -1),
+                jnp.stack([z, x0, x1, z, x2, z], -1),
+                jnp.stack([z, z, z, x0, x1, x2], -1),
+            ],
+            -2,
+        )
+
+    N_h = -DVx - _mm(Wx, Vx) + _mm(Vx, Wx)
+    F_h = DWx + _mm(Wx, Wx)
+    N_I = L(dw) + _mm(Wx, L(w))
+    F_m = (dv + jnp.cross(w, v))[..., :, None]
+    zeros3 = jnp.zeros(w.shape[:-1] + (3, 1), w.dtype)
+    zeros36 = jnp.zeros(w.shape[:-1] + (3, 6), w.dtype)
+    top = jnp.concatenate([zeros3, N_h, N_I], axis=-1)
+    bottom = jnp.concatenate([F_m, F_h, zeros36], axis=-1)
+    return jnp.concatenate([top, bottom], axis=-2)
+
+
 def _friction(robot: Robot, qd):
     if robot.friction_eps is None:
         return jnp.sign(qd)
@@ -713,9 +760,8 @@ def _regressor_single(robot: Robot, q, qd, qdd):
     n = robot.n_joints
     g = robot.gravity_vector
     (W, V, DW, DV), _, (Sw, Sv) = _kinematics_recursion(robot, q, qd, qdd, g)
-    # Y_i = d f_i / d pi_i (6 x 10): exact, f_i is linear in pi_i
-    zero_pi = jnp.zeros(10, dtype=W.dtype)
-    Y = jax.vmap(jax.jacfwd(_link_wrench), in_axes=(None, 0, 0, 0, 0))(zero_pi, W, V, DW, DV)
+    # Y_i = d f_i / d pi_i (6 x 10), f_i = Y_i pi_i
+    Y = _link_regressor(W, V, DW, DV)
     # move every link wrench to the base frame (moment about the base origin)
     Rw, pw = _fk_single(robot, q)
     Yf = jnp.einsum("nij,njk->nik", Rw, Y[:, 3:])
@@ -794,12 +840,51 @@ def regressor(robot: Robot, q, qd, qdd) -> Float[Array, "N n p"]:
     return jax.vmap(_regressor_single, in_axes=(None, 0, 0, 0))(robot, q, qd, qdd)
 
 
+def _spatial_inertia_world(robot: Robot, Rw, pw):
+    """Link spatial inertias about the base origin in base axes, ``(n, 6, 6)``.
+
+    ``I^0 = X*_{0 i} I_i X_{i 0}`` with ``I_i = [[I_O, [h]], [[h]^T, m 1]]`` and
+    ``X_{0 i} = [[R, 0], [[p] R, R]]`` (motion, angular part first).
+    """
+    pi = robot.inertial
+    m, h, I = pi[:, 0], pi[:, 1:4], jax.vmap(_sym)(pi[:, 4:10])
+    H = _cross_matrix(h)
+    eye = jnp.eye(3, dtype=pi.dtype)
+    Ii = jnp.concatenate(
+        [
+            jnp.concatenate([I, H], axis=-1),
+            jnp.concatenate([jnp.swapaxes(H, -1, -2), m[:, None, None] * eye], axis=-1),
+        ],
+        axis=-2,
+    )
+    P = _cross_matrix(pw)
+    Z = jnp.zeros_like(Rw)
+    Rt = jnp.swapaxes(Rw, -1, -2)
+    Xi0 = jnp.concatenate(
+        [jnp.concatenate([Rt, Z], -1), jnp.concatenate([-_mm(Rt, P), Rt], -1)], -2
+    )
+    return jnp.einsum("nab,nbc,ncd->nad", jnp.swapaxes(Xi0, -1, -2), Ii, Xi0)
+
+
+def _joint_screws_world(robot: Robot, Rw, pw):
+    """Joint screws ``S^0 (n, 6)`` in base axes about the base origin."""
+    Sw, Sv = _motion_subspace(robot)
+    Sw0 = jnp.einsum("nij,nj->ni", Rw, Sw)
+    Sv0 = jnp.cross(pw, Sw0) + jnp.einsum("nij,nj->ni", Rw, Sv)
+    return jnp.concatenate([Sw0, Sv0], axis=-1)
+
+
 def _mass_matrix_single(robot: Robot, q):
-    z = jnp.zeros_like(q)
-    g0 = jnp.zeros(3, dtype=q.dtype)
-    # tau is linear in qdd at qd = 0 without gravity: its Jacobian is M (exactly)
-    M = jax.jacfwd(lambda a: _rnea_single(robot, q, z, a, g0, joint_terms=False))(z)
-    M = 0.5 * (M + M.T)
+    # composite rigid bodies in the base frame (Featherstone's CRBA, vectorised over a tree):
+    # M_jk = S_j . Ic_{deeper of j, k} S_k when one joint is an ancestor of the other, else 0
+    Rw, pw = _fk_single(robot, q)
+    I0 = _spatial_inertia_world(robot, Rw, pw)
+    S = _joint_screws_world(robot, Rw, pw)
+    mask = jnp.asarray(_subtree_mask(robot), dtype=I0.dtype)
+    Ic = jnp.einsum("ji,iab->jab", mask, I0)
+    A = jnp.einsum("ja,kab,kb->jk", S, Ic, S)  # Ic of k: k in the subtree of j
+    M = jnp.where(mask > 0, A, 0.0)
+    M = M + jnp.triu(M, 1).T
     return M + jnp.diag(robot.armature)
 
 
@@ -809,21 +894,40 @@ def mass_matrix(robot: Robot, q) -> Float[Array, "N n n"]:
     return jax.vmap(_mass_matrix_single, in_axes=(None, 0))(robot, q)
 
 
-@jax.jit
+def _rigid(robot: Robot) -> Robot:
+    """Same tree structure, joint terms zeroed: shares the compiled ``inverse_dynamics``."""
+    return robot.without_friction()
+
+
 def gravity(robot: Robot, q) -> Float[Array, "N n"]:
-    """Batched gravity torques ``g(q) = RNEA(q, 0, 0)`` without friction."""
+    """Batched gravity torques ``g(q) = RNEA(q, 0, 0)`` without friction or offset."""
     z = jnp.zeros_like(q)
-    return jax.vmap(_rnea_single, in_axes=(None, 0, 0, 0, None, None))(
-        robot, q, z, z, robot.gravity_vector, False
-    )
+    return inverse_dynamics(_rigid(robot), q, z, z)
+
+
+def coriolis(robot: Robot, q, qd) -> Float[Array, "N n"]:
+    """Batched ``C(q, qd) qd = RNEA(q, qd, 0)`` without gravity and joint terms."""
+    z = jnp.zeros_like(q)
+    r = _rigid(robot).with_gravity(jnp.zeros_like(robot.gravity_vector))
+    return inverse_dynamics(r, q, qd, z)
+
+
+def forward_dynamics(robot: Robot, q, qd, tau) -> Float[Array, "N n"]:
+    """Batched joint accelerations ``M^-1 (tau - RNEA(q, qd, 0))`` (friction and offset included).
+
+    Composed of the jitted :func:`mass_matrix` and :func:`inverse_dynamics` (so that it reuses
+    their compiled code) and a Cholesky solve.
+    """
+    h = inverse_dynamics(robot, q, qd, jnp.zeros_like(q))
+    M = mass_matrix(robot, q)
+    return _cho_solve_batch(M, tau - h)
 
 
 @jax.jit
-def coriolis(robot: Robot, q, qd) -> Float[Array, "N n"]:
-    """Batched ``C(q, qd) qd = RNEA(q, qd, 0)`` without gravity and friction."""
-    z = jnp.zeros_like(q)
-    g0 = jnp.zeros(3, dtype=q.dtype)
-    return jax.vmap(_rnea_single, in_axes=(None, 0, 0, 0, None, None))(robot, q, qd, z, g0, False)
+def _cho_solve_batch(M, b):
+    return jax.vmap(lambda A, y: jax.scipy.linalg.cho_solve(jax.scipy.linalg.cho_factor(A), y))(
+        M, b
+    )
 
 
 def _coriolis_matrix_single(robot: Robot, q, qd):
@@ -852,19 +956,6 @@ def _coriolis_matrix_single(robot: Robot, q, qd):
 def coriolis_matrix(robot: Robot, q, qd) -> Float[Array, "N n n"]:
     """Batched Coriolis matrix from Christoffel symbols (``M_dot - 2 C`` skew-symmetric)."""
     return jax.vmap(_coriolis_matrix_single, in_axes=(None, 0, 0))(robot, q, qd)
-
-
-def _forward_dynamics_single(robot: Robot, q, qd, tau):
-    h = _rnea_single(robot, q, qd, jnp.zeros_like(q), robot.gravity_vector)
-    M = _mass_matrix_single(robot, q)
-    cf = jax.scipy.linalg.cho_factor(M)
-    return jax.scipy.linalg.cho_solve(cf, tau - h)
-
-
-@jax.jit
-def forward_dynamics(robot: Robot, q, qd, tau) -> Float[Array, "N n"]:
-    """Batched joint accelerations ``M^-1 (tau - RNEA(q, qd, 0))`` (friction included)."""
-    return jax.vmap(_forward_dynamics_single, in_axes=(None, 0, 0, 0))(robot, q, qd, tau)
 
 
 @functools.partial(jax.jit, static_argnames=("chunk",))
