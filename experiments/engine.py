@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import os
 import sys
 from collections import deque
 from pathlib import Path
@@ -216,9 +217,9 @@ def run(
         progress,
     )
 
-    def write(k, data):
+    def write(k, data, where):
         _, a, b = plan.chunks[k]
-        store.write_chunk(k, a, b, data)
+        store.write_chunk(k, a, b, data, {"pid": os.getpid(), "device": where})
         bar.update(n_valid(k))
 
     try:
@@ -228,13 +229,14 @@ def run(
             devs = list(devices) if devices is not None else jax.devices()
             inflight: deque = deque()
             for i, k in enumerate(pending):
-                inflight.append((k, _launch(task, plan, k, devs[i % len(devs)])))
+                dev = devs[i % len(devs)]
+                inflight.append((k, _launch(task, plan, k, dev), str(dev)))
                 if len(inflight) >= len(devs):
-                    kk, h = inflight.popleft()
-                    write(kk, task.finish(h))
+                    kk, h, where = inflight.popleft()
+                    write(kk, task.finish(h), where)
             while inflight:
-                kk, h = inflight.popleft()
-                write(kk, task.finish(h))
+                kk, h, where = inflight.popleft()
+                write(kk, task.finish(h), where)
     except KeyboardInterrupt:
         bar.close()
         print(
@@ -260,7 +262,7 @@ def _run_dask(spec: SweepSpec, scheduler, pending: list[int], write) -> None:
         spec_json = json.dumps(spec.to_dict(), sort_keys=True)
         futures = {client.submit(_dask_chunk, spec_json, k, pure=False): k for k in pending}
         for fut in as_completed(futures):
-            write(futures[fut], fut.result())
+            write(futures[fut], fut.result(), "dask")
             fut.release()
     finally:
         if own:

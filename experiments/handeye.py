@@ -68,24 +68,15 @@ def z_from_x(A, B, X):
     return jnp.eye(4, dtype=A.dtype).at[:3, :3].set(R).at[:3, 3].set(Zi[:, :3, 3].mean(0))
 
 
-def _relative(A, B):
-    import hecal
-
-    rel = getattr(hecal, "relative_motions", None)
-    if rel is not None:
-        return rel(A, B)
-    # Until hecal.relative_motions lands: consecutive pairs A_i^-1 A_{i+1} (linear in N).
-    return inverse(A[:-1]) @ A[1:], inverse(B[:-1]) @ B[1:]
-
-
 def _closed_forms(A, B, axxb: tuple[str, ...], axzb: tuple[str, ...]):
     """``[(X, Z or None)]`` of every closed form, in the order ``axxb + axzb``."""
     from hecal import axxb as axxb_mod
     from hecal import axzb as axzb_mod
+    from hecal import relative_motions
 
     out = []
     if axxb:
-        Ar, Br = _relative(A, B)
+        Ar, Br = relative_motions(A, B, "consecutive")
         for m in axxb:
             out.append((axxb_mod.solve(Ar, Br, m), None))
     for m in axzb:
@@ -130,33 +121,29 @@ def batched_trial(n: int, axxb: tuple, axzb: tuple, refine: bool, bound: bool, d
         prob, n_out = draw(key, v, n)
         A, B = prob.A, prob.B
         ests = _closed_forms(A, B, axxb, axzb)
-        nan = jnp.full((), jnp.nan, dtype=A.dtype)
-        rows = {k: [] for k in ("rot_err_X", "trans_err_X", "rot_err_Z", "trans_err_Z", "conv")}
-
-        def score(X, Z, conv, stage_rows):
-            stage_rows["rot_err_X"].append(rotation_error(X, prob.X))
-            stage_rows["trans_err_X"].append(translation_error(X, prob.X))
-            stage_rows["rot_err_Z"].append(nan if Z is None else rotation_error(Z, prob.Z))
-            stage_rows["trans_err_Z"].append(nan if Z is None else translation_error(Z, prob.Z))
-            stage_rows["conv"].append(conv)
-
-        per_stage = []
-        cf = {k: [] for k in rows}
-        for X, Z in ests:
-            score(X, Z, jnp.array(-1, jnp.int8), cf)
-        per_stage.append(cf)
-        if refine:
-            noise = _noise(v)
-            rf = {k: [] for k in rows}
-            for X, Z in ests:
-                Z0 = z_from_x(A, B, X) if Z is None else Z
-                Xr, Zr, ok = _refine(A, B, X, Z0, noise)
-                score(Xr, Zr, jnp.asarray(ok).astype(jnp.int8), rf)
-            per_stage.append(rf)
         out = {}
         if ests:
-            for k in rows:
-                out[k] = jnp.stack([jnp.stack(s[k]) for s in per_stage], axis=-1)  # (M, S)
+            X0 = jnp.stack([X for X, _ in ests])  # (M, 4, 4)
+            has_z = jnp.array([Z is not None for _, Z in ests])
+            Z0 = jnp.stack([z_from_x(A, B, X) if Z is None else Z for X, Z in ests])
+            stages = [(X0, Z0, has_z, jnp.full(len(ests), -1, jnp.int8))]
+            if refine:
+                # One LM in the graph, vmapped over the starting points (compiles once, not M
+                # times); every start gets (X, Z) from the absolute-pose ML problem.
+                Xr, Zr, ok = jax.vmap(_refine, in_axes=(None, None, 0, 0, None))(
+                    A, B, X0, Z0, _noise(v)
+                )
+                stages.append((Xr, Zr, jnp.ones(len(ests), bool), ok.astype(jnp.int8)))
+            cols = {k: [] for k in ("rot_err_X", "trans_err_X", "rot_err_Z", "trans_err_Z")}
+            conv = []
+            for X, Z, zmask, c in stages:
+                cols["rot_err_X"].append(rotation_error(X, prob.X))
+                cols["trans_err_X"].append(translation_error(X, prob.X))
+                cols["rot_err_Z"].append(jnp.where(zmask, rotation_error(Z, prob.Z), jnp.nan))
+                cols["trans_err_Z"].append(jnp.where(zmask, translation_error(Z, prob.Z), jnp.nan))
+                conv.append(c)
+            out = {k: jnp.stack(v, axis=-1) for k, v in cols.items()}  # (M, S)
+            out["conv"] = jnp.stack(conv, axis=-1)
         out["n_outliers"] = n_out.astype(jnp.int32)
         if bound:
             out["crlb_rot_X"], out["crlb_trans_X"], out["crlb_rot_Z"], out["crlb_trans_Z"] = _bound(
@@ -226,11 +213,11 @@ class HandEyeTask:
         self.bound = spec.bound
         self.seed = spec.seed
         self.methods = self.axxb + self.axzb + tuple(f"opencv_{m}" for m in self.cv)
-        self.coords = {"method": list(self.methods), "stage": list(self.stages)}
+        self.coords = {"solver": list(self.methods), "stage": list(self.stages)}
 
     def variables(self):
         f8 = np.dtype("float64")
-        ms = ("method", "stage")
+        ms = ("solver", "stage")  # not "method": DataArray.sel(method=...) is taken
         v = {
             "rot_err_X": (ms, f8, {"units": "rad", "long_name": "rotation error of X"}),
             "trans_err_X": (ms, f8, {"units": "m", "long_name": "translation error of X"}),

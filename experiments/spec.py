@@ -70,14 +70,17 @@ FACTORS: dict[str, tuple[Any, float, float, str]] = {
 DYNID_FACTORS: dict[str, tuple[Any, float, float, str]] = {
     "duration": (20.0, 1.0, 3600.0, "float"),  # s, log length
     "rate": (250.0, 1.0, 10_000.0, "float"),  # Hz, mean query rate
-    "latency": (0.004, 0.0, 1.0, "float"),  # s, delay of the torque read after the position
-    "jitter": (0.001, 0.0, 1.0, "float"),  # s, std of the sampling-instant jitter
-    "repeat_prob": (0.05, 0.0, 0.9, "float"),  # probability that a sample repeats the previous
-    "torque_noise": (0.5, 0.0, 100.0, "float"),  # N m, std of the torque noise
-    "position_noise": (1e-5, 0.0, 0.1, "float"),  # rad, std of the position noise
-    "torque_quantum": (0.01, 0.0, 10.0, "float"),  # N m, torque quantisation step
+    "jitter": (0.0005, 0.0, 1.0, "float"),  # s, std of the intervals between queries
+    "latency": (0.002, 0.0, 1.0, "float"),  # s, age of the reported position
+    "torque_delay": (0.004, -1.0, 1.0, "float"),  # s, torque read after the position
+    "torque_jitter": (0.001, 0.0, 1.0, "float"),  # s, std of a further random torque offset
+    "repeat_prob": (0.05, 0.0, 0.9, "float"),  # probability that a row repeats the previous
+    "quantization_q": (1e-5, 0.0, 0.1, "float"),  # rad, position rounding step
+    "quantization_tau": (0.01, 0.0, 10.0, "float"),  # N m, torque rounding step
+    "noise_q": (1e-5, 0.0, 0.1, "float"),  # rad, std of the position noise
+    "noise_tau": (0.5, 0.0, 100.0, "float"),  # N m, std of the torque noise
     "harmonics": (5, 1, 20, "int"),  # Fourier harmonics of the excitation
-    "base_frequency": (0.1, 0.01, 10.0, "float"),  # Hz, fundamental of the excitation
+    "base_frequency": (0.075, 0.01, 10.0, "float"),  # Hz, fundamental of the excitation
     "optimize_steps": (100, 0, 10_000, "int"),  # gradient steps of the excitation design
 }
 

@@ -184,13 +184,30 @@ class Store:
                 out.add(int(p.name[6:]))
         return out
 
-    def write_chunk(self, chunk: int, start: int, stop: int, data: dict[str, np.ndarray]) -> None:
-        """Write one chunk's slots ``[start, stop)``, then its completion record."""
+    def write_chunk(
+        self,
+        chunk: int,
+        start: int,
+        stop: int,
+        data: dict[str, np.ndarray],
+        info: dict | None = None,
+    ) -> None:
+        """Write one chunk's slots ``[start, stop)``, then its completion record.
+
+        ``info`` (who computed it: process id, device) goes into the record.
+        """
         if self._group is None:
             self._group = zarr.open_group(str(self.path / DATA), mode="r+")
         for name, arr in data.items():
             self._group[name][start:stop] = arr
-        _atomic_write(self.path / DONE / f"chunk_{chunk}", json.dumps([start, stop]))
+        record = {"slots": [start, stop], **(info or {})}
+        _atomic_write(self.path / DONE / f"chunk_{chunk}", json.dumps(record))
+
+    def records(self) -> dict[int, dict]:
+        """The completion record of every finished chunk."""
+        return {
+            k: json.loads((self.path / DONE / f"chunk_{k}").read_text()) for k in self.done_chunks()
+        }
 
 
 def open_results(path, complete: bool = True) -> xr.Dataset:
@@ -219,7 +236,16 @@ def open_results(path, complete: bool = True) -> xr.Dataset:
         slot_done[k * chunk : (k + 1) * chunk] = True
     index = raw["slot_index"].values  # (cell, trial) -> slot
     per_slot = [v for v in raw.data_vars if "slot" in raw[v].dims and not v.startswith("slot_")]
-    out = xr.Dataset(coords={k: raw[k] for k in raw.coords if "slot" not in raw[k].dims})
+    # String coordinates come back as numpy StringDType, whose index xarray's .sel mishandles
+    # (selecting a label returns the whole axis); fixed-width unicode behaves.
+    out = xr.Dataset(
+        coords={
+            k: (raw[k].dims, np.asarray(raw[k].values.tolist()) if raw[k].dtype.kind not in "iufb"
+                else raw[k].values)
+            for k in raw.coords
+            if "slot" not in raw[k].dims
+        }
+    )
     for k in raw.data_vars:
         if "cell" in raw[k].dims and "slot" not in raw[k].dims and k != "slot_index":
             out = out.assign_coords({k: raw[k]})

@@ -1,0 +1,285 @@
+"""The default study of ``shared/DESIGN.md``: what ``python -m experiments default`` runs.
+
+Three parts, each written under ``OUT`` (default ``results/default``) and each resumable:
+
+1. ``OUT/sweep``: the Monte Carlo sweep of ``studies/default.toml`` (every solver, OpenCV on the
+   same draws, the Cramer-Rao bound) through :func:`experiments.engine.run`;
+2. ``OUT/posterior.zarr``: the emcee posterior of ``(X, Z)`` (``hecal.posterior``) for a typical
+   case (trial 0 of the baseline cell of the sweep, the very same draw), refined by hecal.refine;
+3. ``OUT/dynid.zarr``: the TX90 identification: an excitation optimised for the base regressor's
+   condition number (``dynid.optimize_excitation``), a simulated asynchronous, noisy controller
+   log of it (``dynid.simulate_controller_log``, impairments from the spec's ``[dynid]`` table),
+   ``dynid.preprocess``, ``dynid.identify`` (weighted least squares), its base parameters, their
+   relative standard deviations, the true base parameters, and measured against predicted
+   torques on a second log of the same trajectory (held out).
+
+Then ``OUT/report.html`` (:func:`experiments.report.write_report`).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import xarray as xr
+
+from .engine import make_plan, run
+from .spec import FACTORS, SweepSpec, load_spec
+
+__all__ = ["DEFAULT_SPEC", "run_default", "posterior_case", "dynid_case"]
+
+DEFAULT_SPEC = Path(__file__).resolve().parent / "studies" / "default.toml"
+
+
+def _done(path: Path, key: str) -> bool:
+    if not (path / "zarr.json").exists():
+        return False
+    try:
+        return xr.open_zarr(path, consolidated=False).attrs.get("key") == key
+    except (OSError, ValueError, KeyError):
+        return False
+
+
+def _write(ds: xr.Dataset, path: Path, key: str) -> None:
+    """Write a small dataset; its ``key`` attribute (the spec hash) is written last."""
+    ds.attrs["key"] = "incomplete"
+    ds.to_zarr(path, mode="w", consolidated=False, zarr_format=3)
+    import zarr
+
+    zarr.open_group(str(path), mode="r+").attrs["key"] = key
+
+
+def _typical_draw(spec: SweepSpec):
+    """Trial 0 of the baseline cell: the same key and values as in the sweep."""
+    import jax
+    import jax.numpy as jnp
+
+    from .handeye import draw
+
+    plan = make_plan(spec)
+    base = spec.baseline_values
+    cell = next(i for i, c in enumerate(plan.cells) if c == base)
+    v = jnp.asarray(plan.table[cell])
+    key = jax.random.fold_in(jax.random.fold_in(jax.random.PRNGKey(spec.seed), cell), 0)
+    prob, _ = draw(key, v, int(base["n_poses"]))
+    return prob, base, cell
+
+
+def posterior_case(spec: SweepSpec, path, quick: bool = False) -> xr.Dataset:
+    """Refine and sample the posterior of the typical case; write it to ``path`` (zarr)."""
+    import hecal
+    from hecal.crlb import crlb as crlb_fn
+
+    path = Path(path)
+    key = spec.science_hash() + ("q" if quick else "")
+    if _done(path, key):
+        return xr.open_zarr(path, consolidated=False).load()
+    prob, base, cell = _typical_draw(spec)
+    s = base["noise_scale"]
+    noise = hecal.NoiseModel(
+        rot_A=s * base["rot_A"],
+        trans_A=s * base["trans_A"],
+        rot_B=s * base["rot_B"],
+        trans_B=s * base["trans_B"],
+    )
+    A, B = np.asarray(prob.A), np.asarray(prob.B)
+    X0, Z0 = hecal.solve_axzb(A, B, method="shah")
+    est = hecal.refine(A, B, np.asarray(X0), np.asarray(Z0), noise=noise)
+    n_samples = 4000 if quick else 40_000
+    post = hecal.posterior(
+        est, A, B, noise=noise, n_samples=n_samples, seed=spec.seed, burn=100 if quick else 300
+    )
+    truth = post.tangent_of(np.asarray(prob.X), np.asarray(prob.Z))
+    bound = np.asarray(
+        crlb_fn(
+            np.asarray(prob.A_true),
+            np.asarray(prob.B_true),
+            np.asarray(prob.X),
+            np.asarray(prob.Z),
+            noise=noise,
+        )
+    )
+    comp = [
+        "tX_x",
+        "tX_y",
+        "tX_z",
+        "wX_x",
+        "wX_y",
+        "wX_z",
+        "tZ_x",
+        "tZ_y",
+        "tZ_z",
+        "wZ_x",
+        "wZ_y",
+        "wZ_z",
+    ]
+    ds = xr.Dataset(
+        {
+            "tangent": (("sample", "component"), post.tangent),
+            "truth": ("component", truth),
+            "laplace_covariance": (("component", "component2"), np.asarray(est.covariance)),
+            "posterior_covariance": (("component", "component2"), post.covariance),
+            "crlb": (("component", "component2"), bound),
+            "autocorr_time": ("param", np.asarray(post.autocorr_time, dtype=float)),
+        },
+        coords={"component": comp, "component2": comp},
+        attrs={
+            "units": "tangent delta of T_true = T_est exp(delta): m (t*), rad (w*)",
+            "cell": cell,
+            "trial": 0,
+            "cell_values": json.dumps({k: base[k] for k in FACTORS}),
+            "acceptance_fraction": float(post.acceptance_fraction),
+            "chain_too_short": int(bool(post.chain_too_short)),
+            "n_walkers": int(post.n_walkers),
+            "n_steps": int(post.n_steps),
+            "converged": int(bool(np.asarray(est.converged))),
+            "init": "shah",
+        },
+    )
+    _write(ds, path, key)
+    return ds
+
+
+def dynid_case(spec: SweepSpec, path, quick: bool = False) -> xr.Dataset:
+    """Identify the TX90 base parameters from a simulated controller log; write to ``path``."""
+    import jax
+    import jax.numpy as jnp
+
+    import dynid
+
+    path = Path(path)
+    key = spec.science_hash() + ("q" if quick else "")
+    if _done(path, key):
+        return xr.open_zarr(path, consolidated=False).load()
+    d = spec.dynid_values
+    robot = dynid.models.tx90()
+    base = dynid.base_parameters(robot)
+    exc = dynid.optimize_excitation(
+        robot,
+        n_harmonics=int(d["harmonics"]),
+        omega_f=2 * np.pi * d["base_frequency"],
+        steps=int(d["optimize_steps"]),
+        seed=spec.seed,
+        base=base,
+        n_samples=40 if quick else 100,
+        check_samples=200 if quick else 2000,
+    )
+    imp = {
+        k: d[k]
+        for k in (
+            "rate",
+            "jitter",
+            "latency",
+            "torque_delay",
+            "torque_jitter",
+            "repeat_prob",
+            "quantization_q",
+            "quantization_tau",
+            "noise_q",
+            "noise_tau",
+        )
+    }
+    period = 1.0 / d["base_frequency"]
+    k_id, k_val = jax.random.split(jax.random.PRNGKey(spec.seed))
+    log = dynid.simulate_controller_log(
+        robot, exc.trajectory, duration=d["duration"], key=k_id, **imp
+    )
+    # Held out: another log of the same trajectory, half a period later, new noise.
+    val_log = dynid.simulate_controller_log(
+        robot,
+        exc.trajectory,
+        duration=min(d["duration"], period),
+        key=k_val,
+        t_start=0.5 * period,
+        **imp,
+    )
+    samples = dynid.preprocess(log, torque_delay=d["torque_delay"])
+    val = dynid.preprocess(val_log, torque_delay=d["torque_delay"])
+    ident = dynid.identify(robot, samples, method="wls", base=base)
+    pred = np.asarray(ident.predict(jnp.asarray(val.q), jnp.asarray(val.qd), jnp.asarray(val.qdd)))
+    names = [str(n) for n in ident.base_names]
+    est = np.asarray(ident.base_parameters)
+    true = _true_base(robot, ident)
+    joints = [str(j) for j in robot.joint_names]
+    t_val = np.asarray(getattr(val, "t", np.arange(len(val.q)) / max(d["rate"], 1.0)))
+    ds = xr.Dataset(
+        {
+            "estimate": ("parameter", est),
+            "relative_std": ("parameter", np.asarray(ident.relative_std, dtype=float)),
+            "true": ("parameter", true),
+            "tau_measured": (("time", "joint"), np.asarray(val.tau)),
+            "tau_predicted": (("time", "joint"), pred),
+            "t": ("time", t_val),
+        },
+        coords={"parameter": names, "joint": joints},
+        attrs={
+            "method": "wls",
+            "condition_start": float(exc.condition_start),
+            "condition_optimum": float(exc.condition_optimum),
+            "within_limits": int(bool(exc.within_limits)),
+            "n_samples_log": int(len(log.t)),
+            "n_samples_identification": int(len(samples.q)),
+            "impairments": json.dumps(imp),
+        },
+    )
+    _write(ds, path, key)
+    return ds
+
+
+def _true_base(robot, ident) -> np.ndarray:
+    """True base parameters where the identification can map the model's full vector (else NaN)."""
+    setup = getattr(ident, "setup", None)
+    n = len(ident.base_names)
+    try:
+        from dynid.identify import base_from_full  # D2's helper, when present
+
+        return np.asarray(base_from_full(setup, np.asarray(robot.parameters)), dtype=float)
+    except (ImportError, AttributeError, TypeError, ValueError):
+        return np.full(n, np.nan)
+
+
+def _pieces_missing() -> list[str]:
+    import dynid
+    import hecal
+
+    need = {
+        "hecal.solve_axzb": hasattr(hecal, "solve_axzb"),
+        "hecal.refine": hasattr(hecal, "refine"),
+        "hecal.crlb": hasattr(hecal, "crlb"),
+        "hecal.posterior": hasattr(hecal, "posterior"),
+        "dynid.identify": hasattr(dynid, "identify"),
+        "dynid.optimize_excitation": hasattr(dynid, "optimize_excitation"),
+    }
+    return [k for k, ok in need.items() if not ok]
+
+
+def run_default(out=None, quick: bool = False, scheduler=None, progress: bool = True) -> Path:
+    """Run the default study (see the module docstring); return the report's path."""
+    missing = _pieces_missing()
+    if missing:
+        # Interim main job (issue 2) until every piece of the full study is in the library.
+        print(
+            f"default study: {', '.join(missing)} not available yet; running the "
+            "closed-form comparison table instead."
+        )
+        from .closed_form_table import main as table
+
+        table()
+        return None
+    from .report import write_report
+
+    out = Path(out or Path("results") / "default")
+    out.mkdir(parents=True, exist_ok=True)
+    spec = load_spec(DEFAULT_SPEC)
+    if quick:
+        spec = spec.quick()
+    print(f"[1/4] sweep: {len(spec.cells())} cells x {spec.trials} trials -> {out / 'sweep'}")
+    run(spec, out / "sweep", scheduler=scheduler, progress=progress)
+    print(f"[2/4] posterior of the typical case -> {out / 'posterior.zarr'}")
+    posterior_case(spec, out / "posterior.zarr", quick=quick)
+    print(f"[3/4] TX90 identification from a simulated controller log -> {out / 'dynid.zarr'}")
+    dynid_case(spec, out / "dynid.zarr", quick=quick)
+    path = write_report(out)
+    print(f"[4/4] report -> {path}")
+    return path

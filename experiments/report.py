@@ -1,0 +1,425 @@
+"""The uncertainty report: one self-contained HTML file, every number read from the results on disk.
+
+Sections (each present when its results are):
+
+* sweep (``RESULTS/sweep`` or ``RESULTS`` itself): for every swept factor, the RMS error of X and
+  Z (rotation, translation) against the factor for every solver, closed form and refined, OpenCV
+  on the same draws, with the Cramer-Rao bound ``sqrt(mean trace CRLB)`` drawn in, all other
+  factors at their baseline; tables of the median and 95th percentile errors at the baseline
+  cell; the efficiency ``MSE / mean trace(CRLB)`` (1 = attains the bound) per solver and cell;
+* posterior (``RESULTS/posterior.zarr``): corner plot of the posterior of X for the typical case
+  with the truth marked, and its standard deviations next to Laplace's and the bound's;
+* dynid (``RESULTS/dynid.zarr``): the identified TX90 base parameters with relative standard
+  deviations (and the true values), measured against predicted torques on a held-out log.
+
+Figures are matplotlib (Agg) PNGs embedded as base64.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import io
+import json
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import xarray as xr  # noqa: E402
+
+from .spec import FACTORS, spec_from_dict  # noqa: E402
+from .store import SPEC_FILE, open_results  # noqa: E402
+
+__all__ = ["write_report", "build_report", "error_summary", "efficiency"]
+
+QUANTITIES = {  # variable -> (CRLB variable, label, unit scale, unit)
+    "rot_err_X": ("crlb_rot_X", "rotation error of X", np.rad2deg(1.0), "deg"),
+    "trans_err_X": ("crlb_trans_X", "translation error of X", 1e3, "mm"),
+    "rot_err_Z": ("crlb_rot_Z", "rotation error of Z", np.rad2deg(1.0), "deg"),
+    "trans_err_Z": ("crlb_trans_Z", "translation error of Z", 1e3, "mm"),
+}
+FACTOR_LABELS = {
+    "rot_range": ("rotation range", np.rad2deg(1.0), "deg"),
+    "noise_scale": ("noise (multiple of the baseline)", 1.0, ""),
+    "n_poses": ("number of poses", 1.0, ""),
+    "rot_A": ("robot rotation noise", np.rad2deg(1.0), "deg"),
+    "trans_A": ("robot translation noise", 1e3, "mm"),
+    "rot_B": ("tracker rotation noise", np.rad2deg(1.0), "deg"),
+    "trans_B": ("tracker translation noise", 1e3, "mm"),
+    "trans_range": ("translation range", 1e3, "mm"),
+    "outlier_fraction": ("outlier fraction", 1.0, ""),
+}
+
+
+def _png(fig) -> str:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=90, bbox_inches="tight")
+    plt.close(fig)
+    return base64.b64encode(buf.getvalue()).decode()
+
+
+def _figure(fid: str, title: str, fig, caption: str = "") -> str:
+    return (
+        f'<figure id="{fid}"><figcaption><b>{html.escape(title)}</b> {html.escape(caption)}'
+        f'</figcaption><img alt="{html.escape(title)}" src="data:image/png;base64,{_png(fig)}">'
+        "</figure>\n"
+    )
+
+
+def _table(tid: str, title: str, header: list[str], rows: list[list], note: str = "") -> str:
+    def cell(v):
+        if isinstance(v, float | np.floating):
+            return "nan" if not np.isfinite(v) else f"{v:.4g}"
+        return html.escape(str(v))
+
+    h = "".join(f"<th>{html.escape(c)}</th>" for c in header)
+    body = "".join("<tr>" + "".join(f"<td>{cell(v)}</td>" for v in r) + "</tr>" for r in rows)
+    return (
+        f'<h3>{html.escape(title)}</h3><table id="{tid}"><thead><tr>{h}</tr></thead>'
+        f"<tbody>{body}</tbody></table><p class='note'>{html.escape(note)}</p>\n"
+    )
+
+
+def _label(solver: str, stage: str) -> str:
+    return solver if stage == "closed_form" else f"{solver} + ML"
+
+
+def _series(ds: xr.Dataset):
+    """``(solver, stage)`` pairs that hold numbers (OpenCV has no refined stage)."""
+    out = []
+    for s in ds.solver.values:
+        for g in ds.stage.values:
+            v = ds["rot_err_X"].sel(solver=s, stage=g)
+            if bool(np.isfinite(v.values).any()):
+                out.append((str(s), str(g)))
+    return out
+
+
+def _baseline_cells(ds: xr.Dataset, spec) -> dict[str, np.ndarray]:
+    """For each swept factor, the cells where every other factor is at its baseline, sorted."""
+    base = spec.baseline_values
+    out = {}
+    for f, _ in spec.sweep:
+        keep = np.ones(ds.sizes["cell"], bool)
+        for g in FACTORS:
+            if g != f:
+                keep &= np.isclose(ds[g].values, float(base[g]))
+        idx = np.flatnonzero(keep)
+        out[f] = idx[np.argsort(ds[f].values[idx])]
+    return out
+
+
+def _baseline_cell(ds: xr.Dataset, spec) -> int:
+    base = spec.baseline_values
+    keep = np.ones(ds.sizes["cell"], bool)
+    for g in FACTORS:
+        keep &= np.isclose(ds[g].values, float(base[g]))
+    return int(np.flatnonzero(keep)[0])
+
+
+def error_summary(ds: xr.Dataset, cell: int) -> dict:
+    """``{(quantity, solver, stage): (median, p95, rms)}`` in report units at ``cell``."""
+    out = {}
+    for q, (_, _, scale, _) in QUANTITIES.items():
+        for s, g in _series(ds):
+            v = ds[q].sel(solver=s, stage=g).isel(cell=cell).values * scale
+            v = v[np.isfinite(v)]
+            if v.size:
+                out[(q, s, g)] = (
+                    float(np.median(v)),
+                    float(np.percentile(v, 95)),
+                    float(np.sqrt(np.mean(v**2))),
+                )
+    return out
+
+
+def efficiency(ds: xr.Dataset, q: str, solver: str, stage: str) -> np.ndarray:
+    """``mean(err^2) / mean(trace CRLB block)`` per cell (1: the bound is attained)."""
+    b = QUANTITIES[q][0]
+    e = ds[q].sel(solver=solver, stage=stage)
+    return ((e**2).mean("trial") / ds[b].mean("trial")).values
+
+
+def _sweep_section(ds: xr.Dataset, spec) -> str:
+    parts = ["<h2>Monte Carlo sweep</h2>"]
+    n_trials = int(ds.trial_done.sum())
+    parts.append(
+        f"<p>{ds.sizes['cell']} cells, {ds.sizes['trial']} trials per cell ({n_trials} trials), "
+        f"seed {spec.seed}, design {html.escape(spec.design)}, solvers "
+        f"{html.escape(', '.join(map(str, ds.solver.values)))}. Errors are geodesic rotation "
+        "and Euclidean translation distances to the truth; the bound is "
+        "sqrt(mean over trials of the trace of the CRLB block).</p>"
+    )
+    has_bound = "crlb_rot_X" in ds
+    series = _series(ds)
+    cmap = plt.get_cmap("tab10")
+    solvers = list(dict.fromkeys(s for s, _ in series))
+    colour = {s: cmap(i % 10) for i, s in enumerate(solvers)}
+    for f, cells in _baseline_cells(ds, spec).items():
+        if len(cells) < 2:
+            continue
+        name, fscale, funit = FACTOR_LABELS[f]
+        x = ds[f].values[cells] * fscale
+        fig, axes = plt.subplots(2, 2, figsize=(11, 8))
+        for ax, (q, (b, qlabel, scale, unit)) in zip(axes.ravel(), QUANTITIES.items(), strict=True):
+            for s, g in series:
+                e = ds[q].sel(solver=s, stage=g).isel(cell=cells).values * scale
+                if not np.isfinite(e).any():
+                    continue
+                rms = np.sqrt(np.nanmean(e**2, axis=1))
+                style = "-" if g == "closed_form" else "--"
+                style = ":" if s.startswith("opencv_") else style
+                ax.plot(x, rms, style, marker="o", ms=3, color=colour[s], label=_label(s, g))
+            if has_bound:
+                bound = np.sqrt(ds[b].isel(cell=cells).mean("trial").values) * scale
+                ax.plot(x, bound, "k-", lw=2.5, label="Cramer-Rao bound")
+            ax.set_xlabel(f"{name} ({funit})" if funit else name)
+            ax.set_ylabel(f"RMS {qlabel} ({unit})")
+            ax.set_yscale("log")
+            if f in ("n_poses", "noise_scale", "rot_range"):
+                ax.set_xscale("log")
+            ax.grid(True, which="both", alpha=0.3)
+        axes[0, 0].legend(fontsize=6, ncol=2)
+        fig.suptitle(f"Error against {name}, other factors at baseline")
+        parts.append(
+            _figure(
+                f"fig-{f}",
+                f"Error against {name}",
+                fig,
+                f"({len(cells)} cells; solid: closed form, dashed: + ML "
+                "refinement, dotted: OpenCV, black: bound)",
+            )
+        )
+    c0 = _baseline_cell(ds, spec)
+    summ = error_summary(ds, c0)
+    rows = []
+    for s, g in series:
+        row = [_label(s, g)]
+        for q in QUANTITIES:
+            med, p95, _ = summ.get((q, s, g), (np.nan, np.nan, np.nan))
+            row += [med, p95]
+        rows.append(row)
+    header = ["solver"]
+    for _q, (_, lab, _, unit) in QUANTITIES.items():
+        header += [f"median {lab} ({unit})", f"p95 {lab} ({unit})"]
+    base = spec.baseline_values
+    desc = ", ".join(f"{k} = {base[k]:g}" for k in FACTORS)
+    parts.append(
+        _table(
+            "table-errors",
+            "Median and 95th percentile errors, baseline cell",
+            header,
+            rows,
+            f"Baseline cell {c0}: {desc}.",
+        )
+    )
+    if has_bound:
+        bound_row = ["Cramer-Rao bound (sqrt trace)"]
+        for _q, (b, _, scale, _) in QUANTITIES.items():
+            bound_row += [float(np.sqrt(ds[b].isel(cell=c0).mean()) * scale), np.nan]
+        rows_b = [bound_row]
+        parts.append(
+            _table(
+                "table-bound",
+                "Bound at the baseline cell",
+                header,
+                rows_b,
+                "RMS error floor of any unbiased estimator (p95 column empty).",
+            )
+        )
+        rows = []
+        for s, g in series:
+            rows.append([_label(s, g)] + [float(efficiency(ds, q, s, g)[c0]) for q in QUANTITIES])
+        parts.append(
+            _table(
+                "table-efficiency",
+                "Efficiency (mean squared error / trace of the bound), baseline",
+                ["solver"] + [QUANTITIES[q][1] for q in QUANTITIES],
+                rows,
+                "1 means the estimator attains the Cramer-Rao bound; above 1 it is that many times "
+                "worse in mean squared error.",
+            )
+        )
+        rows = []
+        for c in range(ds.sizes["cell"]):
+            cell_desc = ", ".join(f"{f}={ds[f].values[c]:.4g}" for f, _ in spec.sweep)
+            rows.append(
+                [c, cell_desc] + [float(efficiency(ds, "rot_err_X", s, g)[c]) for s, g in series]
+            )
+        parts.append(
+            _table(
+                "table-efficiency-cells",
+                "Efficiency of the rotation of X in every cell",
+                ["cell", "factors"] + [_label(s, g) for s, g in series],
+                rows,
+            )
+        )
+    if "converged" in ds and "refined" in ds.stage.values:
+        conv = ds.converged.sel(stage="refined")
+        ok = (conv == 1).sum().item()
+        tot = (conv >= 0).sum().item()
+        parts.append(f"<p id='converged'>Refinement converged in {ok} of {tot} runs.</p>")
+    return "\n".join(parts)
+
+
+def _posterior_section(post: xr.Dataset) -> str:
+    import corner
+
+    parts = ["<h2>Posterior of X for a typical case</h2>"]
+    cv = json.loads(post.attrs["cell_values"])
+    parts.append(
+        f"<p>Trial {post.attrs['trial']} of cell {post.attrs['cell']} (the baseline: "
+        f"{html.escape(', '.join(f'{k} = {v:g}' for k, v in cv.items()))}), refined from "
+        f"{html.escape(post.attrs['init'])}; emcee with {post.attrs['n_walkers']} walkers, "
+        f"{post.attrs['n_steps']} steps, acceptance {post.attrs['acceptance_fraction']:.2f}, "
+        f"chain long enough: {'no' if post.attrs['chain_too_short'] else 'yes'}.</p>"
+    )
+    t = post.tangent.values[:, :6]
+    scale = np.array([1e3, 1e3, 1e3, np.rad2deg(1e3), np.rad2deg(1e3), np.rad2deg(1e3)])
+    labels = ["t_x (mm)", "t_y (mm)", "t_z (mm)", "w_x (mdeg)", "w_y (mdeg)", "w_z (mdeg)"]
+    truth = post.truth.values[:6] * scale
+    fig = corner.corner(
+        t * scale,
+        labels=labels,
+        truths=truth,
+        show_titles=False,
+        quantiles=[0.025, 0.5, 0.975],
+        plot_datapoints=False,
+    )
+    parts.append(
+        _figure(
+            "fig-corner",
+            "Corner plot of the posterior of X",
+            fig,
+            "tangent delta of X_true = X_est exp(delta); truth in blue",
+        )
+    )
+    rows = []
+    for i, lab in enumerate(labels):
+        rows.append(
+            [
+                lab,
+                float(np.sqrt(post.posterior_covariance.values[i, i]) * scale[i]),
+                float(np.sqrt(post.laplace_covariance.values[i, i]) * scale[i]),
+                float(np.sqrt(post.crlb.values[i, i]) * scale[i]),
+                float(truth[i]),
+            ]
+        )
+    parts.append(
+        _table(
+            "table-posterior",
+            "Standard deviations of X: posterior, Laplace, bound",
+            ["component", "posterior std", "Laplace std", "CRLB std", "true delta"],
+            rows,
+        )
+    )
+    return "\n".join(parts)
+
+
+def _dynid_section(dyn: xr.Dataset) -> str:
+    parts = ["<h2>TX90 dynamic identification</h2>"]
+    imp = json.loads(dyn.attrs["impairments"])
+    parts.append(
+        "<p>Excitation optimised for the condition number of the base regressor: "
+        f"{dyn.attrs['condition_start']:.4g} at the random start, "
+        f"{dyn.attrs['condition_optimum']:.4g} optimised (within limits: "
+        f"{'yes' if dyn.attrs['within_limits'] else 'no'}). Simulated asynchronous controller "
+        f"log of {dyn.attrs['n_samples_log']} rows ({html.escape(json.dumps(imp))}), "
+        f"{dyn.attrs['n_samples_identification']} samples after preprocessing, identified by "
+        f"{html.escape(dyn.attrs['method'])}.</p>"
+    )
+    rows = [
+        [str(n), float(e), float(r), float(t)]
+        for n, e, r, t in zip(
+            dyn.parameter.values,
+            dyn.estimate.values,
+            dyn.relative_std.values,
+            dyn.true.values,
+            strict=True,
+        )
+    ]
+    parts.append(
+        _table(
+            "table-dynid-parameters",
+            "Identified base parameters",
+            ["parameter", "estimate (SI)", "relative std (%)", "true"],
+            rows,
+        )
+    )
+    meas, pred = dyn.tau_measured.values, dyn.tau_predicted.values
+    t = dyn.t.values
+    n = meas.shape[1]
+    fig, axes = plt.subplots(n, 1, figsize=(10, 1.6 * n), sharex=True)
+    rmse = np.sqrt(np.mean((meas - pred) ** 2, axis=0))
+    for j, ax in enumerate(np.atleast_1d(axes)):
+        ax.plot(t, meas[:, j], "k-", lw=0.8, label="measured")
+        ax.plot(t, pred[:, j], "r--", lw=0.8, label="predicted")
+        ax.set_ylabel(f"{dyn.joint.values[j]}\n(N m)", fontsize=7)
+    np.atleast_1d(axes)[0].legend(fontsize=7)
+    np.atleast_1d(axes)[-1].set_xlabel("time (s)")
+    parts.append(_figure("fig-torques", "Measured against predicted torques (held-out log)", fig))
+    rel = float(np.linalg.norm(meas - pred) / np.linalg.norm(meas))
+    parts.append(
+        _table(
+            "table-torque-rmse",
+            "Torque prediction error on the held-out log",
+            ["joint", "RMSE (N m)"],
+            [[str(j), float(r)] for j, r in zip(dyn.joint.values, rmse, strict=True)]
+            + [["relative error (all joints)", rel]],
+        )
+    )
+    return "\n".join(parts)
+
+
+_CSS = (
+    "body{font-family:sans-serif;max-width:1200px;margin:auto}table{border-collapse:collapse;"
+    "font-size:12px}td,th{border:1px solid #bbb;padding:2px 6px;text-align:right}"
+    "th{background:#eee}img{max-width:100%}.note{font-size:12px;color:#555}"
+)
+
+
+def build_report(results) -> str:
+    """The HTML text of the report of ``results`` (a default-study folder or a sweep folder)."""
+    results = Path(results)
+    sweep_dir = results / "sweep" if (results / "sweep" / SPEC_FILE).exists() else results
+    parts = []
+    meta = None
+    if (sweep_dir / SPEC_FILE).exists():
+        meta = json.loads((sweep_dir / SPEC_FILE).read_text())
+        spec = spec_from_dict(meta["spec"])
+        ds = open_results(sweep_dir, complete=False)
+        parts.append(_sweep_section(ds, spec))
+    if (results / "posterior.zarr").exists():
+        parts.append(
+            _posterior_section(xr.open_zarr(results / "posterior.zarr", consolidated=False).load())
+        )
+    if (results / "dynid.zarr").exists():
+        parts.append(
+            _dynid_section(xr.open_zarr(results / "dynid.zarr", consolidated=False).load())
+        )
+    if not parts:
+        raise ValueError(f"{results} holds no sweep, posterior or dynid results to report.")
+    head = "<h1>Uncertainty report</h1>"
+    if meta is not None:
+        head += (
+            f"<p>Specification <code>{html.escape(meta['spec']['name'])}</code> (hash "
+            f"{meta['spec_hash']}), git revision {html.escape(meta['git_revision'])}, "
+            f"versions {html.escape(json.dumps(meta['versions']))}.</p>"
+            f"<details><summary>specification</summary><pre>"
+            f"{html.escape(json.dumps(meta['spec'], indent=1))}</pre></details>"
+        )
+    return (
+        f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>Uncertainty report</title>"
+        f"<style>{_CSS}</style></head><body>{head}{''.join(parts)}</body></html>\n"
+    )
+
+
+def write_report(results, out=None) -> Path:
+    """Write ``build_report(results)`` to ``out`` (default ``RESULTS/report.html``)."""
+    results = Path(results)
+    out = Path(out) if out else results / "report.html"
+    out.write_text(build_report(results))
+    return out

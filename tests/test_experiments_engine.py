@@ -1,0 +1,192 @@
+"""The sweep engine: determinism (chunk size, devices, Dask), resume after kill -9, validation."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from experiments.engine import make_plan, run
+from experiments.spec import load_spec, spec_from_dict
+from experiments.store import Store, open_results
+
+ROOT = Path(__file__).resolve().parents[1]
+VARS = ("rot_err_X", "trans_err_X", "rot_err_Z", "trans_err_Z", "converged", "n_outliers")
+
+# One small N, one cheap hecal closed form of each kind and two OpenCV peers (the loop on the same
+# draws), outliers on: every code path of a trial except refinement and the bound.
+BASE = dict(
+    name="engine_test",
+    seed=7,
+    trials=5,
+    chunk_size=4,
+    methods=["park", "shah"],
+    opencv=["park", "shah"],
+    baseline=dict(rot_A=1e-3, trans_A=1e-3, rot_B=2e-3, trans_B=2e-3, n_poses=6, rot_range=0.4),
+    sweep=dict(rot_range=[0.2, 0.4], outlier_fraction=[0.0, 0.3]),
+)
+
+
+def _spec(**changes):
+    d = json.loads(json.dumps(BASE))
+    d.update(changes)
+    return spec_from_dict(d)
+
+
+def _same(a, b):
+    for v in VARS:
+        np.testing.assert_array_equal(a[v].values, b[v].values, err_msg=v)
+    for k in ("rot_range", "outlier_fraction", "n_poses"):
+        np.testing.assert_array_equal(a[k].values, b[k].values)
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    out = tmp_path_factory.mktemp("ref") / "res"
+    return run(_spec(), out, progress=False)
+
+
+def _toml(d) -> str:
+    lines = []
+    tables = {k: v for k, v in d.items() if isinstance(v, dict)}
+    for k, v in d.items():
+        if not isinstance(v, dict):
+            lines.append(f"{k} = {json.dumps(v)}")
+    for t, items in tables.items():
+        lines.append(f"[{t}]")
+        lines += [f"{k} = {json.dumps(v)}" for k, v in items.items()]
+    return "\n".join(lines) + "\n"
+
+
+def test_results_are_labelled_and_sane(reference):
+    ds = reference
+    assert ds.sizes["trial"] == 5 and ds.sizes["cell"] == 3  # one-at-a-time: base + 2
+    assert list(ds.solver.values) == ["park", "shah", "opencv_park", "opencv_shah"]
+    assert bool(ds.trial_done.all())
+    assert json.loads(ds.attrs["spec"])["seed"] == 7 and "jax" in json.loads(ds.attrs["versions"])
+    assert ds.attrs["git_revision"]
+    # Outlier-free cells: errors at the noise level and our Park close to OpenCV's on the same
+    # draws; with 30 % outliers, some outliers were drawn.
+    clean = ds.outlier_fraction.values == 0
+    err = ds.rot_err_X.isel(stage=0).values[clean]
+    assert np.all(err < 0.05) and np.all(np.isfinite(err))
+    assert np.all(ds.rot_err_Z.sel(solver="park").isnull())  # AX=XB gives no Z
+    assert ds.n_outliers.values[~clean].sum() > 0 and ds.n_outliers.values[clean].sum() == 0
+    ratio = np.median(err[:, :, 0]) / np.median(err[:, :, 2])
+    assert 0.3 < ratio < 3.0
+
+
+def test_chunk_size_and_dask_give_identical_results(reference, tmp_path):
+    _same(reference, run(_spec(chunk_size=3), tmp_path / "c3", progress=False))
+    from dask.distributed import Client, LocalCluster
+
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=False,
+                      dashboard_address=None) as cluster, Client(cluster) as client:
+        ds = run(_spec(), tmp_path / "dask", scheduler=client, progress=False)
+    _same(reference, ds)
+    recs = Store(tmp_path / "dask", {}).records()
+    assert {r["device"] for r in recs.values()} == {"dask"}
+
+
+def test_two_devices_give_identical_results(reference, tmp_path):
+    out = tmp_path / "dev2"
+    code = (
+        "import jax; jax.config.update('jax_enable_x64', True)\n"
+        "assert jax.device_count() == 2, jax.devices()\n"
+        "import json, sys; from experiments.spec import spec_from_dict\n"
+        "from experiments.engine import run\n"
+        f"run(spec_from_dict(json.loads({json.dumps(json.dumps(BASE))})), {str(out)!r}, "
+        "progress=False)\n"
+    )
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2",
+               JAX_PLATFORMS="cpu")
+    subprocess.run([sys.executable, "-c", code], check=True, env=env, cwd=ROOT, timeout=300)
+    _same(reference, open_results(out))
+    devices = {r["device"] for r in Store(out, {}).records().values()}
+    assert len(devices) == 2, devices  # chunks really went to both devices
+
+
+def test_resume_after_kill_minus_9(tmp_path):
+    d = json.loads(json.dumps(BASE))
+    d.update(trials=40, sweep=dict(rot_range=[0.2, 0.4]))  # 80 trials, 20 chunks of 4
+    spec_file = tmp_path / "spec.toml"
+    spec_file.write_text(_toml(d))
+    spec = load_spec(spec_file)
+    n_chunks = len(make_plan(spec).chunks)
+    out = tmp_path / "killed"
+    cmd = [sys.executable, "-m", "experiments", "run", str(spec_file), "--out", str(out),
+           "--no-progress"]
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.time() + 240
+        while time.time() < deadline and proc.poll() is None:
+            done = out / "done"
+            if done.is_dir() and any(p.name.startswith("chunk_") for p in done.iterdir()):
+                break
+            time.sleep(0.005)
+        proc.send_signal(signal.SIGKILL)
+    finally:
+        proc.wait(timeout=30)
+    first = Store(out, {}).records()
+    assert 0 < len(first) < n_chunks, f"kill landed after {len(first)} of {n_chunks} chunks"
+    with pytest.raises(ValueError, match="unfinished"):
+        open_results(out)
+    # Restart (the CLI, as a user would): only the missing chunks are computed.
+    subprocess.run(cmd, cwd=ROOT, check=True, timeout=300, capture_output=True)
+    second = Store(out, {}).records()
+    assert sorted(second) == list(range(n_chunks))  # no chunk lost
+    for k, rec in first.items():  # nothing computed twice: old records untouched
+        assert second[k] == rec
+    first_pids = {r["pid"] for r in first.values()}
+    assert {second[k]["pid"] for k in set(second) - set(first)}.isdisjoint(first_pids)
+    resumed = open_results(out)
+    uninterrupted = run(spec, tmp_path / "straight", progress=False)
+    _same(uninterrupted, resumed)
+
+
+def test_other_spec_refused_for_existing_folder(reference, tmp_path):
+    out = tmp_path / "r"
+    run(_spec(trials=2, opencv=[]), out, progress=False, max_chunks=1)
+    with pytest.raises(ValueError, match="different specification.*seed"):
+        run(_spec(trials=2, opencv=[], seed=8), out, progress=False)
+    with pytest.raises(ValueError, match="chunk_size = 4"):
+        run(_spec(trials=2, opencv=[], chunk_size=2), out, progress=False)
+    (tmp_path / "other").mkdir()
+    (tmp_path / "other" / "notes.txt").write_text("mine")
+    with pytest.raises(ValueError, match="not a sweep results folder"):
+        run(_spec(trials=2, opencv=[]), tmp_path / "other", progress=False)
+
+
+@pytest.mark.parametrize(
+    "change, match",
+    [
+        (dict(sweep=dict(rot_nois=[0.1])), "unknown factor 'rot_nois'"),
+        (dict(methods=["parc"]), "unknown method 'parc'"),
+        (dict(opencv=["magic"]), "unknown OpenCV method 'magic'"),
+        (dict(sweep=dict(rot_range=[0.1, 7.0])), r"rot_range = 7.0 is out of range"),
+        (dict(baseline=dict(n_poses=2)), "n_poses = 2 is out of range"),
+        (dict(sweep=dict(outlier_fraction=[0.9])), "outlier_fraction = 0.9 is out of range"),
+        (dict(trials=0), "trials = 0"),
+        (dict(chunks=4), "unknown key"),
+        (dict(methods=[], opencv=[]), "both empty"),
+        (dict(refine=["yes"]), "refine"),
+    ],
+)
+def test_spec_validation_names_the_problem(change, match):
+    with pytest.raises(ValueError, match=match):
+        _spec(**change)
+
+
+def test_packaged_default_study_is_valid():
+    from experiments.default import DEFAULT_SPEC
+
+    spec = load_spec(DEFAULT_SPEC)
+    assert {"rot_range", "noise_scale", "n_poses"} <= dict(spec.sweep).keys()
+    assert spec.bound and "refined" in spec.stages
+    quick = spec.quick()
+    assert quick.trials <= 6 and quick.science_hash() != spec.science_hash()
