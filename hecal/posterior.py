@@ -90,13 +90,16 @@ def _default_walkers(ndim: int) -> int:
 
 
 def default_moves():
-    """Differential-evolution moves (80 %) with snooker updates (20 %).
+    """Differential-evolution moves (80 %) mixed with emcee's stretch move (20 %).
 
-    Both are affine invariant like the stretch move, but on the 12-dimensional Gaussians of
-    AX = ZB they mix about twice as fast: integrated autocorrelation time about 35 steps against
-    about 65 for emcee's default stretch move (measured with 48 and 128 walkers).
+    Both are affine invariant; on the 12-dimensional Gaussians of AX = ZB differential evolution
+    mixes about twice as fast (integrated autocorrelation time about 35 steps against about 65
+    for the stretch move alone, 48 to 128 walkers). emcee's ``DESnookerMove`` (3.1.6) is *not*
+    used: it scales its step by ``delta / sqrt(|delta|)`` instead of the unit vector, so it is
+    not scale invariant, and on the tangent-space posterior with a noise scale (a funnel in
+    ``(delta, eta)``) it returned variances 2x too small where DE and stretch agree.
     """
-    return [(emcee.moves.DEMove(), 0.8), (emcee.moves.DESnookerMove(), 0.2)]
+    return [(emcee.moves.DEMove(), 0.8), (emcee.moves.StretchMove(), 0.2)]
 
 
 def sample_ensemble(
@@ -184,7 +187,9 @@ def sample_ensemble(
     )
     chain = sampler.get_chain(discard=burn)
     log_prob = sampler.get_log_prob(discard=burn)
-    tau = np.asarray(sampler.get_autocorr_time(discard=burn, tol=0), dtype=np.float64)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        # A walker that never moved has a zero autocovariance: tau is NaN, flagged below.
+        tau = np.asarray(sampler.get_autocorr_time(discard=burn, tol=0), dtype=np.float64)
     too_short = bool(not np.all(np.isfinite(tau)) or n_steps < TAU_FACTOR * np.max(tau))
     if too_short:
         warnings.warn(
@@ -300,6 +305,26 @@ class Posterior(NamedTuple):
         return bool(m2(dt) <= np.quantile(m2(self.tangent), level))
 
 
+def _subset_noise(noise, keep: np.ndarray):
+    """The noise model of the kept measurements (per-measurement fields indexed, others kept)."""
+    from .noise import NoiseModel
+
+    def sub(v, per_ndim):
+        if v is None:
+            return None
+        v = np.asarray(v)
+        return v[keep] if v.ndim == per_ndim else v
+
+    return NoiseModel(
+        rot_A=sub(noise.rot_A, 1),
+        trans_A=sub(noise.trans_A, 1),
+        rot_B=sub(noise.rot_B, 1),
+        trans_B=sub(noise.trans_B, 1),
+        cov_A=sub(noise.cov_A, 3),
+        cov_B=sub(noise.cov_B, 3),
+    )
+
+
 def _residuals_fn():
     # Imported lazily: hecal.losses (issue 3, B1) owns the likelihood.
     from .losses import whitened_residuals
@@ -363,6 +388,11 @@ def posterior(
         raise ValueError("pass the noise model the estimate was refined with (noise=NoiseModel).")
     if hasattr(noise, "check"):
         noise = noise.check(A.shape[0])
+    inliers = getattr(estimate, "inliers", None)
+    if inliers is not None and np.shape(inliers) == (A.shape[0],) and not np.all(inliers):
+        # A robust estimate: the likelihood is that of the measurements it kept.
+        keep = np.asarray(inliers, dtype=bool)
+        A, B, noise = A[keep], B[keep], _subset_noise(noise, keep)
     if bool(getattr(noise, "is_unspecified", False)):
         raise ValueError(
             "the noise model is all zero (unknown noise): the likelihood then weighs 1 rad like "
