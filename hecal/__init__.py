@@ -37,8 +37,10 @@ from .solve import (
 )
 
 # --- refinement and uncertainty (issue 3) ----------------------------------------------------
-from . import losses, noise
+from . import losses, noise, robust
 from .noise import NoiseModel
+from .crlb import crlb, crlb_arrays
+from .refine import Estimate, refine, refine_arrays
 
 __all__ = [
     "lie",
@@ -77,5 +79,11 @@ __all__ = [
     # --- refinement and uncertainty (issue 3)
     "losses",
     "noise",
+    "robust",
     "NoiseModel",
+    "crlb",
+    "crlb_arrays",
+    "Estimate",
+    "refine",
+    "refine_arrays",
 ]

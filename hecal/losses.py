@@ -72,21 +72,114 @@ def _se3(T):
     return jaxlie.SE3.from_matrix(T)
 
 
+# Lean matrix forms of exp / log / adjoint. They compute the same maps as jaxlie (checked in the
+# tests) but skip the quaternion round trip, which makes the residuals several times cheaper to
+# compile under the solvers' nested jacfwd / linearize.
+
+
+def _hat(w):
+    z = jnp.zeros_like(w[..., 0])
+    return jnp.stack(
+        [
+            jnp.stack([z, -w[..., 2], w[..., 1]], -1),
+            jnp.stack([w[..., 2], z, -w[..., 0]], -1),
+            jnp.stack([-w[..., 1], w[..., 0], z], -1),
+        ],
+        -2,
+    )
+
+
+def _coeffs(theta2):
+    """``sin t / t``, ``(1 - cos t) / t^2``, ``(t - sin t) / t^3`` with series near 0."""
+    small = theta2 < 1e-3
+    t2 = jnp.where(small, 1.0, theta2)
+    t = jnp.sqrt(t2)
+    a = jnp.where(small, 1 - theta2 / 6 + theta2**2 / 120, jnp.sin(t) / t)
+    b = jnp.where(small, 0.5 - theta2 / 24 + theta2**2 / 720, (1 - jnp.cos(t)) / t2)
+    c = jnp.where(small, 1 / 6 - theta2 / 120 + theta2**2 / 5040, (t - jnp.sin(t)) / (t2 * t))
+    return a, b, c
+
+
+def _se3_exp(xi):
+    """``exp(xi)`` as a 4x4 matrix, xi = (rho, omega) (jaxlie order)."""
+    rho, w = xi[..., :3], xi[..., 3:]
+    W = _hat(w)
+    a, b, c = _coeffs(jnp.sum(w**2, -1))
+    eye = jnp.eye(3, dtype=xi.dtype)
+    W2 = W @ W
+    R = eye + a[..., None, None] * W + b[..., None, None] * W2
+    V = eye + b[..., None, None] * W + c[..., None, None] * W2
+    t = jnp.einsum("...ij,...j->...i", V, rho)
+    top = jnp.concatenate([R, t[..., None]], -1)
+    bottom = jnp.broadcast_to(jnp.array([0, 0, 0, 1], xi.dtype), top.shape[:-2] + (1, 4))
+    return jnp.concatenate([top, bottom], -2)
+
+
+def _so3_log(R):
+    """Rotation vector of R (|w| <= pi), accurate near 0 and near pi."""
+    v = 0.5 * jnp.stack(
+        [R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]], -1
+    )
+    cos = 0.5 * (jnp.trace(R, axis1=-2, axis2=-1) - 1.0)
+    sin = jnp.linalg.norm(v, axis=-1)
+    theta = jnp.arctan2(sin, cos)
+    # Generic and small angles: w = theta / sin * v (series 1 + t^2 / 6 near 0).
+    small = sin < 1e-6
+    factor = jnp.where(small, 1.0 + theta**2 / 6, theta / jnp.where(small, 1.0, sin))
+    w_generic = factor[..., None] * v
+    # Near pi, v loses the axis: read it from the symmetric part, a a^T = (S - cos I) / (1 - cos).
+    S = 0.5 * (R + jnp.swapaxes(R, -1, -2))
+    aaT = (S - cos[..., None, None] * jnp.eye(3, dtype=R.dtype)) / jnp.maximum(1.0 - cos, 1.0)[
+        ..., None, None
+    ]
+    d = jnp.diagonal(aaT, axis1=-2, axis2=-1)
+    j = jnp.argmax(d, axis=-1)
+    col = jnp.take_along_axis(aaT, j[..., None, None], axis=-1)[..., 0]
+    axis = col / jnp.sqrt(jnp.maximum(jnp.take_along_axis(d, j[..., None], -1), 1e-30))
+    sgn = jnp.where(jnp.sum(axis * v, -1) < 0, -1.0, 1.0)
+    w_pi = (sgn * theta)[..., None] * axis
+    return jnp.where((cos < -0.9)[..., None], w_pi, w_generic)
+
+
+def _se3_log(T):
+    """``log(T)`` = (rho, omega) in jaxlie order."""
+    w = _so3_log(T[..., :3, :3])
+    W = _hat(w)
+    theta2 = jnp.sum(w**2, -1)
+    a, b, _ = _coeffs(theta2)
+    small = theta2 < 1e-3
+    # V^-1 = I - W / 2 + d W^2, d = (1 - a / (2 b)) / theta^2 (series 1/12 + theta^2 / 720).
+    d = jnp.where(small, 1 / 12 + theta2 / 720, (1 - a / (2 * b)) / jnp.where(small, 1.0, theta2))
+    Vinv = jnp.eye(3, dtype=T.dtype) - 0.5 * W + d[..., None, None] * (W @ W)
+    rho = jnp.einsum("...ij,...j->...i", Vinv, T[..., :3, 3])
+    return jnp.concatenate([rho, w], -1)
+
+
+def _inv(T):
+    Rt = jnp.swapaxes(T[..., :3, :3], -1, -2)
+    t = -jnp.einsum("...ij,...j->...i", Rt, T[..., :3, 3])
+    top = jnp.concatenate([Rt, t[..., None]], -1)
+    return jnp.concatenate([top, T[..., 3:, :]], -2)
+
+
+def _adjoint_inv(X):
+    """``Ad_{X^-1}`` in jaxlie order: ``[[R^T, -R^T [t]x], [0, R^T]]``."""
+    Rt = X[:3, :3].T
+    top = jnp.concatenate([Rt, -Rt @ _hat(X[:3, 3])], -1)
+    bottom = jnp.concatenate([jnp.zeros_like(Rt), Rt], -1)
+    return jnp.concatenate([top, bottom], -2)
+
+
 def retract(T: Float[Array, "4 4"], delta: Float[Array, "6"]) -> Float[Array, "4 4"]:
     """``T @ exp(delta)`` (right retraction, jaxlie tangent order)."""
-    return (_se3(T) @ jaxlie.SE3.exp(delta)).as_matrix()
+    return T @ _se3_exp(delta)
 
 
 def motion_residuals(
     X: Float[Array, "4 4"], A: Float[Array, "N 4 4"], B: Float[Array, "N 4 4"]
 ) -> Float[Array, "N 6"]:
     """``e_k = log((A_k X)^-1 X B_k)`` for motion pairs; zero when ``A_k X = X B_k``."""
-    Xs = _se3(X)
-
-    def one(a, b):
-        return ((_se3(a) @ Xs).inverse() @ (Xs @ _se3(b))).log()
-
-    return jax.vmap(one)(A, B)
+    return _se3_log(_inv(A @ X) @ (X @ B))
 
 
 def absolute_residuals(
@@ -96,12 +189,7 @@ def absolute_residuals(
     B: Float[Array, "N 4 4"],
 ) -> Float[Array, "N 6"]:
     """``e_k = log((Z B_k)^-1 A_k X)`` for absolute poses; zero when ``A_k X = Z B_k``."""
-    Xs, Zs = _se3(X), _se3(Z)
-
-    def one(a, b):
-        return ((Zs @ _se3(b)).inverse() @ (_se3(a) @ Xs)).log()
-
-    return jax.vmap(one)(A, B)
+    return _se3_log(_inv(Z @ B) @ (A @ X))
 
 
 def residual_covariances(
@@ -113,7 +201,7 @@ def residual_covariances(
     """
     dtype = dtype or X.dtype
     SA, SB = noise.covariances(n, dtype)
-    Ad = _se3(X).inverse().adjoint()
+    Ad = _adjoint_inv(X)
     S = Ad @ SA @ Ad.T + SB
     eye = jnp.broadcast_to(jnp.eye(6, dtype=dtype), S.shape)
     return jnp.where(noise.is_unspecified, eye, S)

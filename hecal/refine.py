@@ -1,0 +1,343 @@
+r"""Maximum-likelihood refinement of X (and Z) on SE(3), with its Laplace covariance.
+
+Problem. ``A_k X = X B_k`` on motion pairs (``Z0`` not given) or ``A_k X = Z B_k`` on absolute
+poses; the cost is ``0.5 |r(delta)|^2`` with ``r`` the whitened ML residuals of
+``hecal.losses.whitened_residuals`` (noise on both A and B, Gauss-Helmert form; the module
+docstring of ``hecal.losses`` derives it).
+
+Solver. The unknown is the tangent perturbation ``delta`` (6 or 12) in the chart
+``X = X0 @ exp(delta[:6])``, ``Z = Z0 @ exp(delta[6:])`` at the initial guess: every
+Gauss-Newton / Levenberg-Marquardt step linearises the residual through jaxlie's exponential at
+the current iterate, i.e. solves for a perturbation and retracts. optimistix
+(``LevenbergMarquardt`` / ``GaussNewton``, ``throw=False``, implicit adjoint) or jaxopt
+(``LevenbergMarquardt`` / ``GaussNewton``, implicit differentiation) is chosen by ``backend``.
+The chart is exact up to a rotation of pi away from ``X0``, far beyond what any closed-form
+start is off by. Whether the solver met its tolerance is returned (``converged``), never hidden.
+
+Covariance. At the optimum the Jacobian ``J`` of the whitened residuals in the tangent
+coordinates of the *estimate* gives the Laplace covariance ``sigma^2 (J^T J)^-1`` of ``delta`` in
+``T_true = T_estimate @ exp(delta)`` (6x6 or 12x12, X first, jaxlie order); ``sigma^2 = 1`` for a
+known noise model, ``2 cost / (M - p)`` for an unknown one (all-zero ``NoiseModel``). Unobservable
+directions get ``+inf`` variance (``hecal.crlb.covariance_from_information``).
+
+``refine_arrays`` is the pure-array core (jit-compiled once per shape and static options,
+vmappable over problems, differentiable w.r.t. the measurements); ``refine`` is the validated
+user-facing wrapper.
+"""
+
+from __future__ import annotations
+
+import warnings
+from functools import partial
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import jaxopt
+import numpy as np
+import optimistix as optx
+from jaxtyping import Array, Bool, Float, Int, PRNGKeyArray
+
+from . import losses
+from . import robust as robust_mod
+from .crlb import laplace_covariance
+from .lie import check_pose_pairs, check_poses
+from .noise import NoiseModel
+
+__all__ = ["Estimate", "refine", "refine_arrays", "SOLVERS", "BACKENDS"]
+
+SOLVERS = ("lm", "gn")
+BACKENDS = ("optimistix", "jaxopt")
+
+
+class Estimate(eqx.Module):
+    """Refined X (and Z) with the Laplace covariance and the solver's report (arrays only).
+
+    ``covariance``: of ``delta`` in ``T_true = T_est @ exp(delta)``, 6x6 (X) or 12x12 (X then Z),
+    jaxlie order; ``+inf`` along unobservable directions. ``converged``: the solver met its
+    tolerance within ``max_steps``. ``cost``: ``0.5 |r|^2`` at the optimum (whitened).
+    ``residuals``: whitened residuals ``(6N,)``. ``sigma2``: variance factor applied to the
+    covariance (1 for a known noise model). ``rank`` / ``identifiable`` / ``null_space``: how well
+    the data determine the unknowns. ``inliers``: measurements used (all, unless robust).
+    """
+
+    X: Float[Array, "4 4"]
+    Z: Float[Array, "4 4"] | None
+    covariance: Float[Array, "p p"]
+    converged: Bool[Array, ""]
+    cost: Float[Array, ""]
+    num_steps: Int[Array, ""]
+    residuals: Float[Array, " M"]
+    sigma2: Float[Array, ""]
+    rank: Int[Array, ""]
+    identifiable: Bool[Array, ""]
+    null_space: Float[Array, "p p"]
+    inliers: Bool[Array, " N"]
+
+
+class _Residual(eqx.Module):
+    """Whitened (optionally robustified, weighted) residuals in the chart at ``(X0, Z0)``."""
+
+    robust: str | None = eqx.field(static=True)
+
+    def __call__(self, y, args):
+        X0, Z0, A, B, noise, w, c2 = args
+        r = losses.whitened_residuals(y, X0, Z0, A, B, noise).reshape(-1, 6)
+        if self.robust is not None:
+            r = robust_mod.robust_residuals(r, self.robust, c2)
+        return (r * jnp.sqrt(w)[:, None]).reshape(-1)
+
+
+def _tolerances(dtype, rtol, atol):
+    if dtype == jnp.float64:
+        d = 1e-10
+    else:
+        d = 1e-5
+    return (d if rtol is None else rtol), (d if atol is None else atol)
+
+
+def _solve(res, y0, args, solver, backend, max_steps, rtol, atol):
+    if backend == "optimistix":
+        opt = (
+            optx.LevenbergMarquardt(rtol=rtol, atol=atol)
+            if solver == "lm"
+            else optx.GaussNewton(rtol=rtol, atol=atol)
+        )
+        sol = optx.least_squares(
+            res,
+            opt,
+            y0,
+            args=args,
+            max_steps=max_steps,
+            throw=False,
+            adjoint=optx.ImplicitAdjoint(),
+        )
+        ok = sol.result == optx.RESULTS.successful
+        return sol.value, ok, jnp.asarray(sol.stats["num_steps"])
+    if backend == "jaxopt":
+        fun = lambda y, a: res(y, a)  # noqa: E731 (jaxopt passes args positionally)
+        if solver == "lm":
+            opt = jaxopt.LevenbergMarquardt(
+                residual_fun=fun,
+                maxiter=max_steps,
+                stop_criterion="madsen-nielsen",
+                xtol=rtol,
+                gtol=atol * 1e-3,
+                solver="cholesky",
+                materialize_jac=True,
+                implicit_diff=True,
+            )
+            y, state = opt.run(y0, args)
+            ok = state.iter_num < max_steps
+        else:
+            opt = jaxopt.GaussNewton(
+                residual_fun=fun, maxiter=max_steps, tol=atol, implicit_diff=True
+            )
+            y, state = opt.run(y0, args)
+            ok = state.error <= atol
+        ok = ok & jnp.all(jnp.isfinite(y))
+        return y, ok, jnp.asarray(state.iter_num)
+    raise ValueError(f"backend={backend!r}; use one of {BACKENDS}.")
+
+
+@partial(jax.jit, static_argnames=("solver", "backend", "max_steps", "robust", "rtol", "atol"))
+def refine_arrays(
+    A: Float[Array, "N 4 4"],
+    B: Float[Array, "N 4 4"],
+    X0: Float[Array, "4 4"],
+    Z0: Float[Array, "4 4"] | None,
+    noise: NoiseModel,
+    weights: Float[Array, " N"] | None = None,
+    c2=robust_mod.CHI2_6[0.95],
+    *,
+    solver: str = "lm",
+    backend: str = "optimistix",
+    max_steps: int = 100,
+    robust: str | None = None,
+    rtol: float | None = None,
+    atol: float | None = None,
+) -> Estimate:
+    """Pure-array refinement core (no validation; vmap over problems with ``in_axes``).
+
+    ``weights`` (0/1 per measurement, default all ones) select the measurements; ``robust`` is
+    ``None``, ``"huber"`` or ``"cauchy"`` with scale ``c2`` on ``|r_k|^2``. Returns an ``Estimate``
+    whose ``Z`` is ``None`` when ``Z0`` is.
+    """
+    n = A.shape[0]
+    dtype = A.dtype
+    p = 6 if Z0 is None else 12
+    w = jnp.ones(n, dtype) if weights is None else jnp.asarray(weights, dtype)
+    rtol, atol = _tolerances(dtype, rtol, atol)
+    res = _Residual(robust)
+    args = (X0, Z0, A, B, noise, w, c2)
+    y, ok, steps = _solve(res, jnp.zeros(p, dtype), args, solver, backend, max_steps, rtol, atol)
+
+    X = losses.retract(X0, y[:6])
+    Z = None if Z0 is None else losses.retract(Z0, y[6:12])
+    # Laplace at the optimum, in the tangent space of the estimate itself.
+    args_hat = (X, Z, A, B, noise, w, c2)
+    zero = jnp.zeros(p, dtype)
+    r = res(zero, args_hat)
+    J = jax.jacfwd(lambda d: res(d, args_hat))(zero)
+    cost = 0.5 * jnp.sum(r**2)
+    dof = jnp.maximum(6 * jnp.sum(w > 0) - p, 1)
+    sigma2 = jnp.where(noise.is_unspecified, 2 * cost / dof, jnp.ones((), dtype))
+    cov = laplace_covariance(J, sigma2)
+    ok = ok & jnp.isfinite(cost)
+    return Estimate(
+        X=X,
+        Z=Z,
+        covariance=cov.covariance,
+        converged=ok,
+        cost=cost,
+        num_steps=steps,
+        residuals=r,
+        sigma2=sigma2,
+        rank=cov.rank,
+        identifiable=cov.identifiable,
+        null_space=cov.null_space,
+        inliers=w > 0,
+    )
+
+
+def _closed_form(A, B, absolute: bool):
+    from . import solve_axxb, solve_axzb  # issue 2 (closed forms)
+
+    if absolute:
+        X, Z = solve_axzb(A, B)
+        return np.asarray(X), np.asarray(Z)
+    return np.asarray(solve_axxb(A, B)), None
+
+
+def _describe_null(null_space: np.ndarray, rank: int, p: int) -> str:
+    names = ["t_x", "t_y", "t_z", "r_x", "r_y", "r_z"]
+    blocks = ["X"] if p == 6 else ["X", "Z"]
+    labels = [f"{b}.{nm}" for b in blocks for nm in names]
+    out = []
+    for j in range(p - rank):
+        v = null_space[:, j]
+        comps = [f"{v[i]:+.2f} {labels[i]}" for i in np.argsort(-np.abs(v))[:3] if abs(v[i]) > 0.1]
+        out.append("(" + ", ".join(comps) + ")")
+    return "; ".join(out)
+
+
+def refine(
+    A,
+    B,
+    X0=None,
+    Z0=None,
+    noise: NoiseModel | None = None,
+    robust: str | None = None,
+    solver: str = "lm",
+    backend: str = "optimistix",
+    max_steps: int = 100,
+    absolute: bool | None = None,
+    key: PRNGKeyArray | None = None,
+    n_hypotheses: int = 128,
+) -> Estimate:
+    """Maximum-likelihood X (and Z) with a Laplace covariance.
+
+    Args:
+        A, B: ``(N, 4, 4)`` robot and tracker data: motion pairs for ``A_k X = X B_k`` or
+            absolute poses for ``A_k X = Z B_k`` (``A_k = T_r_h``, ``B_k = T_c_e``).
+        X0, Z0: initial guesses. ``Z0`` given (or ``absolute=True``) selects ``A_k X = Z B_k``.
+            ``None`` initialises from a closed form (``hecal.solve_axxb`` / ``solve_axzb``) or,
+            with ``robust="ransac"``, from consensus sampling.
+        noise: ``NoiseModel`` of the measurements; ``None`` / all zero = unknown noise (unit
+            weights, variance factor estimated from the residuals).
+        robust: ``None``, ``"huber"``, ``"cauchy"`` (robust losses on whitened residual blocks,
+            from the given / closed-form start) or ``"ransac"`` (consensus over minimal sets,
+            then Cauchy refinement on the consensus set, then plain ML on the chi-square
+            inliers).
+        solver: ``"lm"`` (Levenberg-Marquardt) or ``"gn"`` (Gauss-Newton).
+        backend: ``"optimistix"`` or ``"jaxopt"``.
+        max_steps: iteration limit; hitting it gives ``converged=False`` (and a warning).
+        key: PRNG key for ``robust="ransac"`` (default ``PRNGKey(0)``).
+
+    Returns:
+        ``Estimate`` with ``.X``, ``.Z`` (None for ``A X = X B``), ``.covariance`` (of ``delta`` in
+        ``T_true = T_est @ exp(delta)``; 6x6 or 12x12, X first, jaxlie order), ``.converged``.
+
+    Unidentifiable data (planar motion, pure translation) do not give a confident answer: the
+    covariance is ``+inf`` along the unobservable direction, ``identifiable`` is False, and a
+    warning names the direction. Use ``refine_arrays`` under ``jax.vmap`` for batches.
+    """
+    if solver not in SOLVERS:
+        raise ValueError(f"solver={solver!r}; use one of {SOLVERS}.")
+    if backend not in BACKENDS:
+        raise ValueError(f"backend={backend!r}; use one of {BACKENDS}.")
+    robust_mod._check_kind(robust)
+    if absolute is None:
+        absolute = Z0 is not None
+    if not absolute and Z0 is not None:
+        raise ValueError("Z0 was given with absolute=False; drop Z0 to solve A X = X B.")
+    A, B = check_pose_pairs(A, B, min_count=3 if absolute else 2)
+    if A.ndim != 3:
+        raise ValueError(
+            f"refine takes one problem, A of shape (N, 4, 4); got {A.shape}. For batches use "
+            "jax.vmap(hecal.refine.refine_arrays)."
+        )
+    n = A.shape[0]
+    noise = NoiseModel() if noise is None else noise
+    if not isinstance(noise, NoiseModel):
+        raise TypeError(f"noise must be a hecal.NoiseModel, got {type(noise).__name__}.")
+    noise.check(n)
+    if not isinstance(max_steps, int) or max_steps < 1:
+        raise ValueError(f"max_steps must be a positive int, got {max_steps!r}.")
+
+    dtype = A.dtype
+    weights = np.ones(n, dtype)
+    if robust == "ransac":
+        if noise.is_unspecified:
+            raise ValueError(
+                "robust='ransac' needs a noise model for its inlier threshold: pass "
+                "noise=hecal.NoiseModel(rot_A=..., trans_A=..., rot_B=..., trans_B=...)."
+            )
+        key = jax.random.PRNGKey(0) if key is None else key
+        cons = robust_mod.consensus(key, A, B, noise, absolute, n_hypotheses=n_hypotheses)
+        X0 = cons.X if X0 is None else X0
+        Z0 = (cons.Z if Z0 is None else Z0) if absolute else None
+        weights = np.asarray(cons.inliers, dtype)
+    elif X0 is None or (absolute and Z0 is None):
+        Xc, Zc = _closed_form(A, B, absolute)
+        X0 = Xc if X0 is None else X0
+        Z0 = Zc if (absolute and Z0 is None) else Z0
+    X0 = jnp.asarray(check_poses(X0, "X0"), dtype)
+    Z0 = None if Z0 is None else jnp.asarray(check_poses(Z0, "Z0"), dtype)
+    A = jnp.asarray(A)
+    B = jnp.asarray(B)
+    kw = dict(solver=solver, backend=backend, max_steps=max_steps)
+
+    if robust == "ransac":
+        est = refine_arrays(A, B, X0, Z0, noise, weights, robust="cauchy", **kw)
+        # Final inliers: chi-square test at the robust estimate, then plain ML on them.
+        p = 6 if Z0 is None else 12
+        r = losses.whitened_residuals(jnp.zeros(p, dtype), est.X, est.Z, A, B, noise)
+        s = np.asarray(jnp.sum(r.reshape(n, 6) ** 2, axis=-1))
+        weights = (s <= robust_mod.CHI2_6[0.999]).astype(dtype)
+        if weights.sum() < (3 if absolute else 2):
+            raise ValueError(
+                f"robust='ransac': only {int(weights.sum())} of {n} measurements are consistent "
+                "with the noise model; check the noise model's units or the data."
+            )
+        est = refine_arrays(A, B, est.X, est.Z, noise, weights, **kw)
+    else:
+        est = refine_arrays(A, B, X0, Z0, noise, weights, robust=robust, **kw)
+
+    if not bool(est.converged):
+        warnings.warn(
+            f"hecal.refine: the {backend} {solver} solver did not converge in {max_steps} steps "
+            f"(cost {float(est.cost):.4g}); the estimate is the last iterate. Increase max_steps "
+            "or check the initial guess.",
+            stacklevel=2,
+        )
+    if not bool(est.identifiable):
+        p = est.covariance.shape[0]
+        warnings.warn(
+            "hecal.refine: the data do not determine "
+            f"{p - int(est.rank)} direction(s) of the unknowns: "
+            f"{_describe_null(np.asarray(est.null_space), int(est.rank), p)}; their variance is "
+            "reported as infinite. Add poses with rotations about non-parallel axes.",
+            stacklevel=2,
+        )
+    return est
