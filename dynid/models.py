@@ -2,6 +2,10 @@
 
 * :func:`tx90`: Staubli TX90, transcribed from ros-industrial's URDF (Apache-2.0); see
   ``dynid/data/staubli_tx90.json`` for the source, licence and conventions.
+* :func:`puma560`: Unimation PUMA 560, standard DH, Armstrong, Khatib and Burdick (1986) inertials
+  with Corke's corrections (Corke and Armstrong-Helouvry 1994; Robotics Toolbox
+  ``mdl_puma560.m``), motor inertias and friction reflected to the joints; see
+  ``dynid/data/puma560.json``.
 """
 
 from __future__ import annotations
@@ -9,10 +13,13 @@ from __future__ import annotations
 import json
 from importlib import resources
 
+import numpy as np
+
+from dynid.dh import robot_from_dh
 from dynid.robot import Robot
 from dynid.urdf import robot_from_tree
 
-__all__ = ["tx90", "load_json", "data_path"]
+__all__ = ["tx90", "puma560", "load_json", "data_path", "reflect_motor"]
 
 
 def data_path(name: str):
@@ -28,7 +35,54 @@ def load_json(path) -> Robot:
     fmt = doc.get("format")
     if fmt == "dynid-robot-tree/1":
         return robot_from_tree(doc)
-    raise ValueError(f"{path}: unknown model format {fmt!r} (expected 'dynid-robot-tree/1')")
+    if fmt == "dynid-robot-dh/1":
+        return _robot_from_dh_doc(doc)
+    raise ValueError(
+        f"{path}: unknown model format {fmt!r} "
+        "(expected 'dynid-robot-tree/1' or 'dynid-robot-dh/1')"
+    )
+
+
+def reflect_motor(Jm: float, G: float, B: float, Tc: tuple[float, float]) -> dict:
+    """Motor-side rotor inertia and friction reflected to the joint (Corke's conventions).
+
+    The motor turns ``G`` times faster than the joint (``G`` signed), so the joint feels
+    ``Ia = Jm G^2`` and ``fv = B G^2``. The motor's Coulomb friction ``Tc = (T+, T-)`` (for
+    positive and negative motor speed) gives ``G Tc`` at the joint for the motor direction
+    ``sign(G qd)``; its asymmetric part becomes a torque offset: ``fc = (c+ - c-) / 2``,
+    ``fo = (c+ + c-) / 2`` with ``c+-`` the joint-side values for ``qd > 0`` and ``qd < 0``.
+    """
+    t_pos, t_neg = Tc
+    c_pos = G * (t_pos if G > 0 else t_neg)
+    c_neg = G * (t_neg if G > 0 else t_pos)
+    return {
+        "armature": Jm * G**2,
+        "viscous": B * G**2,
+        "coulomb": 0.5 * (c_pos - c_neg),
+        "offset": 0.5 * (c_pos + c_neg),
+    }
+
+
+def _robot_from_dh_doc(doc: dict) -> Robot:
+    dh = doc["dh"]
+    if list(dh.get("columns", [])) != ["theta", "d", "a", "alpha"]:
+        raise ValueError("DH columns must be ['theta', 'd', 'a', 'alpha']")
+    motors = [reflect_motor(m["Jm"], m["G"], m["B"], tuple(m["Tc"])) for m in doc.get("motors", [])]
+    joint = {
+        k: [m[k] for m in motors] or None for k in ("armature", "viscous", "coulomb", "offset")
+    }
+    qlim = np.deg2rad(np.asarray(doc["qlim_deg"], dtype=float)) if "qlim_deg" in doc else None
+    return robot_from_dh(
+        dh["rows"],
+        modified=dh["convention"] == "modified",
+        inertials=doc["links"],
+        lower=None if qlim is None else qlim[:, 0],
+        upper=None if qlim is None else qlim[:, 1],
+        gravity=doc.get("gravity", (0.0, 0.0, -9.81)),
+        check_inertials=False,
+        name=doc.get("name", "dh_robot"),
+        **joint,
+    )
 
 
 def tx90() -> Robot:
@@ -36,3 +90,14 @@ def tx90() -> Robot:
     ros-industrial/staubli_experimental (Apache-2.0). Extra frames: ``base`` (Staubli world
     coordinates, 0.478 m above ``base_link``), ``flange`` and ``tool0``."""
     return load_json(data_path("staubli_tx90.json"))
+
+
+def puma560() -> Robot:
+    """Unimation PUMA 560 (6 revolute joints, standard DH) with Corke's parameters.
+
+    Link frames are the joint frames (see :mod:`dynid.dh`); the DH frames are ``"dh_1"`` ..
+    ``"dh_6"``. Armature and friction are Corke's motor values reflected to the joints
+    (:func:`reflect_motor`); ``robot.without_friction()`` gives the rigid-body model that
+    SymPyBotics' and Corke's ``rne`` reference figures use.
+    """
+    return load_json(data_path("puma560.json"))

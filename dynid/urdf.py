@@ -28,7 +28,7 @@ import numpy as np
 
 from dynid.robot import Robot, inertial_from_com, pose_np, rpy_matrix, transform_inertial
 
-__all__ = ["robot_from_urdf", "robot_from_tree", "urdf_to_tree", "check_inertia"]
+__all__ = ["robot_from_urdf", "robot_from_tree", "robot_to_urdf", "urdf_to_tree", "check_inertia"]
 
 _SUPPORTED = ("revolute", "continuous", "prismatic", "fixed")
 
@@ -126,7 +126,7 @@ def urdf_to_tree(urdf) -> dict:
 _IKEYS = ("ixx", "ixy", "ixz", "iyy", "iyz", "izz")
 
 
-def _inertial_params(name: str, rec: dict | None) -> np.ndarray | None:
+def _inertial_params(name: str, rec: dict | None, check: bool = True) -> np.ndarray | None:
     """10 parameters of one link about its own frame, or None when it has no inertial."""
     if rec is None:
         return None
@@ -134,7 +134,8 @@ def _inertial_params(name: str, rec: dict | None) -> np.ndarray | None:
     ixx, ixy, ixz, iyy, iyz, izz = (float(I6.get(k, 0.0)) for k in _IKEYS)
     I = np.array([[ixx, ixy, ixz], [ixy, iyy, iyz], [ixz, iyz, izz]])
     mass = float(rec.get("mass", 0.0))
-    check_inertia(f"link {name!r}", mass, I)
+    if check:
+        check_inertia(f"link {name!r}", mass, I)
     return inertial_from_com(
         mass, rec.get("com_xyz", (0, 0, 0)), I, rpy_matrix(rec.get("com_rpy", (0, 0, 0)))
     )
@@ -145,6 +146,7 @@ def robot_from_urdf(
     *,
     gravity=(0.0, 0.0, -9.81),
     friction_eps: float | None = None,
+    check_inertials: bool = True,
 ) -> Robot:
     """Load a URDF file (or a URDF string starting with ``<``) into a :class:`Robot`.
 
@@ -174,17 +176,25 @@ def robot_from_urdf(
     dup = [m for m in messages if "multiple times" in m]
     if dup:
         raise ValueError(f"URDF{where}: {dup[0]}")
-    return robot_from_tree(urdf_to_tree(urdf), gravity=gravity, friction_eps=friction_eps)
+    return robot_from_tree(
+        urdf_to_tree(urdf),
+        gravity=gravity,
+        friction_eps=friction_eps,
+        check_inertials=check_inertials,
+    )
 
 
-def robot_from_tree(doc: dict, *, gravity=None, friction_eps: float | None = None) -> Robot:
+def robot_from_tree(
+    doc: dict, *, gravity=None, friction_eps: float | None = None, check_inertials: bool = True
+) -> Robot:
     """Build a :class:`Robot` from a plain tree description (URDF semantics).
 
     ``doc = {"name", "links": {name: None | {"mass", "com_xyz", "com_rpy", "inertia_com":
     {"ixx", ...}}}, "joints": [{"name", "type", "parent", "child", "origin_xyz", "origin_rpy",
     "axis", "limit": {"lower", "upper", "velocity", "effort", "acceleration"}, "viscous",
     "coulomb", "armature", "offset"}], "gravity"}``. Joints are numbered depth-first from the
-    root, children in list order.
+    root, children in list order. ``check_inertials=False`` skips the physical-consistency
+    checks (for published models that are knowingly not physical, e.g. Corke's PUMA link 1).
     """
     links = doc["links"]
     children: dict[str, list] = {}
@@ -237,7 +247,7 @@ def robot_from_tree(doc: dict, *, gravity=None, friction_eps: float | None = Non
             T_origin = T_bl @ pose_np(
                 j.get("origin_xyz", (0, 0, 0)), j.get("origin_rpy", (0, 0, 0))
             )
-            child_pi = _inertial_params(j["child"], links[j["child"]])
+            child_pi = _inertial_params(j["child"], links[j["child"]], check_inertials)
             if j["type"] == "fixed":
                 if body >= 0 and child_pi is not None:
                     inertial[body] = inertial[body] + transform_inertial(child_pi, T_origin)
@@ -309,3 +319,94 @@ def robot_from_tree(doc: dict, *, gravity=None, friction_eps: float | None = Non
         name=doc.get("name") or "robot",
         **joint_terms,
     )
+
+
+def _rpy_from_matrix(R: np.ndarray) -> np.ndarray:
+    """Inverse of :func:`dynid.robot.rpy_matrix` (``R = Rz(y) Ry(p) Rx(r)``)."""
+    sp = -R[2, 0]
+    if abs(sp) < 1.0 - 1e-12:
+        p = np.arcsin(sp)
+        r = np.arctan2(R[2, 1], R[2, 2])
+        y = np.arctan2(R[1, 0], R[0, 0])
+    else:  # gimbal lock: only r - y (or r + y) is defined; put it all in r
+        p = np.pi / 2 * np.sign(sp)
+        y = 0.0
+        r = np.arctan2(R[0, 1] * np.sign(sp), R[1, 1])
+    return np.array([r, p, y])
+
+
+def robot_to_urdf(robot: Robot) -> str:
+    """A URDF string of the robot's kinematics, inertials and limits (rotor inertia and
+    friction are not URDF fields: ``<dynamics damping friction>`` carry fv and fc only).
+
+    Each link's inertial is written at its centre of mass (``I_com = I_O - m (|c|^2 1 - c c^T)``);
+    a massless link keeps its tensor about the link origin. Extra frames become fixed links.
+    Used to compare DH-built models with Pinocchio (``pin.buildModelFromXML``).
+    """
+    fmt = "{:.17g}".format
+
+    def vec(v):
+        return " ".join(fmt(float(x)) for x in v)
+
+    lines = [
+        f'<?xml version="1.0"?>\n<robot name="{robot.name}">',
+        f'  <link name="{robot.base_name}"/>',
+    ]
+    P = np.asarray(robot.inertial)
+    for i in range(robot.n_joints):
+        m = float(P[i, 0])
+        c = P[i, 1:4] / m if m > 0 else np.zeros(3)
+        xx, xy, yy, xz, yz, zz = P[i, 4:]
+        I = np.array([[xx, xy, xz], [xy, yy, yz], [xz, yz, zz]])
+        Ic = I - m * (c @ c * np.eye(3) - np.outer(c, c))
+        lines += [
+            f'  <link name="{robot.link_names[i]}">',
+            "    <inertial>",
+            f'      <origin xyz="{vec(c)}" rpy="0 0 0"/>',
+            f'      <mass value="{fmt(m)}"/>',
+            f'      <inertia ixx="{fmt(Ic[0, 0])}" ixy="{fmt(Ic[0, 1])}" ixz="{fmt(Ic[0, 2])}" '
+            f'iyy="{fmt(Ic[1, 1])}" iyz="{fmt(Ic[1, 2])}" izz="{fmt(Ic[2, 2])}"/>',
+            "    </inertial>",
+            "  </link>",
+        ]
+    for i in range(robot.n_joints):
+        T = np.asarray(robot.T_parent_joint[i])
+        pa = robot.parent[i]
+        parent = robot.base_name if pa < 0 else robot.link_names[pa]
+        lo, hi = float(robot.lower[i]), float(robot.upper[i])
+        eff, vel = float(robot.effort_limit[i]), float(robot.velocity_limit[i])
+        bounded = np.isfinite(lo) and np.isfinite(hi)
+        jtype = (
+            robot.joint_types[i] if bounded or robot.joint_types[i] == "prismatic" else "continuous"
+        )
+        lim = (
+            f'    <limit lower="{fmt(lo if bounded else 0.0)}" '
+            f'upper="{fmt(hi if bounded else 0.0)}" '
+            f'effort="{fmt(eff if np.isfinite(eff) else 1e6)}" '
+            f'velocity="{fmt(vel if np.isfinite(vel) else 1e6)}"/>'
+        )
+        lines += [
+            f'  <joint name="{robot.joint_names[i]}" type="{jtype}">',
+            f'    <origin xyz="{vec(T[:3, 3])}" rpy="{vec(_rpy_from_matrix(T[:3, :3]))}"/>',
+            f'    <parent link="{parent}"/>',
+            f'    <child link="{robot.link_names[i]}"/>',
+            f'    <axis xyz="{vec(np.asarray(robot.axis[i]))}"/>',
+            lim,
+            f'    <dynamics damping="{fmt(float(robot.viscous[i]))}" '
+            f'friction="{fmt(float(robot.coulomb[i]))}"/>',
+            "  </joint>",
+        ]
+    for k, fname in enumerate(robot.frame_names):
+        pa = robot.frame_parent[k]
+        parent = robot.base_name if pa < 0 else robot.link_names[pa]
+        T = np.asarray(robot.T_link_frame[k])
+        lines += [
+            f'  <link name="{fname}"/>',
+            f'  <joint name="{fname}_fixed" type="fixed">',
+            f'    <origin xyz="{vec(T[:3, 3])}" rpy="{vec(_rpy_from_matrix(T[:3, :3]))}"/>',
+            f'    <parent link="{parent}"/>',
+            f'    <child link="{fname}"/>',
+            "  </joint>",
+        ]
+    lines.append("</robot>")
+    return "\n".join(lines) + "\n"
