@@ -274,14 +274,6 @@ class ExcitationResult(NamedTuple):
     status: str
 
 
-def _base_regressor_fn(robot, base):
-    if base is None:
-        from dynid import base_parameters  # issue 4 (the model half of the package)
-
-        base = base_parameters(robot)
-    return base.regressor
-
-
 def _random_start(key, n, H, omega_f, limits: Limits, amplitude, dtype, margin):
     """Random coefficients (uniform in ``[-amplitude, amplitude]``, as Gaz et al. draw them),
     scaled down until one period respects the (shrunk) limits, centred in the position range."""
@@ -349,7 +341,10 @@ def optimize_excitation(
     else:
         limits = Limits(*(jnp.asarray(x, dtype) for x in limits))
     n = limits.lower.shape[0]
-    regressor = _base_regressor_fn(robot, base)
+    if base is None:
+        from dynid import base_parameters  # issue 4 (the model half of the package)
+
+        base = base_parameters(robot)
     shrunk = Limits(
         limits.lower + 0.5 * margin * (limits.upper - limits.lower),
         limits.upper - 0.5 * margin * (limits.upper - limits.lower),
@@ -369,33 +364,20 @@ def optimize_excitation(
     if start.n_joints != n:
         raise ValueError(f"start trajectory has {start.n_joints} joints, robot has {n}")
     t = start.grid(n_samples)
-
-    def stacked(traj: FourierTrajectory):
-        q, qd, qdd = traj.sample(t)
-        W = regressor(q, qd, qdd)
-        return W.reshape(-1, W.shape[-1]), (q, qd, qdd)
-
-    def objective(y, _):
-        a, b, q0 = y
-        traj = FourierTrajectory(a, b, q0, start.omega_f, start.t0)
-        W, (q, qd, qdd) = stacked(traj)
-        return excitation_criterion(W, criterion) + penalty_weight * _penalty(q, qd, qdd, shrunk)
-
+    args = (base, t, start.omega_f, start.t0, shrunk, jnp.asarray(penalty_weight, dtype))
     y0 = (start.a, start.b, start.q0)
-    solution = _minimise(objective, y0, steps)
-    a, b, q0 = solution.value
-    best = FourierTrajectory(a, b, q0, start.omega_f, start.t0)
-
-    def report(traj):
-        W, _ = stacked(traj)
-        c = excitation_criterion(W, criterion)
-        cond = float(jnp.exp(excitation_criterion(W, "cond")))
-        return (cond if criterion == "cond" else float(-c)), cond
-
-    crit_start, cond_start = report(start)
-    crit_opt, cond_opt = report(best)
+    value, result, n_steps, crit_start, crit_opt = _solve(y0, args, criterion, steps)
+    result = _result_name(result) if steps > 0 else "no steps requested"
+    best = FourierTrajectory(*value, start.omega_f, start.t0)
+    # The penalty leaves at most a sliver of violation of the shrunk limits; if the true limits
+    # are still crossed on the check grid, scale each offending joint back inside (the series is
+    # linear in (a, b), so this is exact and moves the criterion little).
+    if not _within(limit_violation(best, limits, check_samples)):
+        best = _restore_feasibility(best, limits, margin / 2, check_samples)
+        crit_opt = _criteria(best, base, t)
+    crit_start, cond_start = _report(crit_start, criterion)
+    crit_opt, cond_opt = _report(crit_opt, criterion)
     violation = limit_violation(best, limits, check_samples)
-    within = all(v <= 0 for v in violation.values())
     return ExcitationResult(
         trajectory=best,
         start=start,
@@ -405,19 +387,83 @@ def optimize_excitation(
         condition_start=cond_start,
         condition_optimum=cond_opt,
         violation=violation,
-        within_limits=within,
+        within_limits=_within(violation),
         limits=limits,
-        steps=int(solution.stats["num_steps"]),
-        status=_result_name(solution.result),
+        steps=int(n_steps),
+        status=result,
     )
+
+
+def _within(violation: dict) -> bool:
+    return all(v <= 0 for v in violation.values())
 
 
 def _result_name(result) -> str:
     if bool(result == optx.RESULTS.successful):
         return "successful"
-    return optx.RESULTS[result] if hasattr(optx.RESULTS, "__getitem__") else str(result)
+    return str(optx.RESULTS[result])
 
 
-def _minimise(objective, y0, steps):
-    solver = optx.BFGS(rtol=1e-8, atol=1e-8)
-    return optx.minimise(objective, solver, y0, max_steps=max(steps, 1), throw=False)
+def _stacked(traj: FourierTrajectory, base, t):
+    q, qd, qdd = traj.sample(t)
+    W = base.regressor(q, qd, qdd)
+    return W.reshape(-1, W.shape[-1]), (q, qd, qdd)
+
+
+def _objective(y, args, criterion):
+    base, t, omega_f, t0, shrunk, weight = args
+    traj = FourierTrajectory(*y, omega_f, t0)
+    W, (q, qd, qdd) = _stacked(traj, base, t)
+    return excitation_criterion(W, criterion) + weight * _penalty(q, qd, qdd, shrunk)
+
+
+@eqx.filter_jit
+def _solve(y0, args, criterion, steps):
+    """BFGS on the penalised criterion, and both criteria at the start and at the optimum, in
+    one compiled function (module level: repeated designs of the same shapes reuse it)."""
+    base, t, omega_f, t0 = args[:4]
+    if steps > 0:
+        solver = optx.BFGS(rtol=1e-8, atol=1e-8)
+        sol = optx.minimise(
+            lambda y, a: _objective(y, a, criterion), solver, y0, args=args,
+            max_steps=steps, throw=False,
+        )  # fmt: skip
+        value, result, n_steps = sol.value, sol.result, sol.stats["num_steps"]
+    else:
+        value, result, n_steps = y0, optx.RESULTS.successful, jnp.asarray(0)
+    start = _criteria_fn(FourierTrajectory(*y0, omega_f, t0), base, t)
+    end = _criteria_fn(FourierTrajectory(*value, omega_f, t0), base, t)
+    return value, result, n_steps, start, end
+
+
+def _criteria_fn(traj, base, t):
+    W, _ = _stacked(traj, base, t)
+    return excitation_criterion(W, "cond"), excitation_criterion(W, "logdet")
+
+
+_criteria = eqx.filter_jit(_criteria_fn)
+
+
+def _report(criteria, criterion):
+    log_cond, neg_logdet = criteria
+    cond = float(jnp.exp(log_cond))
+    return (cond if criterion == "cond" else float(-neg_logdet)), cond
+
+
+def _restore_feasibility(traj: FourierTrajectory, limits: Limits, margin, n_check):
+    """Scale each joint's harmonics about the middle of its excursion, and move that middle,
+    until one period lies within the limits shrunk by ``margin``."""
+    q, qd, qdd = traj.sample(traj.grid(n_check))
+    mid = (q.max(0) + q.min(0)) / 2
+    half = (q.max(0) - q.min(0)) / 2
+    rng = limits.upper - limits.lower
+    finite = jnp.isfinite(rng)
+    half_room = jnp.where(finite, 0.5 * (1 - margin) * rng, jnp.inf)
+    s = jnp.minimum(1.0, half_room / half)
+    s = jnp.minimum(s, (1 - margin) * limits.velocity / jnp.abs(qd).max(0))
+    s = jnp.minimum(s, (1 - margin) * limits.acceleration / jnp.abs(qdd).max(0))
+    lo = jnp.where(finite, limits.lower + 0.5 * margin * rng + s * half, -jnp.inf)
+    hi = jnp.where(finite, limits.upper - 0.5 * margin * rng - s * half, jnp.inf)
+    new_mid = jnp.clip(mid, lo, hi)
+    q0 = new_mid + s * (traj.q0 - mid)
+    return FourierTrajectory(traj.a * s[:, None], traj.b * s[:, None], q0, traj.omega_f, traj.t0)

@@ -109,3 +109,44 @@ def test_criterion_gradient_matches_finite_differences():
     np.testing.assert_allclose(
         -excitation_criterion(W, "logdet"), np.linalg.slogdet(np.asarray(W.T @ W) / 40)[1]
     )
+
+
+def test_gaz_trajectory_condition_number(shared_data):
+    """Gaz et al. report cond = 48.9 for the base regressor on this trajectory. Ours (43 base
+    inertial parameters, base columns = the first independent columns of the regressor in
+    parameter order, SI units, no column scaling) is 59.4 over the 20 s central phase; the figure
+    depends on which base set (which linear combinations) and on the column units, so we check
+    the neighbourhood, and that column scaling changes it a lot (so no single figure is
+    "the" condition number)."""
+    robot = dynid.Robot.from_urdf(shared_data / "robots" / "panda_gaz_nohand.urdf")
+    base = dynid.base_parameters(robot)
+    assert base.count == 43
+    traj = dynid.load_gaz_trajectory(shared_data / "dynid" / "panda_gaz_trajectory1")
+    t = traj.t0 + np.linspace(0.0, 20.0, 400, endpoint=False)
+    W = np.asarray(base.regressor(*traj.sample(t))).reshape(-1, 43)
+    cond = np.linalg.cond(W)
+    assert 45 < cond < 65
+    np.testing.assert_allclose(np.exp(excitation_criterion(jnp.asarray(W))), cond, rtol=1e-8)
+    assert np.linalg.cond(W / np.linalg.norm(W, axis=0)) < 0.3 * cond
+
+
+def test_optimized_excitation_tx90_beats_random_start_within_limits():
+    robot = dynid.models.tx90()
+    base = dynid.base_parameters(robot)
+    res = dynid.optimize_excitation(
+        robot, n_harmonics=5, omega_f=2 * np.pi / 10, n_samples=100, steps=100, seed=0, base=base
+    )
+    assert res.within_limits and all(v <= 0 for v in res.violation.values())
+    assert res.condition_optimum < 0.5 * res.condition_start
+    # independent checks on a finer grid than the optimiser's (and with numpy's SVD): the
+    # condition number and the limits hold between the design instants too
+    traj = res.trajectory
+    t = traj.grid(300)
+    q, qd, qdd = (np.asarray(x) for x in traj.sample(t))
+    W = np.asarray(base.regressor(q, qd, qdd)).reshape(-1, base.count)
+    W0 = np.asarray(base.regressor(*res.start.sample(t))).reshape(-1, base.count)
+    assert np.linalg.cond(W) < 0.5 * np.linalg.cond(W0)
+    np.testing.assert_allclose(np.linalg.cond(W), res.condition_optimum, rtol=0.1)
+    assert np.all(q >= np.asarray(robot.lower)) and np.all(q <= np.asarray(robot.upper))
+    assert np.all(np.abs(qd) <= np.asarray(robot.velocity_limit))
+    assert np.all(np.abs(qdd) <= 10.0)  # the default max_acceleration (the URDF gives none)
