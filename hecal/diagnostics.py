@@ -224,8 +224,12 @@ def check_observability(A, B, min_angle: float = 0.0, noise_factor: float = NOIS
     * the RMS rotation angle is below that threshold, or no motion is informative: pure
       translation (or rotations too small for the noise);
     * the informative rotation axes are all parallel to one axis ``n`` (planar motion): the RMS
-      rotation perpendicular to the dominant axis, for ``A`` and for ``B``, is below the same
-      threshold. The message gives ``n``.
+      rotation perpendicular to the dominant axis, for ``A`` or for ``B``, is below the same
+      threshold. The message gives ``n``. Either side suffices: the perpendicular rotation is
+      the same for both without noise and noise only adds to it, and real sensors are often
+      noisier across the rotation axis than along it (a camera's tilt), which the angle
+      mismatch does not see (the ethz simulated data has blocks of poses whose robot motion is
+      planar to 0.006 deg while the camera poses scatter by 0.3 deg across the axis).
 
     For speed (it runs before every solve, on up to 10^5 problems) this checks shapes, lengths
     and finiteness but not orthonormality: the solvers validate the input poses with
@@ -252,7 +256,7 @@ def check_observability(A, B, min_angle: float = 0.0, noise_factor: float = NOIS
     mask = informative[..., None]
     sA = np.linalg.svd(np.where(mask, wA, 0.0), compute_uv=False)
     sB = np.linalg.svd(np.where(mask, wB, 0.0), compute_uv=False)
-    perp = np.maximum(sA[:, 1], sB[:, 1]) / np.sqrt(np.maximum(count, 1))
+    perp = np.minimum(sA[:, 1], sB[:, 1]) / np.sqrt(np.maximum(count, 1))
     pure = (count == 0) | (rms <= thr)
     few = ~pure & (count < 2)
     planar = ~pure & ~few & (perp <= thr)
@@ -285,12 +289,13 @@ def check_observability(A, B, min_angle: float = 0.0, noise_factor: float = NOIS
             f"than {np.rad2deg(thr[p]):.3g} deg{noise_note}. At least two motions with "
             "rotations about non-parallel axes are needed to determine X."
         )
-    n_axis = np.linalg.svd(wA[p, informative[p]])[2][0]
+    side, w = ("A", wA) if sA[p, 1] <= sB[p, 1] else ("B", wB)
+    n_axis = np.linalg.svd(w[p, informative[p]])[2][0]
     axis = n_axis * np.sign(n_axis[np.argmax(np.abs(n_axis))])
     axis_txt = np.array2string(axis, precision=4, suppress_small=True, separator=", ")
     raise ValueError(
         f"planar motion{where}: all rotation axes of the motions are parallel to the "
-        f"common axis n = {axis_txt} (in the frame of A; RMS rotation perpendicular to "
+        f"common axis n = {axis_txt} (in the frame of {side}; RMS rotation perpendicular to "
         f"it {np.rad2deg(perp[p]):.3g} deg, threshold {np.rad2deg(thr[p]):.3g} deg"
         f"{noise_note}). The translation of X along n is not observable, and rotations "
         "alone leave the rotation of X about n undetermined. Add motions that rotate "
