@@ -222,7 +222,8 @@ def main(argv=None):
         print("diagnostics of the calibration motions:\n  " + d.summary().replace("\n", "\n  "))
         Xs, cv = calibrate_all(A, B)
         report(name, A, B, Xs, cv)
-        consistency(A, B, Xs["park"])
+        for blocks in (2, 4):
+            consistency(A, B, Xs["park"], blocks)
 
 
 if __name__ == "__main__":
