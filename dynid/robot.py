@@ -443,7 +443,7 @@ class Robot(eqx.Module):
         i, T_lf = self.link_index(link)
         if T_lf is None:
             T_lf = jnp.eye(4, dtype=self.T_parent_joint.dtype)
-        out = _jacobian_batch(self, q, i, T_lf)
+        out = _jacobian_batch(self, q, jnp.asarray(i), T_lf)
         return out[0] if single else out
 
     def inverse_dynamics(self, q, qd, qdd) -> Float[Array, "*N n"]:
@@ -796,34 +796,28 @@ def forward_kinematics(robot: Robot, q: Float[Array, "N n"]) -> Float[Array, "N 
     return jax.vmap(one)(q)
 
 
-def _jacobian_single(robot: Robot, q, link: int, T_lf):
+def _jacobian_single(robot: Robot, q, link, T_lf):
+    # ``link`` is traced (one compiled program for every link and frame of a robot): the
+    # ancestors of the link come from a row of the static subtree mask
     Rw, pw = _fk_single(robot, q)
     Sw, Sv = _motion_subspace(robot)
     p_target = pw[link] + Rw[link] @ T_lf[:3, 3]
-    cols = []
-    anc = set()
-    a = link
-    while a >= 0:
-        anc.add(a)
-        a = robot.parent[a]
-    for j in range(robot.n_joints):
-        if j not in anc:
-            cols.append(jnp.zeros(6, dtype=Rw.dtype))
-            continue
-        w = Rw[j] @ Sw[j]
-        v = Rw[j] @ Sv[j] + jnp.cross(w, p_target - pw[j])
-        cols.append(jnp.concatenate([v, w]))
-    return jnp.stack(cols, axis=1)
+    anc = jnp.asarray(_subtree_mask(robot), dtype=Rw.dtype)[:, link]
+    w = jnp.einsum("nij,nj->ni", Rw, Sw)
+    v = jnp.einsum("nij,nj->ni", Rw, Sv) + jnp.cross(w, p_target[None, :] - pw)
+    return (jnp.concatenate([v, w], axis=1) * anc[:, None]).T
 
 
-@functools.partial(jax.jit, static_argnums=(2,))
-def _jacobian_batch(robot: Robot, q, link: int, T_lf):
+@jax.jit
+def _jacobian_batch(robot: Robot, q, link, T_lf):
     return jax.vmap(_jacobian_single, in_axes=(None, 0, None, None))(robot, q, link, T_lf)
 
 
 def jacobian(robot: Robot, q: Float[Array, "N n"], link: int) -> Float[Array, "N 6 n"]:
     """Geometric Jacobian ``[v; omega]`` (base axes) of link ``link``'s origin, batched."""
-    return _jacobian_batch(robot, q, link, jnp.eye(4, dtype=robot.T_parent_joint.dtype))
+    return _jacobian_batch(
+        robot, q, jnp.asarray(link), jnp.eye(4, dtype=robot.T_parent_joint.dtype)
+    )
 
 
 @jax.jit
