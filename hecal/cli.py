@@ -1,0 +1,465 @@
+"""``hecal calibrate``: hand-eye calibration with uncertainties, from two pose files.
+
+    hecal calibrate --robot robot.csv --tracker tracker.csv --setup eye_in_hand \\
+        --noise-rot-A 1e-3 --noise-trans-A 1e-3 --noise-rot-B 2e-3 --noise-trans-B 5e-4 \\
+        --posterior 20000 --out result.json --report report.html
+
+Inputs. ``--robot``: the robot poses ``T_base_gripper`` (forward kinematics); ``--tracker``: the
+tracker / camera poses ``T_cam_target``. Formats (``hecal.io``): CSV ``t,x,y,z,qx,qy,qz,qw``
+(``--quat-order`` names the order of the four quaternion columns), JSON lists of 4x4 matrices,
+numpy ``.npy`` ``(N, 4, 4)``. ``--units mm`` divides translations by 1000 (nothing is guessed).
+With timestamps that differ between the two files (or ``--pair``), the streams are paired by
+SE(3) interpolation (``hecal.pairing``).
+
+Setups, all solved as ``A_k X = Z B_k`` on absolute poses (the exact ML form, see
+``hecal.losses``), with OpenCV's names:
+
+* ``eye_in_hand`` (camera on the gripper, target fixed): ``A = T_base_gripper``,
+  ``B = T_cam_target^-1``; ``X = T_gripper_cam`` (what ``cv2.calibrateHandEye`` returns),
+  ``Z = T_base_target``. The tracker noise is moved through the inverse exactly
+  (``hecal.noise.inverted``).
+* ``eye_to_hand`` (camera fixed, target on the gripper; the seed's knee rig):
+  ``A = T_base_gripper``, ``B = T_cam_target``; ``X = T_gripper_target``, ``Z = T_base_cam``.
+* ``robot_world`` (OpenCV's ``calibrateRobotWorldHandEye``; ``--tracker`` holds
+  ``T_cam_world``): ``A = T_cam_world``, ``B = T_base_gripper^-1``; ``X = T_world_base``,
+  ``Z = T_cam_gripper``.
+
+``--invert-robot`` / ``--invert-tracker`` invert a file whose poses map the other way (the ethz
+data's eye file holds ``T_target_cam``, see ``experiments/validation/hecal_ethz.py``); the noise
+options always describe the poses as stored in the files, and every inversion moves the noise
+through it exactly (``hecal.noise.inverted``).
+
+Noise (``--noise-*``, rad and m, right perturbation of each measured pose, ``hecal.NoiseModel``).
+Without any, the noise is unknown: the refinement weighs 1 rad like 1 m and scales the covariance
+by the variance factor of the residuals, and ``--posterior`` is refused.
+
+Output JSON: for X and Z the 4x4 matrix, translation (mm), rotation vector (deg), Laplace std per
+tangent component (mm, deg), the full covariance (m, rad, layout of ``hecal.refine``), and with
+``--posterior N`` emcee's summaries. Bad input prints ``hecal: error: ...`` and exits with 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["main", "build_parser", "calibrate"]
+
+SETUPS = ("eye_in_hand", "eye_to_hand", "robot_world")
+
+_FRAMES = {
+    "eye_in_hand": ("T_gripper_cam", "T_base_target"),
+    "eye_to_hand": ("T_gripper_target", "T_base_cam"),
+    "robot_world": ("T_world_base", "T_cam_gripper"),
+}
+
+
+class CLIError(ValueError):
+    """A problem with the user's input, reported without a traceback (exit code 2)."""
+
+
+def _methods():
+    from .solve import AXXB_METHODS, AXZB_METHODS
+
+    return tuple(AXZB_METHODS), tuple(AXXB_METHODS)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="hecal", description="Hand-eye calibration with uncertainty.")
+    sub = p.add_subparsers(dest="command", required=True)
+    c = sub.add_parser(
+        "calibrate",
+        help="calibrate X and Z from robot and tracker pose files",
+        description="Reads robot and tracker poses, solves A_k X = Z B_k in closed form, refines "
+        "by maximum likelihood and writes X and Z with their uncertainty (JSON, optional HTML).",
+    )
+    c.add_argument("--robot", required=True, type=Path, help="robot poses T_base_gripper")
+    c.add_argument("--tracker", required=True, type=Path, help="tracker poses T_cam_target")
+    c.add_argument(
+        "--format",
+        choices=("csv", "json", "npy"),
+        default=None,
+        help="file format (default: from the file extension)",
+    )
+    c.add_argument(
+        "--quat-order",
+        choices=("xyzw", "wxyz"),
+        default="xyzw",
+        help="order of the quaternion columns in CSV files (default xyzw)",
+    )
+    c.add_argument("--units", choices=("m", "mm"), default="m", help="translation units of files")
+    c.add_argument("--setup", choices=SETUPS, default="eye_to_hand")
+    c.add_argument(
+        "--method",
+        default="shah",
+        help="closed-form initial guess: an AX=ZB method (shah, li, ...) or an AX=XB "
+        "method (park, tsai, ...) on consecutive motions (default shah)",
+    )
+    for side in ("A", "B"):
+        c.add_argument(
+            f"--noise-rot-{side}",
+            type=float,
+            default=0.0,
+            help=f"rotation noise std of {'robot' if side == 'A' else 'tracker'} (rad)",
+        )
+        c.add_argument(
+            f"--noise-trans-{side}",
+            type=float,
+            default=0.0,
+            help=f"translation noise std of {'robot' if side == 'A' else 'tracker'} (m)",
+        )
+    c.add_argument(
+        "--invert-robot", action="store_true", help="the robot file holds T_gripper_base"
+    )
+    c.add_argument(
+        "--invert-tracker", action="store_true", help="the tracker file holds T_target_cam"
+    )
+    c.add_argument(
+        "--pair",
+        action="store_true",
+        help="pair the two streams by timestamps (SE(3) interpolation of the robot poses at the "
+        "tracker instants); implied when the timestamps differ",
+    )
+    c.add_argument(
+        "--time-offset",
+        default="0",
+        help="seconds added to the tracker timestamps to put them on the robot's clock, or "
+        "'auto' to estimate it (hecal.pairing.estimate_time_offset)",
+    )
+    c.add_argument(
+        "--sort-times", action="store_true", help="sort CSV rows by time, drop exact repeats"
+    )
+    c.add_argument(
+        "--max-pairs",
+        type=int,
+        default=None,
+        help="subsample the (paired) poses evenly to at most this many",
+    )
+    c.add_argument(
+        "--posterior",
+        type=int,
+        default=0,
+        metavar="N",
+        help="draw N posterior samples with emcee (0: none)",
+    )
+    c.add_argument("--seed", type=int, default=0, help="seed of the posterior sampler")
+    c.add_argument("--out", required=True, type=Path, help="result JSON file")
+    c.add_argument("--report", type=Path, default=None, help="HTML uncertainty report")
+    c.add_argument("--quiet", action="store_true", help="no progress messages")
+    return p
+
+
+# --------------------------------------------------------------------------------------------
+# Reading
+# --------------------------------------------------------------------------------------------
+
+
+def _format_of(path: Path, fmt: str | None) -> str:
+    if fmt is not None:
+        return fmt
+    ext = path.suffix.lower().lstrip(".")
+    if ext in ("csv", "txt"):
+        return "csv"
+    if ext == "json":
+        return "json"
+    if ext in ("npy", "npz"):
+        return "npy"
+    raise CLIError(
+        f"{path}: cannot tell the format from the extension; pass --format csv|json|npy."
+    )
+
+
+def read_poses(path: Path, fmt: str | None, quat_order: str, units: str, sort: bool = False):
+    """``(t or None, T (N, 4, 4))`` from a pose file, through ``hecal.io``."""
+    from . import io as hio
+
+    if not path.is_file():
+        raise CLIError(f"{path}: no such file.")
+    fmt = _format_of(path, fmt)
+    try:
+        if fmt == "csv":
+            t, T = hio.read_pose_csv(path, quat_order=quat_order, units=units, sort=sort)
+        elif fmt == "json":
+            t, T = None, hio.read_pose_json(path, units=units)
+        else:
+            t, T = hio.read_pose_numpy(path, units=units, return_time=True)
+    except (ValueError, TypeError, KeyError, IndexError, OSError) as e:
+        msg = str(e)
+        raise CLIError(msg if str(path) in msg else f"{path}: {msg}") from None
+    return (None if t is None else np.asarray(t)), np.asarray(T)
+
+
+# --------------------------------------------------------------------------------------------
+# The calibration
+# --------------------------------------------------------------------------------------------
+
+
+def _log(quiet: bool, msg: str) -> None:
+    if not quiet:
+        print(f"hecal: {msg}", file=sys.stderr, flush=True)
+
+
+def _build_problem(setup, T_bg, T_ct, noise_args, file_robot=None, file_tracker=None):
+    """``A``, ``B`` of ``A_k X = Z B_k`` for a setup (``hecal.solve`` builders), and their noise.
+
+    ``noise_args = (rot_robot, trans_robot, rot_tracker, trans_tracker)`` describe the poses as
+    stored in the files; ``file_robot`` / ``file_tracker`` are those stored poses when the CLI
+    inverted them (else None). Each inversion ``T -> T^-1``, ours or a builder's, maps the
+    right-perturbation covariance by ``Ad_T`` (``hecal.noise.inverted``); ``robot_world`` swaps
+    the roles (A is the tracker there).
+    """
+    from . import solve
+    from .noise import NoiseModel, inverted
+
+    rot_r, trans_r, rot_t, trans_t = noise_args
+    build = {
+        "eye_in_hand": solve.eye_in_hand,
+        "eye_to_hand": solve.eye_to_hand,
+        "robot_world": solve.robot_world,
+    }[setup]
+    A, B = (np.asarray(T) for T in build(T_bg, T_ct))
+    robot = NoiseModel(rot_r, trans_r, rot_r, trans_r)
+    tracker = NoiseModel(rot_t, trans_t, rot_t, trans_t)
+    if bool(robot.is_unspecified) and bool(tracker.is_unspecified):
+        return A, B, NoiseModel()
+    if setup == "eye_to_hand" and file_robot is None and file_tracker is None:
+        return A, B, NoiseModel(rot_r, trans_r, rot_t, trans_t)
+    n = A.shape[0]
+    S_r = np.asarray(robot.covariances(n)[0])
+    S_t = np.asarray(tracker.covariances(n)[0])
+    if file_robot is not None:
+        S_r = np.asarray(inverted(S_r, file_robot))
+    if file_tracker is not None:
+        S_t = np.asarray(inverted(S_t, file_tracker))
+    if setup == "eye_to_hand":
+        cov_A, cov_B = S_r, S_t
+    elif setup == "eye_in_hand":
+        cov_A, cov_B = S_r, inverted(S_t, T_ct)
+    else:
+        cov_A, cov_B = S_t, inverted(S_r, T_bg)
+    # Symmetrise: the products above are symmetric only to rounding.
+    cov_A = 0.5 * (np.asarray(cov_A) + np.swapaxes(cov_A, -1, -2))
+    cov_B = 0.5 * (np.asarray(cov_B) + np.swapaxes(cov_B, -1, -2))
+    return A, B, NoiseModel.from_covariances(cov_A=cov_A, cov_B=cov_B)
+
+
+def _initial_guess(A, B, method: str):
+    from .solve import relative_motions, solve_axxb, solve_axzb
+
+    axzb, axxb = _methods()
+    if method in axzb:
+        X0, Z0 = solve_axzb(A, B, method=method)
+        return np.asarray(X0), np.asarray(Z0)
+    if method in axxb:
+        Am, Bm = relative_motions(A, B, "consecutive")
+        X0 = np.asarray(solve_axxb(Am, Bm, method=method))
+        # Z from A_k X = Z B_k: chordal mean of the rotations, mean of the translations.
+        Zk = A @ X0 @ np.linalg.inv(B)
+        U, _, Vt = np.linalg.svd(Zk[:, :3, :3].sum(0))
+        R = U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt
+        Z0 = np.eye(4, dtype=A.dtype)
+        Z0[:3, :3] = R
+        Z0[:3, 3] = Zk[:, :3, 3].mean(0)
+        return X0, Z0
+    raise CLIError(
+        f"unknown --method {method!r}; AX=ZB methods: {', '.join(axzb)}; "
+        f"AX=XB methods: {', '.join(axxb)}."
+    )
+
+
+def _transform_entry(T, cov6, frame: str) -> dict:
+    from .lie import so3_log
+
+    sd = np.sqrt(np.clip(np.diag(cov6), 0.0, None))
+    return {
+        "frame": frame,
+        "matrix": np.asarray(T).tolist(),
+        "translation_mm": (1e3 * np.asarray(T)[:3, 3]).tolist(),
+        "rotation_vector_deg": np.rad2deg(np.asarray(so3_log(np.asarray(T)[:3, :3]))).tolist(),
+        "std_translation_mm": (1e3 * sd[:3]).tolist(),
+        "std_rotation_deg": np.rad2deg(sd[3:]).tolist(),
+    }
+
+
+def _posterior_entry(stats: dict) -> dict:
+    t, r = stats["translation_mm"], stats["rotation_deg"]
+    return {
+        "mean_translation_mm": t["mean"].tolist(),
+        "mean_rotation_deg": r["mean"].tolist(),
+        "std_translation_mm": t["std"].tolist(),
+        "std_rotation_deg": r["std"].tolist(),
+        "ci95_translation_mm": [t["ci95_low"].tolist(), t["ci95_high"].tolist()],
+        "ci95_rotation_deg": [r["ci95_low"].tolist(), r["ci95_high"].tolist()],
+    }
+
+
+def _residual_summary(X, Z, A, B) -> dict:
+    from .losses import absolute_residuals
+
+    e = np.asarray(absolute_residuals(X, Z, A, B))
+    rot = np.rad2deg(np.linalg.norm(e[:, 3:], axis=1))
+    tr = 1e3 * np.linalg.norm(e[:, :3], axis=1)
+    return {
+        "rms_rotation_deg": float(np.sqrt(np.mean(rot**2))),
+        "rms_translation_mm": float(np.sqrt(np.mean(tr**2))),
+        "max_rotation_deg": float(rot.max()),
+        "max_translation_mm": float(tr.max()),
+    }
+
+
+def calibrate(args: argparse.Namespace):
+    """Run ``hecal calibrate``; returns ``(result dict, Posterior or None)``."""
+    import hecal
+
+    from .lie import check_pose_pairs
+
+    q = args.quiet
+    t_a, T_a = read_poses(args.robot, args.format, args.quat_order, args.units, args.sort_times)
+    t_b, T_b = read_poses(args.tracker, args.format, args.quat_order, args.units, args.sort_times)
+    _log(q, f"read {len(T_a)} robot poses and {len(T_b)} tracker poses")
+    pairing = None
+    have_t = t_a is not None and t_b is not None
+    same_times = have_t and t_a.shape == t_b.shape and np.allclose(t_a, t_b)
+    if args.pair or (have_t and not same_times) or args.time_offset != "0":
+        if not have_t:
+            raise CLIError("pairing needs timestamps in both files (CSV with a t column).")
+        from . import pairing as hpair
+
+        if args.time_offset == "auto":
+            est_off = hpair.estimate_time_offset(t_a, T_a, t_b, T_b)
+            offset = float(est_off.offset)
+            _log(
+                q,
+                f"estimated time offset {1e3 * offset:+.1f} ms "
+                f"(correlation {est_off.correlation:.3f})",
+            )
+        else:
+            try:
+                offset = float(args.time_offset)
+            except ValueError:
+                raise CLIError(
+                    f"--time-offset {args.time_offset!r}: give seconds or 'auto'."
+                ) from None
+        paired = hpair.pair_streams(t_a, T_a, t_b, T_b, time_offset=offset)
+        T_a, T_b = np.asarray(paired.A), np.asarray(paired.B)
+        pairing = {
+            "n_pairs": int(len(T_a)),
+            "time_offset_s": offset,
+            "time_offset_estimated": args.time_offset == "auto",
+        }
+        _log(q, f"paired the streams by timestamp: {len(T_a)} pairs")
+    if len(T_a) != len(T_b):
+        raise CLIError(
+            f"{len(T_a)} robot poses but {len(T_b)} tracker poses: the files must match one to "
+            "one, or carry timestamps for pairing (--pair)."
+        )
+    if args.max_pairs is not None and len(T_a) > args.max_pairs:
+        idx = np.linspace(0, len(T_a) - 1, args.max_pairs).round().astype(int)
+        T_a, T_b = T_a[idx], T_b[idx]
+    T_a, T_b = check_pose_pairs(T_a, T_b, min_count=3, names=("robot poses", "tracker poses"))
+
+    noise_args = (args.noise_rot_A, args.noise_trans_A, args.noise_rot_B, args.noise_trans_B)
+    # Inverted after pairing: interpolation commutes with inversion only up to the metric, and
+    # the stored poses are what was sampled.
+    file_a = T_a if args.invert_robot else None
+    file_b = T_b if args.invert_tracker else None
+    if args.invert_robot:
+        T_a = np.linalg.inv(T_a)
+    if args.invert_tracker:
+        T_b = np.linalg.inv(T_b)
+    A, B, noise = _build_problem(args.setup, T_a, T_b, noise_args, file_a, file_b)
+    unknown_noise = bool(noise.is_unspecified)
+    if unknown_noise and args.posterior:
+        raise CLIError(
+            "--posterior needs the sensor noise: pass --noise-rot-A/--noise-trans-A (robot) and "
+            "--noise-rot-B/--noise-trans-B (tracker), in rad and m."
+        )
+    _log(q, f"closed form ({args.method}) on {len(A)} pose pairs")
+    X0, Z0 = _initial_guess(A, B, args.method)
+    _log(q, "maximum-likelihood refinement")
+    est = hecal.refine(A, B, X0, Z0, noise=noise)
+    cov = np.asarray(est.covariance, dtype=np.float64)
+    X, Z = np.asarray(est.X), np.asarray(est.Z)
+    fX, fZ = _FRAMES[args.setup]
+    result = {
+        "hecal_command": "calibrate",
+        "setup": args.setup,
+        "method": args.method,
+        "n_pairs": int(len(A)),
+        "converged": bool(np.asarray(est.converged)),
+        "model": "A_k X = Z B_k on absolute poses, right-perturbation noise (hecal.losses)",
+        "noise": {
+            "rot_A_rad": args.noise_rot_A,
+            "trans_A_m": args.noise_trans_A,
+            "rot_B_rad": args.noise_rot_B,
+            "trans_B_m": args.noise_trans_B,
+            "unknown": unknown_noise,
+        },
+        "transforms": {
+            "X": _transform_entry(X, cov[:6, :6], fX),
+            "Z": _transform_entry(Z, cov[6:, 6:], fZ),
+        },
+        "covariance": cov.tolist(),
+        "covariance_layout": "delta = (delta_X, delta_Z), each (translation m, rotation rad), "
+        "T_true = T_est @ exp(delta)",
+        "residuals": _residual_summary(X, Z, A, B),
+        "closed_form": {"X": X0.tolist(), "Z": Z0.tolist()},
+    }
+    if pairing is not None:
+        result["pairing"] = pairing
+    if not result["converged"]:
+        warnings.warn(
+            "the refinement did not converge; the result is not the optimum.",
+            RuntimeWarning,
+            stacklevel=2,
+        )
+    post = None
+    if args.posterior:
+        from .posterior import posterior
+
+        _log(q, f"emcee posterior, {args.posterior} samples")
+        post = posterior(
+            est, A, B, noise=noise, n_samples=args.posterior, seed=args.seed, progress=not q
+        )
+        result["posterior"] = {
+            "n_samples": int(post.tangent.shape[0]),
+            "n_walkers": post.n_walkers,
+            "n_steps": post.n_steps,
+            "burn": post.burn,
+            "acceptance_fraction": post.acceptance_fraction,
+            "autocorr_time": post.autocorr_time.tolist(),
+            "max_autocorr_time": float(np.max(post.autocorr_time)),
+            "chain_too_short": post.chain_too_short,
+            "covariance": post.covariance.tolist(),
+        }
+        for name in ("X", "Z"):
+            result["transforms"][name]["posterior"] = _posterior_entry(post.summary[name])
+    return result, post
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``hecal`` console script (and ``python -m hecal``)."""
+    args = build_parser().parse_args(argv)
+    try:
+        result, post = calibrate(args)
+        args.out.write_text(json.dumps(result, indent=2), encoding="utf-8")
+        _log(args.quiet, f"wrote {args.out}")
+        if args.report is not None:
+            from .report import write_report
+
+            write_report(args.report, result, None if post is None else post.tangent)
+            _log(args.quiet, f"wrote {args.report}")
+    except (ValueError, OSError) as e:
+        # Bad input: a message that names the problem, no traceback.
+        print(f"hecal: error: {e}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
