@@ -41,6 +41,7 @@ from . import losses, noise, robust
 from .noise import NoiseModel
 from .crlb import crlb, crlb_arrays
 from .refine import Estimate, refine, refine_arrays
+from .posterior import Posterior, posterior
 
 __all__ = [
     "lie",
@@ -86,4 +87,6 @@ __all__ = [
     "Estimate",
     "refine",
     "refine_arrays",
+    "posterior",
+    "Posterior",
 ]
