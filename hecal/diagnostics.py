@@ -291,7 +291,7 @@ def check_observability(A, B, min_angle: float = 0.0, noise_factor: float = NOIS
         )
     side, w = ("A", wA) if sA[p, 1] <= sB[p, 1] else ("B", wB)
     n_axis = np.linalg.svd(w[p, informative[p]])[2][0]
-    axis = n_axis * np.sign(n_axis[np.argmax(np.abs(n_axis))])
+    axis = n_axis * np.sign(n_axis[np.argmax(np.abs(n_axis))]) + 0.0  # + 0.0: no "-0." shown
     axis_txt = np.array2string(axis, precision=4, suppress_small=True, separator=", ")
     raise ValueError(
         f"planar motion{where}: all rotation axes of the motions are parallel to the "
