@@ -9,6 +9,8 @@ on the same poses while ours raises and names the unobservable axis.
 import cv2
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 import hecal
@@ -306,3 +308,56 @@ def test_min_angle_lets_the_user_demand_more_rotation():
     check_observability(Am, Bm)
     with pytest.raises(ValueError, match="pure translation"):
         check_observability(Am, Bm, min_angle=np.deg2rad(30.0))
+
+
+# --- the check's building blocks -----------------------------------------------------------
+
+
+def test_rotation_vectors_match_scipy_at_every_angle():
+    rng = np.random.default_rng(10)
+    axis = rng.normal(size=(600, 3))
+    axis /= np.linalg.norm(axis, axis=1, keepdims=True)
+    ang = np.concatenate(
+        [
+            10 ** rng.uniform(-12, -1, 200),
+            rng.uniform(0.1, 3.0, 200),
+            np.pi - 10 ** rng.uniform(-12, -1, 200),
+        ]
+    )
+    R = Rotation.from_rotvec(axis * ang[:, None]).as_matrix()
+    w = hecal.diagnostics.rotation_vectors(R)
+    np.testing.assert_allclose(Rotation.from_rotvec(w).as_matrix(), R, atol=1e-14)
+    np.testing.assert_allclose(np.linalg.norm(w, axis=1), ang, atol=1e-12)
+    assert w.dtype == np.float64
+    assert hecal.diagnostics.rotation_vectors(R.astype(np.float32)).dtype == np.float32
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    axis=st.tuples(*[st.floats(-1, 1)] * 3).filter(lambda v: np.linalg.norm(v) > 0.1),
+    seed=st.integers(0, 10_000),
+)
+def test_property_planar_motion_about_any_axis_is_refused_with_that_axis(axis, seed):
+    rng = np.random.default_rng(seed)
+    n = np.array(axis) / np.linalg.norm(axis)
+    X = pose(Rotation.random(random_state=seed).as_matrix(), rng.normal(size=3) * 0.1)
+    Am = np.stack(
+        [
+            pose(Rotation.from_rotvec(a * n).as_matrix(), rng.normal(size=3))
+            for a in rng.uniform(0.1, 3.0, 6)
+        ]
+    )
+    Bm = np.linalg.inv(X) @ Am @ X
+    with pytest.raises(ValueError, match="planar motion") as e:
+        check_observability(Am, Bm)
+    side = str(e.value).split("in the frame of ")[1][0]
+    got = np.array([float(v) for v in str(e.value).split("n = [")[1].split("]")[0].split(",")])
+    expected = n if side == "A" else X[:3, :3].T @ n  # the axis of B_k = X^-1 A_k X is R_X^T n
+    assert abs(abs(got @ expected) - 1) < 1e-3
+    # one motion about another axis makes X observable: the same stacks then pass
+    tilt = pose(
+        Rotation.from_rotvec(0.3 * np.cross(n, rng.normal(size=3))).as_matrix(), [0, 0, 0.1]
+    )
+    Am[2] = Am[2] @ tilt
+    Bm[2] = np.linalg.inv(X) @ Am[2] @ X
+    check_observability(Am, Bm)
