@@ -42,6 +42,9 @@ def main(argv=None) -> int:
     import jax
 
     jax.config.update("jax_enable_x64", True)
+    from .engine import use_compilation_cache
+
+    use_compilation_cache()
     try:
         if args.command == "run":
             from .engine import run

@@ -43,11 +43,15 @@ def _done(path: Path, key: str) -> bool:
 
 def _write(ds: xr.Dataset, path: Path, key: str) -> None:
     """Write a small dataset; its ``key`` attribute (the spec hash) is written last."""
-    ds.attrs["key"] = "incomplete"
-    ds.to_zarr(path, mode="w", consolidated=False, zarr_format=3)
     import zarr
 
+    for name, var in ds.variables.items():  # variable-length strings (zarr v3 specifies them)
+        if var.dtype.kind == "U":
+            ds[name] = var.astype(object)
+    ds.attrs["key"] = "incomplete"
+    ds.to_zarr(path, mode="w", consolidated=False, zarr_format=3)
     zarr.open_group(str(path), mode="r+").attrs["key"] = key
+    ds.attrs["key"] = key
 
 
 def _typical_draw(spec: SweepSpec):
@@ -70,6 +74,8 @@ def posterior_case(spec: SweepSpec, path, quick: bool = False) -> xr.Dataset:
     """Refine and sample the posterior of the typical case; write it to ``path`` (zarr)."""
     import hecal
     from hecal.crlb import crlb as crlb_fn
+    from hecal.posterior import posterior
+    from hecal.refine import refine
 
     path = Path(path)
     key = spec.science_hash() + ("q" if quick else "")
@@ -85,9 +91,9 @@ def posterior_case(spec: SweepSpec, path, quick: bool = False) -> xr.Dataset:
     )
     A, B = np.asarray(prob.A), np.asarray(prob.B)
     X0, Z0 = hecal.solve_axzb(A, B, method="shah")
-    est = hecal.refine(A, B, np.asarray(X0), np.asarray(Z0), noise=noise)
+    est = refine(A, B, np.asarray(X0), np.asarray(Z0), noise=noise)
     n_samples = 4000 if quick else 40_000
-    post = hecal.posterior(
+    post = posterior(
         est, A, B, noise=noise, n_samples=n_samples, seed=spec.seed, burn=100 if quick else 300
     )
     truth = post.tangent_of(np.asarray(prob.X), np.asarray(prob.Z))
@@ -147,6 +153,10 @@ def dynid_case(spec: SweepSpec, path, quick: bool = False) -> xr.Dataset:
     import jax.numpy as jnp
 
     import dynid
+    from dynid.excitation import optimize_excitation
+    from dynid.identify import identify
+    from dynid.log import simulate_controller_log
+    from dynid.preprocess import preprocess
 
     path = Path(path)
     key = spec.science_hash() + ("q" if quick else "")
@@ -154,14 +164,12 @@ def dynid_case(spec: SweepSpec, path, quick: bool = False) -> xr.Dataset:
         return xr.open_zarr(path, consolidated=False).load()
     d = spec.dynid_values
     robot = dynid.models.tx90()
-    base = dynid.base_parameters(robot)
-    exc = dynid.optimize_excitation(
+    exc = optimize_excitation(
         robot,
         n_harmonics=int(d["harmonics"]),
         omega_f=2 * np.pi * d["base_frequency"],
         steps=int(d["optimize_steps"]),
         seed=spec.seed,
-        base=base,
         n_samples=40 if quick else 100,
         check_samples=200 if quick else 2000,
     )
@@ -182,11 +190,9 @@ def dynid_case(spec: SweepSpec, path, quick: bool = False) -> xr.Dataset:
     }
     period = 1.0 / d["base_frequency"]
     k_id, k_val = jax.random.split(jax.random.PRNGKey(spec.seed))
-    log = dynid.simulate_controller_log(
-        robot, exc.trajectory, duration=d["duration"], key=k_id, **imp
-    )
+    log = simulate_controller_log(robot, exc.trajectory, duration=d["duration"], key=k_id, **imp)
     # Held out: another log of the same trajectory, half a period later, new noise.
-    val_log = dynid.simulate_controller_log(
+    val_log = simulate_controller_log(
         robot,
         exc.trajectory,
         duration=min(d["duration"], period),
@@ -194,9 +200,9 @@ def dynid_case(spec: SweepSpec, path, quick: bool = False) -> xr.Dataset:
         t_start=0.5 * period,
         **imp,
     )
-    samples = dynid.preprocess(log, torque_delay=d["torque_delay"])
-    val = dynid.preprocess(val_log, torque_delay=d["torque_delay"])
-    ident = dynid.identify(robot, samples, method="wls", base=base)
+    samples = preprocess(log, torque_delay=d["torque_delay"])
+    val = preprocess(val_log, torque_delay=d["torque_delay"])
+    ident = identify(robot, samples, method="wls")
     pred = np.asarray(ident.predict(jnp.asarray(val.q), jnp.asarray(val.qd), jnp.asarray(val.qdd)))
     names = [str(n) for n in ident.base_names]
     est = np.asarray(ident.base_parameters)
@@ -228,30 +234,45 @@ def dynid_case(spec: SweepSpec, path, quick: bool = False) -> xr.Dataset:
 
 
 def _true_base(robot, ident) -> np.ndarray:
-    """True base parameters where the identification can map the model's full vector (else NaN)."""
-    setup = getattr(ident, "setup", None)
-    n = len(ident.base_names)
-    try:
-        from dynid.identify import base_from_full  # D2's helper, when present
+    """The simulated robot's own base parameters in the identification's order.
 
-        return np.asarray(base_from_full(setup, np.asarray(robot.parameters)), dtype=float)
-    except (ImportError, AttributeError, TypeError, ValueError):
-        return np.full(n, np.nan)
+    Rigid-body part: ``K_rb`` times the model's inertial and armature entries; friction part:
+    the model's coefficient of the same name (NaN where the model has none of that name).
+    """
+    from dynid.identify import _rb_columns
+
+    setup = ident.setup
+    p = np.asarray(robot.parameters, dtype=float)
+    rb = np.asarray(setup.K_rb) @ p[_rb_columns(robot.n_joints)]
+    by_name = dict(zip(robot.parameter_names, p, strict=True))
+    fr = np.array([by_name.get(n, np.nan) for n in setup.friction_names], dtype=float)
+    return np.concatenate([rb, fr])
 
 
 def _pieces_missing() -> list[str]:
-    import dynid
-    import hecal
+    """Library pieces the full study needs that are not importable (yet)."""
+    import importlib
 
     need = {
-        "hecal.solve_axzb": hasattr(hecal, "solve_axzb"),
-        "hecal.refine": hasattr(hecal, "refine"),
-        "hecal.crlb": hasattr(hecal, "crlb"),
-        "hecal.posterior": hasattr(hecal, "posterior"),
-        "dynid.identify": hasattr(dynid, "identify"),
-        "dynid.optimize_excitation": hasattr(dynid, "optimize_excitation"),
+        "hecal.solve_axzb": ("hecal", "solve_axzb"),
+        "hecal.NoiseModel": ("hecal", "NoiseModel"),
+        "hecal.refine": ("hecal.refine", "refine_arrays"),
+        "hecal.crlb": ("hecal.crlb", "crlb_arrays"),
+        "hecal.posterior": ("hecal.posterior", "posterior"),
+        "dynid.models.tx90": ("dynid.models", "tx90"),
+        "dynid.optimize_excitation": ("dynid.excitation", "optimize_excitation"),
+        "dynid.simulate_controller_log": ("dynid.log", "simulate_controller_log"),
+        "dynid.preprocess": ("dynid.preprocess", "preprocess"),
+        "dynid.identify": ("dynid.identify", "identify"),
     }
-    return [k for k, ok in need.items() if not ok]
+    missing = []
+    for label, (module, name) in need.items():
+        try:
+            if not callable(getattr(importlib.import_module(module), name, None)):
+                missing.append(label)
+        except ImportError:
+            missing.append(label)
+    return missing
 
 
 def run_default(out=None, quick: bool = False, scheduler=None, progress: bool = True) -> Path:

@@ -30,7 +30,22 @@ import xarray as xr
 from .spec import FACTORS, SweepSpec, spec_from_dict
 from .store import Store, open_results
 
-__all__ = ["Plan", "make_plan", "run", "compute_chunk"]
+__all__ = ["Plan", "make_plan", "run", "compute_chunk", "use_compilation_cache"]
+
+
+def use_compilation_cache(path=None) -> str:
+    """Turn on JAX's persistent compilation cache (``$ROBOCAL_JAX_CACHE`` or
+    ``~/.cache/robocal/jax``): a sweep run again, resumed, or run in another process with the
+    same shapes loads its compiled chunk functions instead of compiling them (minutes on 2 cores).
+    """
+    import jax
+
+    path = str(
+        path or os.environ.get("ROBOCAL_JAX_CACHE") or Path.home() / ".cache" / "robocal" / "jax"
+    )
+    jax.config.update("jax_compilation_cache_dir", path)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+    return path
 
 
 @dataclasses.dataclass(frozen=True)
@@ -259,7 +274,7 @@ def _run_dask(spec: SweepSpec, scheduler, pending: list[int], write) -> None:
     own = not hasattr(scheduler, "submit")
     client = Client(scheduler) if own else scheduler
     try:
-        spec_json = json.dumps(spec.to_dict(), sort_keys=True)
+        spec_json = json.dumps(spec.to_dict())  # key order = cell order: never sort
         futures = {client.submit(_dask_chunk, spec_json, k, pure=False): k for k in pending}
         for fut in as_completed(futures):
             write(futures[fut], fut.result(), "dask")

@@ -227,7 +227,7 @@ class SweepSpec:
         d = self.to_dict()
         d.pop("name")
         d.pop("chunk_size")
-        blob = json.dumps(d, sort_keys=True, separators=(",", ":"))
+        blob = json.dumps(d, separators=(",", ":"))  # order matters: sweep order = cell order
         return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
     def replace(self, **changes) -> SweepSpec:
@@ -236,7 +236,8 @@ class SweepSpec:
         return spec_from_dict(d)
 
     def quick(self) -> SweepSpec:
-        """A small version of the same sweep for tests: few trials, at most 2 values per factor."""
+        """A small version of the same sweep for tests: few trials and solvers, at most 2 values
+        per factor, at most 12 poses."""
         sweep = {}
         for k, v in self.sweep:
             sweep[k] = [v[0], v[-1]] if len(v) > 1 else list(v)
@@ -247,9 +248,16 @@ class SweepSpec:
         if "n_poses" in sweep and base["n_poses"] not in sweep["n_poses"]:
             sweep["n_poses"] = sorted({*sweep["n_poses"], base["n_poses"]})
         dyn = dict(self.dynid)
-        dyn["duration"] = min(float(self.dynid_values["duration"]), 4.0)
+        dyn["duration"] = min(
+            float(self.dynid_values["duration"]), 1.0 / float(self.dynid_values["base_frequency"])
+        )
         dyn["optimize_steps"] = min(int(self.dynid_values["optimize_steps"]), 5)
+        # Few solvers (compile time dominates small runs): Park and Shah where listed.
+        ours = [m for m in ("park", "shah") if m in self.methods] or list(self.methods[:1])
+        peers = [m for m in ("park", "shah") if m in self.opencv] or list(self.opencv[:1])
         return self.replace(
+            methods=ours,
+            opencv=peers,
             name=self.name + "_quick",
             trials=min(self.trials, 6),
             chunk_size=min(self.chunk_size, 8),

@@ -16,16 +16,27 @@ from experiments.spec import load_spec, spec_from_dict
 from experiments.store import Store, open_results
 
 ROOT = Path(__file__).resolve().parents[1]
+CACHE = {}
+
+
+def _env(tmp_path_factory, **extra):
+    """Subprocess environment sharing one persistent JAX compilation cache (compile once)."""
+    if "dir" not in CACHE:
+        CACHE["dir"] = str(tmp_path_factory.mktemp("jax_cache"))
+    return dict(os.environ, JAX_PLATFORMS="cpu", ROBOCAL_JAX_CACHE=CACHE["dir"], **extra)
+
+
 VARS = ("rot_err_X", "trans_err_X", "rot_err_Z", "trans_err_Z", "converged", "n_outliers")
 
-# One small N, one cheap hecal closed form of each kind and two OpenCV peers (the loop on the same
-# draws), outliers on: every code path of a trial except refinement and the bound.
+# One small N, one cheap hecal closed form and two OpenCV peers (the loop on the same draws),
+# outliers on: every code path of a trial but refinement and the bound (compile time; the report
+# test covers those).
 BASE = dict(
     name="engine_test",
     seed=7,
     trials=5,
     chunk_size=4,
-    methods=["park", "shah"],
+    methods=["park"],
     opencv=["park", "shah"],
     baseline=dict(rot_A=1e-3, trans_A=1e-3, rot_B=2e-3, trans_B=2e-3, n_poses=6, rot_range=0.4),
     sweep=dict(rot_range=[0.2, 0.4], outlier_fraction=[0.0, 0.3]),
@@ -66,7 +77,7 @@ def _toml(d) -> str:
 def test_results_are_labelled_and_sane(reference):
     ds = reference
     assert ds.sizes["trial"] == 5 and ds.sizes["cell"] == 3  # one-at-a-time: base + 2
-    assert list(ds.solver.values) == ["park", "shah", "opencv_park", "opencv_shah"]
+    assert list(ds.solver.values) == ["park", "opencv_park", "opencv_shah"]
     assert bool(ds.trial_done.all())
     assert json.loads(ds.attrs["spec"])["seed"] == 7 and "jax" in json.loads(ds.attrs["versions"])
     assert ds.attrs["git_revision"]
@@ -77,7 +88,8 @@ def test_results_are_labelled_and_sane(reference):
     assert np.all(err < 0.05) and np.all(np.isfinite(err))
     assert np.all(ds.rot_err_Z.sel(solver="park").isnull())  # AX=XB gives no Z
     assert ds.n_outliers.values[~clean].sum() > 0 and ds.n_outliers.values[clean].sum() == 0
-    ratio = np.median(err[:, :, 0]) / np.median(err[:, :, 2])
+    assert np.all(np.isfinite(ds.rot_err_Z.sel(solver="opencv_shah").values))
+    ratio = np.median(err[:, :, 0]) / np.median(err[:, :, 1])
     assert 0.3 < ratio < 3.0
 
 
@@ -85,33 +97,37 @@ def test_chunk_size_and_dask_give_identical_results(reference, tmp_path):
     _same(reference, run(_spec(chunk_size=3), tmp_path / "c3", progress=False))
     from dask.distributed import Client, LocalCluster
 
-    with LocalCluster(n_workers=2, threads_per_worker=1, processes=False,
-                      dashboard_address=None) as cluster, Client(cluster) as client:
+    with (
+        LocalCluster(
+            n_workers=2, threads_per_worker=1, processes=False, dashboard_address=None
+        ) as cluster,
+        Client(cluster) as client,
+    ):
         ds = run(_spec(), tmp_path / "dask", scheduler=client, progress=False)
     _same(reference, ds)
     recs = Store(tmp_path / "dask", {}).records()
     assert {r["device"] for r in recs.values()} == {"dask"}
 
 
-def test_two_devices_give_identical_results(reference, tmp_path):
+def test_two_devices_give_identical_results(reference, tmp_path, tmp_path_factory):
     out = tmp_path / "dev2"
     code = (
         "import jax; jax.config.update('jax_enable_x64', True)\n"
+        "from experiments.engine import use_compilation_cache; use_compilation_cache()\n"
         "assert jax.device_count() == 2, jax.devices()\n"
         "import json, sys; from experiments.spec import spec_from_dict\n"
         "from experiments.engine import run\n"
         f"run(spec_from_dict(json.loads({json.dumps(json.dumps(BASE))})), {str(out)!r}, "
         "progress=False)\n"
     )
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2",
-               JAX_PLATFORMS="cpu")
+    env = _env(tmp_path_factory, XLA_FLAGS="--xla_force_host_platform_device_count=2")
     subprocess.run([sys.executable, "-c", code], check=True, env=env, cwd=ROOT, timeout=300)
     _same(reference, open_results(out))
     devices = {r["device"] for r in Store(out, {}).records().values()}
     assert len(devices) == 2, devices  # chunks really went to both devices
 
 
-def test_resume_after_kill_minus_9(tmp_path):
+def test_resume_after_kill_minus_9(tmp_path, tmp_path_factory):
     d = json.loads(json.dumps(BASE))
     d.update(trials=40, sweep=dict(rot_range=[0.2, 0.4]))  # 80 trials, 20 chunks of 4
     spec_file = tmp_path / "spec.toml"
@@ -119,9 +135,20 @@ def test_resume_after_kill_minus_9(tmp_path):
     spec = load_spec(spec_file)
     n_chunks = len(make_plan(spec).chunks)
     out = tmp_path / "killed"
-    cmd = [sys.executable, "-m", "experiments", "run", str(spec_file), "--out", str(out),
-           "--no-progress"]
-    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    cmd = [
+        sys.executable,
+        "-m",
+        "experiments",
+        "run",
+        str(spec_file),
+        "--out",
+        str(out),
+        "--no-progress",
+    ]
+    env = _env(tmp_path_factory)
+    proc = subprocess.Popen(
+        cmd, cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+    )
     try:
         deadline = time.time() + 240
         while time.time() < deadline and proc.poll() is None:
@@ -137,7 +164,7 @@ def test_resume_after_kill_minus_9(tmp_path):
     with pytest.raises(ValueError, match="unfinished"):
         open_results(out)
     # Restart (the CLI, as a user would): only the missing chunks are computed.
-    subprocess.run(cmd, cwd=ROOT, check=True, timeout=300, capture_output=True)
+    subprocess.run(cmd, cwd=ROOT, env=env, check=True, timeout=300, capture_output=True)
     second = Store(out, {}).records()
     assert sorted(second) == list(range(n_chunks))  # no chunk lost
     for k, rec in first.items():  # nothing computed twice: old records untouched

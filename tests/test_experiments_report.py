@@ -1,0 +1,84 @@
+"""The default study, --quick: the report has every figure and table, with numbers from disk."""
+
+import base64
+import json
+import re
+
+import numpy as np
+import pytest
+import xarray as xr
+
+from experiments.report import efficiency, error_summary
+from experiments.store import open_results
+
+FIGURES = ("fig-rot_range", "fig-noise_scale", "fig-n_poses", "fig-corner", "fig-torques")
+TABLES = ("table-errors", "table-bound", "table-efficiency", "table-efficiency-cells",
+          "table-posterior", "table-dynid-parameters", "table-torque-rmse")
+
+
+@pytest.fixture(scope="module")
+def quick_study(tmp_path_factory):
+    from experiments.default import run_default
+
+    out = tmp_path_factory.mktemp("default")
+    path = run_default(out=out, quick=True, progress=False)
+    if path is None:
+        pytest.fail("the default study fell back to the interim closed-form table")
+    return out, path.read_text()
+
+
+def _table(html_text, tid):
+    m = re.search(rf'<table id="{tid}">(.*?)</table>', html_text, re.S)
+    assert m, f"table {tid} missing"
+    rows = re.findall(r"<tr>(.*?)</tr>", m.group(1), re.S)
+    return [re.findall(r"<t[dh]>(.*?)</t[dh]>", r) for r in rows]
+
+
+def test_report_has_every_figure_and_table(quick_study):
+    _, text = quick_study
+    for fid in FIGURES:
+        m = re.search(rf'<figure id="{fid}">.*?src="data:image/png;base64,([^"]+)"', text, re.S)
+        assert m, f"figure {fid} missing"
+        assert base64.b64decode(m.group(1))[:8] == b"\x89PNG\r\n\x1a\n"
+    for tid in TABLES:
+        assert len(_table(text, tid)) >= 2, tid
+    assert "src=\"http" not in text and "<script" not in text  # self-contained
+
+
+def test_report_numbers_come_from_the_results_on_disk(quick_study):
+    out, text = quick_study
+    ds = open_results(out / "sweep")
+    spec = json.loads(ds.attrs["spec"])
+    # The baseline cell of the sweep: median rotation error of X of hecal's Park, and its
+    # efficiency, recomputed here from the zarr store, appear in the tables.
+    base = {k: v for k, v in spec["baseline"].items()}
+    cell = int(np.flatnonzero(np.isclose(ds.rot_range.values, base["rot_range"])
+                              & np.isclose(ds.noise_scale.values, base["noise_scale"])
+                              & (ds.n_poses.values == base["n_poses"]))[0])
+    med = error_summary(ds, cell)[("rot_err_X", "park", "closed_form")][0]
+    rows = {r[0]: r for r in _table(text, "table-errors")[1:]}
+    assert float(rows["park"][1]) == pytest.approx(med, rel=1e-3)
+    eff = efficiency(ds, "rot_err_X", "park", "refined")[cell]
+    rows = {r[0]: r for r in _table(text, "table-efficiency")[1:]}
+    assert float(rows["park + ML"][1]) == pytest.approx(eff, rel=1e-3)
+    # OpenCV ran on the same draws: its errors are there, finite, at the noise level.
+    cv = ds.rot_err_X.sel(solver="opencv_park", stage="closed_form").values
+    assert np.all(np.isfinite(cv)) and np.median(cv) < 0.05
+    # Refinement is at least as good as the closed form on average and near the bound.
+    assert 0.3 < eff < 5.0
+    dyn = xr.open_zarr(out / "dynid.zarr", consolidated=False).load()
+    rows = _table(text, "table-dynid-parameters")[1:]
+    assert len(rows) == dyn.sizes["parameter"]
+    assert rows[0][0] == str(dyn.parameter.values[0])
+    assert float(rows[0][1]) == pytest.approx(float(dyn.estimate.values[0]), rel=1e-3)
+    post = xr.open_zarr(out / "posterior.zarr", consolidated=False).load()
+    assert post.tangent.shape[1] == 12 and np.all(np.isfinite(post.tangent.values))
+
+
+def test_report_command_line(quick_study, tmp_path):
+    from experiments.__main__ import main
+
+    out, _ = quick_study
+    assert main(["report", str(out), "--out", str(tmp_path / "r.html")]) == 0
+    assert "fig-corner" in (tmp_path / "r.html").read_text()
+    assert main(["report", str(tmp_path / "nothing")]) == 2
