@@ -7,6 +7,7 @@ and keeps the input dtype (float32 or float64).
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
@@ -21,6 +22,8 @@ __all__ = [
     "skew",
     "project_so3",
     "align_signs",
+    "spd_solve",
+    "det3",
 ]
 
 
@@ -134,13 +137,56 @@ def quat_rotvec(q: Float[Array, "... 4"]) -> Float[Array, "... 3"]:
     return v * factor[..., None]
 
 
-def project_so3(M: Float[Array, "... 3 3"]) -> Float[Array, "... 3 3"]:
-    """Closest rotation to ``M`` in the Frobenius norm: ``U diag(1, 1, det(U V^T)) V^T``."""
-    U, _, Vt = jnp.linalg.svd(M)
-    d = jnp.sign(jnp.linalg.det(U @ Vt))
-    d = jnp.where(d == 0, 1.0, d).astype(M.dtype)
-    U = U.at[..., :, 2].multiply(d[..., None])
-    return U @ Vt
+def det3(M: Float[Array, "... 3 3"]) -> Float[Array, "..."]:
+    """Determinant of 3x3 matrices by the triple product (cheaper to compile than an LU)."""
+    return jnp.einsum("...i,...i->...", M[..., 0, :], jnp.cross(M[..., 1, :], M[..., 2, :]))
+
+
+def spd_solve(M: Float[Array, "n n"], b: Float[Array, " n"]) -> Float[Array, " n"]:
+    """Solve ``M x = b`` for a symmetric positive definite normal matrix ``M``.
+
+    3x3: the adjugate (closed form); larger: Cholesky. Both compile much faster under ``vmap``
+    than ``jnp.linalg.solve`` (LU with pivoting), and ``M`` is SPD whenever the problem is
+    observable (which the user-facing functions check).
+    """
+    if M.shape[-1] == 3:
+        c0 = jnp.cross(M[1], M[2])
+        c1 = jnp.cross(M[2], M[0])
+        c2 = jnp.cross(M[0], M[1])
+        adj = jnp.stack([c0, c1, c2], axis=-1)  # M adj = det I (M symmetric)
+        return adj @ b / (M[0] @ c0)
+    return jax.scipy.linalg.cho_solve(jax.scipy.linalg.cho_factor(M), b)
+
+
+def max_trace_quat(K: Float[Array, "3 3"]) -> Float[Array, "4"]:
+    """Unit quaternion of the rotation ``R`` maximising ``tr(R^T K)`` (Davenport's q-method).
+
+    ``tr(R(q)^T K) = q^T H q`` with ``H`` the symmetric 4x4 matrix of Horn (1987) built from
+    ``K``; the maximiser is its top eigenvector. A 4x4 ``eigh`` is much cheaper than a 3x3 SVD
+    under ``vmap`` on CPU, and the result is a proper rotation by construction.
+    """
+    kxx, kxy, kxz = K[0, 0], K[0, 1], K[0, 2]
+    kyx, kyy, kyz = K[1, 0], K[1, 1], K[1, 2]
+    kzx, kzy, kzz = K[2, 0], K[2, 1], K[2, 2]
+    H = jnp.stack(
+        [
+            jnp.stack([kxx + kyy + kzz, kzy - kyz, kxz - kzx, kyx - kxy]),
+            jnp.stack([kzy - kyz, kxx - kyy - kzz, kxy + kyx, kxz + kzx]),
+            jnp.stack([kxz - kzx, kxy + kyx, kyy - kxx - kzz, kyz + kzy]),
+            jnp.stack([kyx - kxy, kxz + kzx, kyz + kzy, kzz - kxx - kyy]),
+        ]
+    )
+    _, V = jnp.linalg.eigh(H)
+    return V[:, -1]
+
+
+def project_so3(M: Float[Array, "3 3"]) -> Float[Array, "3 3"]:
+    """Closest rotation to ``M`` in the Frobenius norm, i.e. ``argmax_R tr(R^T M)``.
+
+    Equal to ``U diag(1, 1, det(U V^T)) V^T`` from the SVD ``M = U S V^T``, computed by the
+    q-method (``max_trace_quat``).
+    """
+    return quat_to_matrix(max_trace_quat(M))
 
 
 def align_signs(
@@ -150,8 +196,8 @@ def align_signs(
 
     The quaternion forms of ``A_k X = X B_k`` (``qA qX = +- qX qB``) hold with a ``+`` only when
     the two sides of each pair use the same sign; ``w >= 0`` on both sides is ambiguous when a
-    motion turns by nearly 180 degrees (``w ~ 0``). ``qX`` is a sign-free initial estimate (from
-    the Kronecker form), which is accurate enough for this choice.
+    motion turns by nearly 180 degrees (``w ~ 0``). ``qX`` is a first estimate that gives those
+    pairs no weight (``hecal.axxb._anchor``); it need only be good to well under 90 degrees.
     """
     qBx = quat_mul(quat_mul(qX, qB), quat_conj(qX))
     s = jnp.where(jnp.sum(qA * qBx, axis=-1) < 0, -1.0, 1.0).astype(qB.dtype)

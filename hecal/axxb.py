@@ -33,15 +33,20 @@ Design differences from OpenCV (``cv2.calibrateHandEye``, same algorithms otherw
 
 * Cost is linear in the number of motions: every least-squares problem is accumulated as a small
   normal matrix (``3x3``, ``4x4``, ``8x8``, ``9x9``, ``12x12``) instead of a ``3K x 3`` SVD.
-* Rotations near 180 degrees: a sign-free first estimate of ``R_X`` (the top eigenvector of
-  ``sum R_A (x) R_B``, exact on noise-free data and insensitive to the sign of any quaternion)
-  fixes the sign of each ``q_B`` relative to ``q_A`` (``hecal._quat.align_signs``), and the same
-  sign choice puts both logarithms of a pair on the same branch for Park-Martin.
+* Rotations near 180 degrees: the quaternion methods need ``q_A`` and ``q_B`` of each pair with
+  the same sign, and ``w >= 0`` on both sides fails when a pair turns by nearly 180 degrees
+  (``w ~ 0``; the cause of OpenCV's failures before 4.10). A first estimate ``q_0`` (Horaud's
+  system weighted by ``w_A w_B``, which gives such pairs no weight) fixes the sign of each
+  ``q_B`` (``hecal._quat.align_signs``); the same choice puts both logarithms of a pair on the
+  same branch for Park-Martin.
 * Tsai's Gibbs vector ``tan(theta_X / 2) a_X`` is infinite when ``X`` itself turns by 180
-  degrees. We solve Tsai's equations for ``X' = X R_0^T`` with ``R_0`` the sign-free estimate
-  (``B' = R_0 B R_0^T``, ``A X' = X' B'``), whose Gibbs vector is close to zero; ``R_X = R_X' R_0``.
-  On noise-free data this is Tsai's answer; on noisy data it differs from OpenCV's Tsai at the
-  noise level (``tsai_plain`` is the unrotated form, kept to compare with OpenCV).
+  degrees. We solve Tsai's equations for ``X' = X R_0^T`` with ``R_0 = R(q_0)``
+  (``B' = R_0 B R_0^T``, ``A X' = X' B'``), whose Gibbs vector is close to zero;
+  ``R_X = R_X' R_0``. On noise-free data this is Tsai's answer; on noisy data it differs from
+  OpenCV's Tsai at the noise level (``"tsai_plain"`` is the unrotated form, kept to compare with
+  OpenCV). OpenCV >= 4.10 also drops every pair turning by less than 17.2 or more than 116.4
+  degrees (``|2 sin(theta/2)|`` outside ``[0.3, 1.7]``) and, with fewer than two left, logs an
+  error and returns the identity: with small rotations (the default study) its Tsai fails.
 * Daniilidis' quadratic is solved as a 2x2 quadratic form (no division by its leading
   coefficient, which vanishes for some geometries).
 
@@ -56,10 +61,12 @@ from functools import partial
 
 import jax
 import jax.numpy as jnp
-from jaxtyping import Array, Float
+import numpy as np
+from jaxtyping import Array, Float, Int
 
 from ._quat import (
     align_signs,
+    det3,
     project_so3,
     quat_conj,
     quat_from_matrix,
@@ -68,10 +75,16 @@ from ._quat import (
     quat_right,
     quat_rotvec,
     quat_to_matrix,
-    skew,
+    spd_solve,
 )
 
-__all__ = ["METHODS", "solve", "solve_rotation", "translation_lstsq", "kronecker_rotation"]
+__all__ = [
+    "METHODS",
+    "solve",
+    "solve_indexed",
+    "solve_rotation",
+    "translation_lstsq",
+]
 
 METHODS: tuple[str, ...] = ("tsai", "park", "horaud", "andreff", "daniilidis", "chou")
 
@@ -86,32 +99,20 @@ def _smallest_eigvec(S: Float[Array, "n n"]) -> Float[Array, " n"]:
     return V[:, 0]
 
 
-def kronecker_rotation(RA: Float[Array, "N 3 3"], RB: Float[Array, "N 3 3"]) -> Float[Array, "3 3"]:
-    """Sign-free estimate of ``R_X`` from ``R_A R_X = R_X R_B`` (Kronecker / Andreff form).
-
-    With row-major ``x = vec(R_X)``, ``(R_A (x) R_B) x = vec(R_A R_X R_B^T) = x``: ``x`` is the
-    eigenvector of the largest eigenvalue (``2N`` without noise) of ``S + S^T``,
-    ``S = sum_k R_A (x) R_B``, which is the smallest singular vector of the stacked
-    ``I_9 - R_A (x) R_B``. It does not depend on the sign of any quaternion, so it is the anchor the
-    quaternion methods use near 180 degrees. Scaled to ``det > 0`` and projected on SO(3).
-    """
-    S = jnp.einsum("kij,kab->iajb", RA, RB).reshape(9, 9)
-    _, V = jnp.linalg.eigh(S + S.T)
-    M = V[:, -1].reshape(3, 3)
-    M = M * jnp.where(jnp.linalg.det(M) < 0, -1.0, 1.0).astype(M.dtype)
-    return project_so3(M)
-
-
 def translation_lstsq(
     RA: Float[Array, "N 3 3"],
     tA: Float[Array, "N 3"],
     RX: Float[Array, "3 3"],
     tB: Float[Array, "N 3"],
 ) -> Float[Array, "3"]:
-    """Least-squares ``t_X`` of ``(R_A - I) t_X = R_X t_B - t_A`` (normal equations, 3x3)."""
+    """Least-squares ``t_X`` of ``(R_A - I) t_X = R_X t_B - t_A`` (normal equations, 3x3).
+
+    ``C = R_A - I`` is formed before its Gram matrix: with small rotations its entries are of
+    order ``theta``, and ``sum (2 I - R_A - R_A^T)`` would lose ``eps / theta^2`` to cancellation.
+    """
     C = RA - jnp.eye(3, dtype=RA.dtype)
-    d = jnp.einsum("ij,kj->ki", RX, tB) - tA
-    return jnp.linalg.solve(jnp.einsum("kji,kjl->il", C, C), jnp.einsum("kji,kj->i", C, d))
+    d = tB @ RX.T - tA
+    return spd_solve(jnp.einsum("kji,kjl->il", C, C), jnp.einsum("kji,kj->i", C, d))
 
 
 # --- rotation parts (inputs: unit quaternions with the signs aligned) --------------------------
@@ -125,44 +126,89 @@ def _rot_park(qA, qB):
     return project_so3(jnp.einsum("ki,kj->ij", alpha, beta))
 
 
+def _sum_PtP(u1, s1, u2, s2):
+    """``sum_k P_1k^T P_2k`` (4x4) for ``P = [u, [s]_x]`` (3x4), from sums of small products.
+
+    Forming the per-motion matrices and contracting them compiles to slow code on CPU; the
+    closed form uses ``[s]_x^T u = u x s`` and ``[s1]_x^T [s2]_x = (s1 . s2) I - s2 s1^T``.
+    """
+    dt = u1.dtype
+    top = jnp.concatenate([jnp.sum(u1 * u2)[None], jnp.cross(u1, s2).sum(0)])
+    left = jnp.cross(u2, s1).sum(0)
+    block = jnp.sum(s1 * s2) * jnp.eye(3, dtype=dt) - s2.T @ s1
+    return jnp.concatenate([top[None], jnp.concatenate([left[:, None], block], axis=1)], axis=0)
+
+
 def _rot_tsai(qA, qB, q0):
-    # Tsai-Lenz in the frame pre-rotated by q0: B' = R0 B R0^T, X' = X R0^T.
+    # Tsai-Lenz in the frame pre-rotated by q0: B' = R0 B R0^T, X' = X R0^T. The system is
+    # [a + b]_x x = b - a (a, b = P_A / 2, P_B' / 2); normal matrix sum |s|^2 I - s s^T and
+    # right-hand side sum [s]_x^T r = sum r x s, with s = a + b, r = b - a.
     qB1 = quat_mul(quat_mul(q0, qB), quat_conj(q0))
-    a = qA[:, 1:]  # P_A / 2
-    b = qB1[:, 1:]  # P_B' / 2
-    M = skew(a + b)
-    r = b - a
-    x = jnp.linalg.solve(jnp.einsum("kji,kjl->il", M, M), jnp.einsum("kji,kj->i", M, r))
+    a = qA[:, 1:]
+    b = qB1[:, 1:]
+    sv, r = a + b, b - a
+    M = jnp.sum(sv * sv) * jnp.eye(3, dtype=a.dtype) - sv.T @ sv
+    x = spd_solve(M, jnp.cross(r, sv).sum(0))
     q1 = jnp.concatenate([jnp.ones_like(x[:1]), x]) / jnp.sqrt(1.0 + x @ x)
     return quat_to_matrix(quat_mul(q1, q0))
 
 
+def _E() -> np.ndarray:
+    """``E[i, j] = Q(e_i)^T W(e_j)``: ``Q(a)^T W(b) = sum_ij a_i b_j E[i, j]`` (bilinear)."""
+    e = np.eye(4)
+    L = np.asarray(quat_left(jnp.asarray(e)))
+    R = np.asarray(quat_right(jnp.asarray(e)))
+    return np.einsum("iab,jac->ijbc", L, R)
+
+
+_E_QW = _E()
+
+
+def _horaud_matrix(qA, qB, weight=None):
+    """``sum_k w_k (Q(q_A) - W(q_B))^T (Q(q_A) - W(q_B)) = 2 sum w I - (T + T^T)``.
+
+    For unit quaternions ``Q^T Q = W^T W = I``, and ``T = sum_k w_k Q(q_A)^T W(q_B)`` is linear in
+    the 4x4 cross-moment ``sum_k w_k q_A q_B^T``: no per-motion 4x4 products.
+    """
+    if weight is None:
+        weight = jnp.ones_like(qA[:, 0])
+    C = (qA * weight[:, None]).T @ qB
+    T = jnp.einsum("ij,ijbc->bc", C, _E_QW.astype(qA.dtype))
+    return 2.0 * jnp.sum(weight) * jnp.eye(4, dtype=qA.dtype) - T - T.T
+
+
 def _rot_horaud(qA, qB):
-    M = quat_left(qA) - quat_right(qB)
-    return quat_to_matrix(_smallest_eigvec(jnp.einsum("kji,kjl->il", M, M)))
+    return quat_to_matrix(_smallest_eigvec(_horaud_matrix(qA, qB)))
 
 
 def _rot_chou(qA, qB):
     a = qA[:, 1:]
     b = qB[:, 1:]
-    M = jnp.concatenate([(a - b)[:, :, None], skew(a + b)], axis=-1)  # (N, 3, 4)
-    return quat_to_matrix(_smallest_eigvec(jnp.einsum("kji,kjl->il", M, M)))
+    return quat_to_matrix(_smallest_eigvec(_sum_PtP(a - b, a + b, a - b, a + b)))
 
 
 def _andreff(RA, tA, RB, tB):
+    # Normal equations of the 12-unknown system, accumulated block by block in O(N) (the stacked
+    # rows are [I_9 - R_A (x) R_B, 0; I_3 (x) t_B^T, I_3 - R_A], right-hand side [0; t_A]), using
+    # (R_A (x) R_B)^T (R_A (x) R_B) = I_9: 81 products per motion instead of 12^3. The price is a
+    # cancellation of order eps / theta^2 (4e-14 at 3 degrees), far below any noise.
     n = RA.shape[0]
     dt = RA.dtype
     I3 = jnp.eye(3, dtype=dt)
-    K = jnp.eye(9, dtype=dt) - jnp.einsum("kij,kab->kiajb", RA, RB).reshape(n, 9, 9)
-    top = jnp.concatenate([K, jnp.zeros((n, 9, 3), dt)], axis=-1)
-    # (I_3 (x) t_B^T) vec_row(R_X) = R_X t_B
-    kt = jnp.einsum("ij,kb->kijb", I3, tB).reshape(n, 3, 9)
-    bottom = jnp.concatenate([kt, I3 - RA], axis=-1)
-    J = jnp.concatenate([top, bottom], axis=-2)  # (N, 12, 12)
-    rhs = jnp.concatenate([jnp.zeros((n, 9), dt), tA], axis=-1)
-    y = jnp.linalg.solve(jnp.einsum("kji,kjl->il", J, J), jnp.einsum("kji,kj->i", J, rhs))
+    S = jnp.einsum("kij,kab->iajb", RA, RB).reshape(9, 9)  # sum R_A (x) R_B
+    G = tB.T @ tB
+    C = I3 - RA
+    SA = RA.sum(0)
+    top_left = 2.0 * n * jnp.eye(9, dtype=dt) - S - S.T + jnp.kron(I3, G)
+    top_right = jnp.einsum("kb,kij->ibj", tB, C).reshape(9, 3)
+    bottom_right = 2.0 * n * I3 - SA - SA.T
+    M = jnp.block([[top_left, top_right], [top_right.T, bottom_right]])
+    rhs = jnp.concatenate(
+        [jnp.einsum("ki,kb->ib", tA, tB).reshape(9), tA.sum(0) - jnp.einsum("kji,kj->i", RA, tA)]
+    )
+    y = spd_solve(M, rhs)
     M = y[:9].reshape(3, 3)
-    M = M * jnp.where(jnp.linalg.det(M) < 0, -1.0, 1.0).astype(dt)
+    M = M * jnp.where(det3(M) < 0, -1.0, 1.0).astype(dt)
     return project_so3(M), y[9:]
 
 
@@ -172,18 +218,18 @@ def _dual(q, t):
 
 
 def _daniilidis(qA, tA, qB, tB):
-    n = qA.shape[0]
-    dt = qA.dtype
     a, b = qA[:, 1:], qB[:, 1:]
     ap, bp = _dual(qA, tA)[:, 1:], _dual(qB, tB)[:, 1:]
-    z31 = jnp.zeros((n, 3, 1), dt)
-    z33 = jnp.zeros((n, 3, 3), dt)
-    row1 = jnp.concatenate([(a - b)[:, :, None], skew(a + b), z31, z33], axis=-1)
-    row2 = jnp.concatenate(
-        [(ap - bp)[:, :, None], skew(ap + bp), (a - b)[:, :, None], skew(a + b)], axis=-1
+    u, sv, up, svp = a - b, a + b, ap - bp, ap + bp
+    # rows per motion: T = [[P(u, s), 0], [P(u', s'), P(u, s)]] with P(u, s) = [u, [s]_x]
+    PP = _sum_PtP(u, sv, u, sv)
+    TT = jnp.block(
+        [
+            [PP + _sum_PtP(up, svp, up, svp), _sum_PtP(up, svp, u, sv)],
+            [_sum_PtP(u, sv, up, svp), PP],
+        ]
     )
-    T = jnp.concatenate([row1, row2], axis=-2)  # (N, 6, 8)
-    _, V = jnp.linalg.eigh(jnp.einsum("kji,kjl->il", T, T))
+    _, V = jnp.linalg.eigh(TT)
     v1, v2 = V[:, 0], V[:, 1]  # basis of the (near) null space
     u = jnp.stack([v1[:4], v2[:4]])  # real parts
     w = jnp.stack([v1[4:], v2[4:]])  # dual parts
@@ -204,14 +250,21 @@ def _daniilidis(qA, tA, qB, tB):
     return quat_to_matrix(q), t
 
 
+def _anchor(qA, qB):
+    """Sign-robust first estimate of ``q_X``: Horaud's system weighted by ``w_A w_B``.
+
+    With ``w >= 0`` on both sides the signs of a pair can disagree only when it turns by nearly
+    180 degrees (``w ~ 0``, below the noise); those pairs get a weight of about zero here.
+    """
+    return _smallest_eigvec(_horaud_matrix(qA, qB, qA[:, 0] * qB[:, 0]))
+
+
 def _quats(A, B):
     """Unit quaternions of both sides, with the signs of ``q_B`` aligned to ``q_A``."""
-    RA, RB = A[:, :3, :3], B[:, :3, :3]
-    R0 = kronecker_rotation(RA, RB)
-    q0 = quat_from_matrix(R0)
-    qA = quat_from_matrix(RA)
-    qB = align_signs(qA, quat_from_matrix(RB), q0)
-    return qA, qB, q0
+    qA = quat_from_matrix(A[:, :3, :3])
+    qB = quat_from_matrix(B[:, :3, :3])
+    q0 = _anchor(qA, qB)
+    return qA, align_signs(qA, qB, q0), q0
 
 
 @partial(jax.jit, static_argnames="method")
@@ -260,4 +313,35 @@ def solve(
         return _pose(R, t)
     R = solve_rotation(A, B, method)
     t = translation_lstsq(A[:, :3, :3], A[:, :3, 3], R, B[:, :3, 3])
+    return _pose(R, t)
+
+
+def solve_indexed(
+    A: Float[Array, "N 4 4"], B: Float[Array, "N 4 4"], index: Int[Array, ""]
+) -> Float[Array, "4 4"]:
+    """``solve(A, B, METHODS[index])`` with the method chosen at run time (``lax.switch``).
+
+    One compiled function serves every method (the shared steps, quaternions and the first
+    estimate, are compiled once), which is what ``hecal.solve_axxb`` uses: compile time matters
+    more than the few extra operations. Under ``vmap`` keep ``index`` unbatched, so that only
+    the chosen branch runs.
+    """
+    RA, tA = A[:, :3, :3], A[:, :3, 3]
+    RB, tB = B[:, :3, :3], B[:, :3, 3]
+    qA, qB, q0 = _quats(A, B)
+    no_t = jnp.zeros(3, A.dtype)
+
+    def rotation_only(f):
+        return lambda: (f(), no_t, jnp.array(False))
+
+    branches = {
+        "tsai": rotation_only(lambda: _rot_tsai(qA, qB, q0)),
+        "park": rotation_only(lambda: _rot_park(qA, qB)),
+        "horaud": rotation_only(lambda: _rot_horaud(qA, qB)),
+        "andreff": lambda: (*_andreff(RA, tA, RB, tB), jnp.array(True)),
+        "daniilidis": lambda: (*_daniilidis(qA, tA, qB, tB), jnp.array(True)),
+        "chou": rotation_only(lambda: _rot_chou(qA, qB)),
+    }
+    R, t, has_t = jax.lax.switch(index, [branches[m] for m in METHODS])
+    t = jnp.where(has_t, t, translation_lstsq(RA, tA, R, tB))
     return _pose(R, t)

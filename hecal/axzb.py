@@ -35,11 +35,20 @@ from functools import partial
 
 import jax
 import jax.numpy as jnp
-from jaxtyping import Array, Float
+from jaxtyping import Array, Float, Int
 
-from ._quat import project_so3, quat_from_matrix, quat_left, quat_mul, quat_right, quat_to_matrix
+from ._quat import (
+    det3,
+    project_so3,
+    quat_from_matrix,
+    quat_left,
+    quat_mul,
+    quat_right,
+    quat_to_matrix,
+    spd_solve,
+)
 
-__all__ = ["METHODS", "solve", "translation_lstsq"]
+__all__ = ["METHODS", "solve", "solve_indexed", "translation_lstsq"]
 
 METHODS: tuple[str, ...] = ("shah", "li", "dornaika")
 
@@ -51,7 +60,7 @@ def _pose(R: Float[Array, "3 3"], t: Float[Array, "3"]) -> Float[Array, "4 4"]:
 
 def _normalize_rotation(M: Float[Array, "3 3"]) -> Float[Array, "3 3"]:
     """Positive determinant by the sign of the scale, then the closest rotation (OpenCV's rule)."""
-    M = M * jnp.where(jnp.linalg.det(M) < 0, -1.0, 1.0).astype(M.dtype)
+    M = M * jnp.where(det3(M) < 0, -1.0, 1.0).astype(M.dtype)
     return project_so3(M)
 
 
@@ -66,7 +75,7 @@ def translation_lstsq(
     I3 = jnp.broadcast_to(jnp.eye(3, dtype=RA.dtype), (n, 3, 3))
     C = jnp.concatenate([-RA, I3], axis=-1)  # (N, 3, 6)
     d = tA - jnp.einsum("ij,kj->ki", RZ, tB)
-    t = jnp.linalg.solve(jnp.einsum("kji,kjl->il", C, C), jnp.einsum("kji,kj->i", C, d))
+    t = spd_solve(jnp.einsum("kji,kjl->il", C, C), jnp.einsum("kji,kj->i", C, d))
     return t[:3], t[3:]
 
 
@@ -92,7 +101,7 @@ def _li(RA, tA, RB, tB):
     )
     J = jnp.concatenate([top, bottom], axis=-2)  # (N, 12, 24)
     rhs = jnp.concatenate([jnp.zeros((n, 9), dt), tA], axis=-1)
-    y = jnp.linalg.solve(jnp.einsum("kji,kjl->il", J, J), jnp.einsum("kji,kj->i", J, rhs))
+    y = spd_solve(jnp.einsum("kji,kjl->il", J, J), jnp.einsum("kji,kj->i", J, rhs))
     RX = _normalize_rotation(y[:9].reshape(3, 3))
     RZ = _normalize_rotation(y[9:18].reshape(3, 3))
     return RX, y[18:21], RZ, y[21:24]
@@ -134,4 +143,32 @@ def solve(
     else:
         raise ValueError(f"unknown AX=ZB method {method!r}; expected one of {METHODS}")
     tX, tZ = translation_lstsq(RA, tA, RZ, tB)
+    return _pose(RX, tX), _pose(RZ, tZ)
+
+
+def solve_indexed(
+    A: Float[Array, "N 4 4"], B: Float[Array, "N 4 4"], index: Int[Array, ""]
+) -> tuple[Float[Array, "4 4"], Float[Array, "4 4"]]:
+    """``solve(A, B, METHODS[index])`` with the method chosen at run time (``lax.switch``).
+
+    One compiled function for every method (what ``hecal.solve_axzb`` uses); keep ``index``
+    unbatched under ``vmap``.
+    """
+    RA, tA = A[:, :3, :3], A[:, :3, 3]
+    RB, tB = B[:, :3, :3], B[:, :3, 3]
+
+    def rotations_only(f):
+        def branch():
+            RX, RZ = f()
+            tX, tZ = translation_lstsq(RA, tA, RZ, tB)
+            return RX, tX, RZ, tZ
+
+        return branch
+
+    branches = {
+        "shah": rotations_only(lambda: _shah_rotations(RA, RB)),
+        "li": lambda: _li(RA, tA, RB, tB),
+        "dornaika": rotations_only(lambda: _dornaika_rotations(RA, RB)),
+    }
+    RX, tX, RZ, tZ = jax.lax.switch(index, [branches[m] for m in METHODS])
     return _pose(RX, tX), _pose(RZ, tZ)

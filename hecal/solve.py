@@ -37,8 +37,6 @@ all batch dimensions. Inside your own ``jit`` / ``vmap`` use ``hecal.axxb.solve`
 
 from __future__ import annotations
 
-from functools import partial
-
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -83,6 +81,27 @@ def _check_choice(value, allowed: tuple[str, ...], what: str) -> str:
 # --------------------------------------------------------------------------------------------
 
 
+def _is_numpy(*arrays) -> bool:
+    return all(isinstance(a, np.ndarray | list | tuple) for a in arrays)
+
+
+def _inv(T):
+    """Rigid inverse; numpy for numpy input, ``hecal.lie.inverse`` otherwise."""
+    if isinstance(T, np.ndarray):
+        R = np.swapaxes(T[..., :3, :3], -1, -2)
+        out = np.zeros_like(T)
+        out[..., :3, :3] = R
+        out[..., :3, 3] = -np.einsum("...ij,...j->...i", R, T[..., :3, 3])
+        out[..., 3, 3] = 1.0
+        return out
+    return inverse(T)
+
+
+def _keep(T):
+    """numpy stays numpy (lists become numpy), anything else becomes a jax array."""
+    return np.asarray(T) if _is_numpy(T) else jnp.asarray(T)
+
+
 def _pair_indices(n: int, pairs: str) -> tuple[np.ndarray, np.ndarray]:
     if pairs == "consecutive":
         i = np.arange(n - 1)
@@ -106,15 +125,15 @@ def relative_motions(
     * ``"all"``: every ``i < j``, ``K = N (N - 1) / 2`` (what OpenCV's ``calibrateHandEye`` uses,
       which makes its cost quadratic in ``N``).
 
-    Pure JAX (works under ``jit``, ``N`` static), any leading batch shape.
+    Any leading batch shape. Pure JAX under ``jit`` (``N`` static); numpy in, numpy out
+    (no dispatch or compilation for concrete arrays).
     """
     _check_choice(pairs, PAIR_SCHEMES, "pair scheme")
-    A = jnp.asarray(A)
-    B = jnp.asarray(B)
+    xp = np if _is_numpy(A, B) else jnp
+    A = xp.asarray(A)
+    B = xp.asarray(B)
     i, j = _pair_indices(A.shape[-3], pairs)
-    Ai = inverse(A[..., i, :, :])
-    Bi = inverse(B[..., i, :, :])
-    return Ai @ A[..., j, :, :], Bi @ B[..., j, :, :]
+    return _inv(A[..., i, :, :]) @ A[..., j, :, :], _inv(B[..., i, :, :]) @ B[..., j, :, :]
 
 
 def eye_in_hand(
@@ -130,7 +149,7 @@ def eye_in_hand(
     setup takes), so that ``X = T_gripper_cam`` (what ``cv2.calibrateHandEye`` returns as
     ``cam2gripper``) and ``Z = T_base_target``.
     """
-    return jnp.asarray(T_base_gripper), inverse(jnp.asarray(T_cam_target))
+    return _keep(T_base_gripper), _inv(_keep(T_cam_target))
 
 
 def eye_to_hand(
@@ -150,7 +169,7 @@ def eye_to_hand(
     the seed's rig. Solving ``A_ij X = X B_ij`` on these gives ``X``; ``Z`` is the ``X`` of the
     inverted poses (``A_i^-1 Z = X B_i^-1``), which is how ``calibrate_hand_eye`` gets it.
     """
-    return jnp.asarray(T_base_gripper), jnp.asarray(T_cam_target)
+    return _keep(T_base_gripper), _keep(T_cam_target)
 
 
 def robot_world(
@@ -171,7 +190,7 @@ def robot_world(
     swaps and inverts ``X`` and ``Z``: ``eye_in_hand`` gives ``X = T_gripper_cam``,
     ``Z = T_base_world``.)
     """
-    return jnp.asarray(T_cam_world), inverse(jnp.asarray(T_base_gripper))
+    return _keep(T_cam_world), _inv(_keep(T_base_gripper))
 
 
 # --------------------------------------------------------------------------------------------
@@ -179,19 +198,32 @@ def robot_world(
 # --------------------------------------------------------------------------------------------
 
 
-@partial(jax.jit, static_argnames="method")
-def _axxb_batched(A, B, method):
-    return jax.vmap(lambda a, b: axxb.solve(a, b, method))(A, B)
+# One compiled kernel per (batch size, N, dtype) serves every method: the method index is a
+# run-time (unbatched) argument of a lax.switch, so switching methods never recompiles.
+@jax.jit
+def _axxb_batched(A, B, index):
+    return jax.vmap(axxb.solve_indexed, in_axes=(0, 0, None))(A, B, index)
 
 
-@partial(jax.jit, static_argnames="method")
-def _axzb_batched(A, B, method):
-    return jax.vmap(lambda a, b: axzb.solve(a, b, method))(A, B)
+@jax.jit
+def _axzb_batched(A, B, index):
+    return jax.vmap(axzb.solve_indexed, in_axes=(0, 0, None))(A, B, index)
 
 
 def _as_jax(A: np.ndarray, B: np.ndarray):
+    """Flatten the batch to ``P`` problems and pad ``P`` up to a multiple of 8 (repeating the last
+    problem), so that batches of 1 to 8 problems, and any two sizes in the same block of 8, share
+    one compiled kernel. Returns the padded jax arrays and ``P``."""
+    n = A.shape[-3]
+    A = A.reshape((-1, n, 4, 4))
+    B = B.reshape((-1, n, 4, 4))
+    p = A.shape[0]
+    pad = -p % 8
+    if pad:
+        A = np.concatenate([A, np.repeat(A[-1:], pad, axis=0)])
+        B = np.concatenate([B, np.repeat(B[-1:], pad, axis=0)])
     dtype = jnp.result_type(A.dtype, B.dtype)
-    return jnp.asarray(A, dtype=dtype), jnp.asarray(B, dtype=dtype)
+    return jnp.asarray(A, dtype=dtype), jnp.asarray(B, dtype=dtype), p
 
 
 def solve_axxb(
@@ -213,9 +245,9 @@ def solve_axxb(
     _check_choice(method, AXXB_METHODS, "AX=XB method")
     A, B = check_pose_pairs(A, B, min_count=2, names=("A (motions)", "B (motions)"))
     check_observability(A, B)
-    batch, n = A.shape[:-3], A.shape[-3]
-    Aj, Bj = _as_jax(A.reshape((-1, n, 4, 4)), B.reshape((-1, n, 4, 4)))
-    return _axxb_batched(Aj, Bj, method).reshape(batch + (4, 4))
+    Aj, Bj, p = _as_jax(A, B)
+    X = _axxb_batched(Aj, Bj, jnp.int32(AXXB_METHODS.index(method)))
+    return X[:p].reshape(A.shape[:-3] + (4, 4))
 
 
 def solve_axzb(
@@ -233,12 +265,11 @@ def solve_axzb(
     """
     _check_choice(method, AXZB_METHODS, "AX=ZB method")
     A, B = check_pose_pairs(A, B, min_count=3, names=("A", "B"))
-    batch, n = A.shape[:-3], A.shape[-3]
-    Am, Bm = relative_motions(A, B, "star")
-    check_observability(np.asarray(Am), np.asarray(Bm))
-    Aj, Bj = _as_jax(A.reshape((-1, n, 4, 4)), B.reshape((-1, n, 4, 4)))
-    X, Z = _axzb_batched(Aj, Bj, method)
-    return X.reshape(batch + (4, 4)), Z.reshape(batch + (4, 4))
+    check_observability(*relative_motions(A, B, "star"))
+    Aj, Bj, p = _as_jax(A, B)
+    X, Z = _axzb_batched(Aj, Bj, jnp.int32(AXZB_METHODS.index(method)))
+    batch = A.shape[:-3]
+    return X[:p].reshape(batch + (4, 4)), Z[:p].reshape(batch + (4, 4))
 
 
 def calibrate_hand_eye(
@@ -278,8 +309,8 @@ def calibrate_hand_eye(
     else:
         # Z = T_base_cam is the X of the inverted poses: A_i^-1 Z = X B_i^-1.
         A, B = eye_to_hand(Tbg, Tct)
-        A, B = inverse(A), inverse(B)
+        A, B = _inv(A), _inv(B)
     # OpenCV's pair (i < j) is the motion A_j^-1 A_i: the "i < j" pairs of the reversed sequence.
     A, B = A[..., ::-1, :, :], B[..., ::-1, :, :]
     Am, Bm = relative_motions(A, B, pairs)
-    return solve_axxb(np.asarray(Am), np.asarray(Bm), method)
+    return solve_axxb(Am, Bm, method)

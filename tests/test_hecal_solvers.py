@@ -1,0 +1,314 @@
+"""Closed-form solvers of AX = XB and AX = ZB against the known truth, and the API's conventions.
+
+Independent reference: the exact X and Z used to generate noise-free data (``B_i = Z^-1 A_i X``),
+on four kinds of motion: random full-range rotations, small rotations (3 degrees), motions of
+nearly 180 degrees (and exactly 180), and an X that itself turns by 180 degrees.
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import hecal
+from hecal import axxb, axzb, lie
+
+# Shapes are shared by all tests (and tests/test_hecal_opencv.py) so that each method compiles
+# once: N = 8 absolute poses, K = 28 = N (N - 1) / 2 motions (OpenCV's "all" pairs of 8 poses),
+# batches of 1 or 6 problems.
+N = 8
+K = N * (N - 1) // 2
+TOL = 1e-9  # rad and m, noise-free
+
+
+def _rot(rng, angle):
+    """Rotation of the given angle about a random axis (Rodrigues, numpy)."""
+    axis = rng.normal(size=3)
+    axis /= np.linalg.norm(axis)
+    K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    return np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K
+
+
+def _pose(R, t):
+    T = np.eye(4)
+    T[:3, :3] = R
+    T[:3, 3] = t
+    return T
+
+
+def _angles(kind, rng, n):
+    if kind in ("full", "X180"):
+        return rng.uniform(0, np.pi, n)
+    if kind == "small":
+        return np.deg2rad(rng.uniform(2.0, 3.0, n))
+    if kind == "near180":
+        angles = np.pi - rng.uniform(0, 1e-2, n)
+        angles[:2] = np.pi  # exactly 180 degrees too
+        return angles
+    raise ValueError(kind)
+
+
+def _truth(kind, rng):
+    X = _pose(_rot(rng, rng.uniform(0, np.pi)), rng.normal(size=3) * 0.1)
+    Z = _pose(_rot(rng, rng.uniform(0, np.pi)), np.array([1.5, 0.3, 0.4]))
+    if kind == "X180":
+        X = _pose(_rot(rng, np.pi), X[:3, 3])
+    return X, Z
+
+
+def _problem(kind: str, seed: int = 0, n: int = N):
+    """Absolute poses ``A_i``, ``B_i = Z^-1 A_i X`` whose consecutive motions are of ``kind``."""
+    rng = np.random.default_rng(seed)
+    X, Z = _truth(kind, rng)
+    angles = _angles(kind, rng, n)
+    A = np.empty((n, 4, 4))
+    A[0] = _pose(_rot(rng, 1.0), [0.7, 0.0, 0.5])
+    for k in range(1, n):
+        A[k] = A[k - 1] @ _pose(_rot(rng, angles[k]), rng.uniform(-0.2, 0.2, 3))
+    B = np.linalg.inv(Z) @ A @ X
+    return A, B, X, Z
+
+
+def _motions(kind: str, seed: int = 0, k: int = K):
+    """``K`` motion pairs ``A_k``, ``B_k = X^-1 A_k X``, every rotation angle of ``kind``."""
+    rng = np.random.default_rng(seed)
+    X, _ = _truth(kind, rng)
+    A = np.stack([_pose(_rot(rng, a), rng.uniform(-0.2, 0.2, 3)) for a in _angles(kind, rng, k)])
+    return A, np.linalg.inv(X) @ A @ X, X
+
+
+KINDS = ("full", "small", "near180", "X180")
+
+
+def _err(T, T_true):
+    return float(lie.rotation_error(T, T_true)), float(lie.translation_error(T, T_true))
+
+
+@pytest.mark.parametrize("kind", KINDS)
+@pytest.mark.parametrize("method", hecal.AXXB_METHODS)
+def test_axxb_noise_free_recovery(method, kind):
+    Am, Bm, X = _motions(kind)
+    rot, tr = _err(hecal.solve_axxb(Am, Bm, method), X)
+    assert rot < TOL and tr < TOL, (method, kind, rot, tr)
+
+
+@pytest.mark.parametrize("kind", KINDS)
+@pytest.mark.parametrize("method", hecal.AXZB_METHODS)
+def test_axzb_noise_free_recovery(method, kind):
+    A, B, X, Z = _problem(kind)
+    Xe, Ze = hecal.solve_axzb(A, B, method)
+    errs = _err(Xe, X) + _err(Ze, Z)
+    assert max(errs) < TOL, (method, kind, errs)
+
+
+def test_plain_tsai_fails_when_x_turns_by_180_degrees():
+    """Why ``tsai`` solves in a pre-rotated frame: the Gibbs vector of X is infinite at 180 deg."""
+    Am, Bm, X = _motions("X180")
+    assert _err(axxb.solve(Am, Bm, "tsai_plain"), X)[0] > 1e-6
+    assert _err(axxb.solve(Am, Bm, "tsai"), X)[0] < TOL
+
+
+@pytest.mark.parametrize("pairs", ["consecutive", "all", "star"])
+def test_pair_schemes_recover_x(pairs):
+    n = N if pairs == "all" else K + 1  # K motions in every scheme
+    A, B, X, _ = _problem("full", seed=3, n=n)
+    Am, Bm = hecal.relative_motions(A, B, pairs)
+    assert Am.shape == (K, 4, 4)
+    assert max(_err(hecal.solve_axxb(Am, Bm, "park"), X)) < TOL
+
+
+def _batch(shape, kind="full"):
+    probs = [_problem(kind, seed=s + 10) for s in range(int(np.prod(shape, dtype=int)))]
+    A, B, X, Z = (np.stack(p).reshape(shape + p[0].shape) for p in zip(*probs, strict=True))
+    return A, B, X, Z
+
+
+@pytest.mark.parametrize("method", hecal.AXXB_METHODS)
+def test_axxb_batch_equals_loop(method):
+    A, B, X, _ = _batch((2, 3))
+    Am, Bm = hecal.relative_motions(A, B, "all")
+    Xb = np.asarray(hecal.solve_axxb(Am, Bm, method))
+    assert Xb.shape == (2, 3, 4, 4)
+    for i in range(2):
+        for j in range(3):
+            Xl = hecal.solve_axxb(Am[i, j], Bm[i, j], method)
+            np.testing.assert_allclose(Xb[i, j], Xl, atol=1e-12)
+    assert np.max(lie.rotation_error(Xb, X)) < TOL
+
+
+@pytest.mark.parametrize("method", hecal.AXZB_METHODS)
+def test_axzb_batch_equals_loop(method):
+    A, B, X, Z = _batch((2, 3))
+    Xb, Zb = hecal.solve_axzb(A, B, method)
+    assert Xb.shape == Zb.shape == (2, 3, 4, 4)
+    for i in range(2):
+        for j in range(3):
+            Xl, Zl = hecal.solve_axzb(A[i, j], B[i, j], method)
+            np.testing.assert_allclose(Xb[i, j], Xl, atol=1e-12)
+            np.testing.assert_allclose(Zb[i, j], Zl, atol=1e-12)
+    assert np.max(lie.translation_error(Zb, Z)) < TOL
+
+
+def test_cores_compose_under_jit_and_vmap():
+    """The unchecked cores inside a user's own jit(vmap(...)), pair building included."""
+    A, B, X, Z = _batch((3,))
+
+    @jax.jit
+    def f(A, B):
+        def one(a, b):
+            am, bm = hecal.relative_motions(a, b)
+            return axxb.solve(am, bm, "park"), axzb.solve(a, b, "shah")
+
+        return jax.vmap(one)(A, B)
+
+    Xe, (X2, Z2) = f(jnp.asarray(A), jnp.asarray(B))
+    assert np.max(lie.rotation_error(Xe, X)) < TOL
+    assert np.max(lie.translation_error(X2, X)) < TOL
+    assert np.max(lie.translation_error(Z2, Z)) < TOL
+
+
+@pytest.mark.parametrize("method", hecal.AXXB_METHODS + hecal.AXZB_METHODS)
+def test_float32_gives_a_sensible_answer(method):
+    A, B, X, Z = (np.asarray(T, np.float32) for T in _problem("full", seed=7))
+    if method in hecal.AXXB_METHODS:
+        Xe = hecal.solve_axxb(*hecal.relative_motions(A, B, "all"), method)
+    else:
+        Xe, Ze = hecal.solve_axzb(A, B, method)
+        assert Ze.dtype == jnp.float32
+        assert float(lie.translation_error(Ze, Z)) < 1e-4
+    assert Xe.dtype == jnp.float32
+    # float32 rounding of poses ~1e-7 amplified by the conditioning: ~1e-6 in practice
+    assert float(lie.rotation_error(Xe, X)) < 1e-4
+    assert float(lie.translation_error(Xe, X)) < 1e-4
+
+
+def test_unknown_method_lists_the_valid_ones():
+    A, B, _, _ = _problem("full")
+    Am, Bm = hecal.relative_motions(A, B)
+    with pytest.raises(ValueError, match="park"):
+        hecal.solve_axxb(Am, Bm, "parkk")
+    with pytest.raises(ValueError, match="shah"):
+        hecal.solve_axzb(A, B, "tsai")
+    with pytest.raises(ValueError, match="eye_to_hand"):
+        hecal.calibrate_hand_eye(A, B, setup="eye_on_hand")
+    with pytest.raises(ValueError, match="consecutive"):
+        hecal.relative_motions(A, B, pairs="every")
+
+
+def test_bad_input_is_refused_at_the_boundary():
+    A, B, _, _ = _problem("full")
+    Am, Bm = hecal.relative_motions(A, B)
+    Am, Bm = np.asarray(Am), np.asarray(Bm)
+    bad = Am.copy()
+    bad[2, 0, 0] = np.nan
+    with pytest.raises(ValueError, match="NaN"):
+        hecal.solve_axxb(bad, Bm)
+    with pytest.raises(ValueError, match="shape"):
+        hecal.solve_axxb(Am, Bm[:-1])
+    bad = Am.copy()
+    bad[1, :3, :3] *= 1.01
+    with pytest.raises(ValueError, match="orthonormal"):
+        hecal.solve_axxb(bad, Bm)
+    with pytest.raises(ValueError, match="at least 3"):
+        hecal.solve_axzb(A[:2], B[:2])
+    # planar motion: every rotation about the z axis of the hand
+    rng = np.random.default_rng(1)
+    X = _pose(_rot(rng, 1.0), [0.1, 0.0, 0.2])
+    P = np.stack(
+        [
+            _pose(np.asarray(lie.so3_exp(jnp.array([0.0, 0.0, a]))), rng.normal(size=3))
+            for a in rng.uniform(0.2, 1.0, 6)
+        ]
+    )
+    with pytest.raises(ValueError, match="planar"):
+        hecal.solve_axxb(P, np.linalg.inv(X) @ P @ X)
+    with pytest.raises(ValueError, match="planar"):
+        hecal.solve_axzb(P, np.linalg.inv(X) @ P @ X)  # Z = X here; any Z will do
+
+
+@pytest.mark.parametrize("setup", ["eye_in_hand", "eye_to_hand"])
+def test_calibrate_hand_eye_returns_opencvs_transform_noise_free(setup):
+    A, B, X, Z = _problem("full", seed=5)  # A = T_base_gripper
+    if setup == "eye_in_hand":  # camera on the gripper: X = T_gripper_cam, Z = T_base_target
+        T_cam_target = np.linalg.inv(B)
+        expected = X
+    else:  # camera fixed: X = T_gripper_target, Z = T_base_cam
+        T_cam_target = B
+        expected = Z
+    T = hecal.calibrate_hand_eye(A, T_cam_target, setup=setup, method="park")
+    assert max(_err(T, expected)) < TOL
+
+
+# --- property tests of the conventions --------------------------------------------------------
+
+_seeds = st.integers(0, 2**31 - 1)
+
+
+def _random_poses(seed, n):
+    rng = np.random.default_rng(seed)
+    return np.stack([_pose(_rot(rng, rng.uniform(0, np.pi)), rng.normal(size=3)) for _ in range(n)])
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=_seeds)
+def test_builders_satisfy_ax_eq_zb(seed):
+    """Each builder's (A, B) satisfies A_i X = Z B_i with the X and Z its docstring names."""
+    T_base_gripper, (T_gripper_cam, T_base_target) = (
+        _random_poses(seed, 4),
+        _random_poses(seed + 1, 2),
+    )
+    inv = np.linalg.inv
+    # eye in hand: the camera rides on the gripper and sees a fixed target
+    T_cam_target = inv(T_gripper_cam) @ inv(T_base_gripper) @ T_base_target
+    A, B = hecal.eye_in_hand(T_base_gripper, T_cam_target)
+    np.testing.assert_allclose(A @ T_gripper_cam, T_base_target @ B, atol=1e-9)
+    # eye to hand (the seed's rig): fixed camera T_base_cam, target T_gripper_target on the hand
+    T_base_cam, T_gripper_target = T_base_target, T_gripper_cam
+    T_cam_target = inv(T_base_cam) @ T_base_gripper @ T_gripper_target
+    A, B = hecal.eye_to_hand(T_base_gripper, T_cam_target)
+    np.testing.assert_allclose(A @ T_gripper_target, T_base_cam @ B, atol=1e-9)
+    # robot-world (OpenCV): X = T_world_base, Z = T_cam_gripper
+    T_world_base, T_cam_gripper = inv(T_base_target), inv(T_gripper_cam)
+    T_cam_world = T_cam_gripper @ inv(T_base_gripper) @ inv(T_world_base)
+    A, B = hecal.robot_world(T_base_gripper, T_cam_world)
+    np.testing.assert_allclose(A @ T_world_base, T_cam_gripper @ B, atol=1e-9)
+
+
+@settings(max_examples=20, deadline=None)
+@given(
+    seed=_seeds,
+    pairs=st.sampled_from(["consecutive", "all", "star"]),
+    batch=st.sampled_from([(), (2,), (1, 2)]),
+)
+def test_relative_motions_satisfy_ax_eq_xb(seed, pairs, batch):
+    n = 5
+    P = _random_poses(seed, int(np.prod(batch, dtype=int)) * n + 2)
+    A = P[:-2].reshape(batch + (n, 4, 4))
+    X, Z = P[-2], P[-1]
+    B = np.linalg.inv(Z) @ A @ X
+    Am, Bm = hecal.relative_motions(A, B, pairs)
+    k = {"consecutive": n - 1, "star": n - 1, "all": n * (n - 1) // 2}[pairs]
+    assert Am.shape == Bm.shape == batch + (k, 4, 4)
+    np.testing.assert_allclose(Am @ X, X @ Bm, atol=1e-9)
+    # A_ij = A_i^-1 A_j: the first motion of every scheme starts at pose 0
+    np.testing.assert_allclose(
+        Am[..., 0, :, :], np.linalg.inv(A[..., 0, :, :]) @ A[..., 1, :, :], atol=1e-12
+    )
+
+
+@settings(max_examples=10, deadline=None)
+@given(seed=_seeds, batch=st.sampled_from([(), (1,), (6,), (2, 3), (3, 2), (1, 6), (1, 1)]))
+def test_solvers_keep_batch_shapes(seed, batch):
+    # batches of 1 or 6 problems only: the compiled kernels of the other tests are reused
+    size = int(np.prod(batch, dtype=int))
+    probs = [_problem("full", seed=seed % 1000 + s) for s in range(size)]
+    A, B, X, Z = (np.stack(p).reshape(batch + p[0].shape) for p in zip(*probs, strict=True))
+    Am, Bm = hecal.relative_motions(A, B, "all")
+    Xe = hecal.solve_axxb(Am, Bm, "park")
+    assert Xe.shape == batch + (4, 4)
+    Xs, Zs = hecal.solve_axzb(A, B, "shah")
+    assert Xs.shape == Zs.shape == batch + (4, 4)
+    assert np.max(lie.rotation_error(Xe, X)) < 1e-8
+    assert np.max(lie.translation_error(Zs, Z)) < 1e-8
