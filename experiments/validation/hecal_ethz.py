@@ -152,14 +152,18 @@ def report(name, A, B, Xs, cv):
     print(f"calibration on {len(A)} poses ({len(Am)} pairs), X = T_H_E (camera in hand):")
     print(
         f"  {'method':11s} {'t_X (mm)':>26s} {'rotvec (deg)':>26s} {'rot med/95%':>13s}"
-        f" {'trans med/95% (mm)':>19s} {'vs OpenCV (deg, mm)':>20s}"
+        f" {'trans med/95% (mm)':>19s}   vs OpenCV (deg, mm)"
     )
     for m, X in Xs.items():
         r, t = residuals(Am, Bm, X)
         rv = np.degrees(rotation_vectors(X[:3, :3]))
         if m in cv and not isinstance(cv[m], str):
             dr = rot_deg(X[:3, :3], cv[m][:3, :3])
-            d = f"{dr:.1e}, {1e3 * np.linalg.norm(X[:3, 3] - cv[m][:3, 3]):.1e}"
+            rc, tc = residuals(Am, Bm, cv[m])
+            d = (
+                f"{dr:.1e}, {1e3 * np.linalg.norm(X[:3, 3] - cv[m][:3, 3]):.1e}"
+                f" (OpenCV residual {np.median(rc):.3f}/{np.median(tc):.2f})"
+            )
         else:
             d = cv.get(m, "(not in OpenCV)")
         print(
