@@ -39,6 +39,7 @@ from dynid.robot import Robot
 __all__ = ["BaseParameters", "base_parameters", "random_states"]
 
 KINDS = ("inertial", "armature", "friction", "offset")
+_CHUNK = 8
 
 
 class BaseParameters(eqx.Module):
@@ -143,8 +144,15 @@ def base_parameters(
     kinds = robot.parameter_kinds()
     cols = np.flatnonzero(np.isin(kinds, include))
     names_all = robot.parameter_names
+    n_samples = -(-int(n_samples) // _CHUNK) * _CHUNK  # round up to whole chunks
     q, qd, qdd = random_states(robot, n_samples, seed)
-    W = np.asarray(robot.regressor(q, qd, qdd), dtype=np.float64)
+    # fixed-size chunks: one compiled regressor serves every n_samples
+    W = np.concatenate(
+        [
+            np.asarray(robot.regressor(*(x[k : k + _CHUNK] for x in (q, qd, qdd))), np.float64)
+            for k in range(0, n_samples, _CHUNK)
+        ]
+    )
     Ws = W.reshape(-1, W.shape[-1])[:, cols]
     norms = np.linalg.norm(Ws, axis=0)
     zero = norms <= 1e-10 * norms.max()
@@ -161,8 +169,11 @@ def base_parameters(
         # a near-tie made the ordered choice disagree with the rank: fall back to the pivots
         sel = np.sort(piv[:rank])
     dep = np.setdiff1d(np.arange(A.shape[1]), sel)
-    Ab, Ad = A[:, sel], A[:, dep]
-    beta, *_ = np.linalg.lstsq(Ab, Ad, rcond=None)
+    # beta from the normal equations of the (column-scaled, well-conditioned) base block: small
+    # Gram matrices instead of an SVD-based lstsq on the tall stack
+    G = A.T @ A
+    Gbb = G[np.ix_(sel, sel)]
+    beta = scipy.linalg.solve(Gbb, G[np.ix_(sel, dep)], assume_a="pos")
     # back to unscaled parameters: W_d = W_b beta_u with beta_u = diag(1/n_b) beta diag(n_d)
     nb, nd = norms[~zero][sel], norms[~zero][dep]
     beta_u = beta * nd[None, :] / nb[:, None]
@@ -176,7 +187,7 @@ def base_parameters(
     for k, b in enumerate(base_idx):
         coefs = [(beta_u[k, j], names_all[dep_idx[j]]) for j in range(dep.size) if beta_u[k, j]]
         groups.append(_format_group(names_all[b], coefs))
-    s = np.linalg.svd(A[:, sel], compute_uv=False)
+    ev = np.linalg.eigvalsh(Gbb)
     return BaseParameters(
         robot=robot,
         projection=jnp.asarray(K),
@@ -187,5 +198,5 @@ def base_parameters(
         regrouped=tuple(names_all[i] for i in dep_idx),
         include=include,
         rank_tol=tol,
-        condition_number=float(s[0] / s[-1]),
+        condition_number=float(np.sqrt(ev[-1] / ev[0])),
     )

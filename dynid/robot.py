@@ -48,6 +48,7 @@ with new parameter values (:meth:`Robot.with_parameters`) reuses the compiled co
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from collections.abc import Sequence
 from typing import NamedTuple
@@ -384,7 +385,7 @@ class Robot(eqx.Module):
 
     def with_friction_eps(self, eps: float | None) -> Robot:
         """A copy whose Coulomb term is ``tanh(qd / eps)`` (``None``: ``sign(qd)``)."""
-        return eqx.tree_at(lambda r: r.friction_eps, self, eps, is_leaf=lambda x: x is None)
+        return dataclasses.replace(self, friction_eps=None if eps is None else float(eps))
 
     def without_friction(self) -> Robot:
         """A copy with armature, friction and offset set to zero (a pure rigid-body model)."""

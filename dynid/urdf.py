@@ -341,7 +341,9 @@ def robot_to_urdf(robot: Robot) -> str:
 
     Each link's inertial is written at its centre of mass (``I_com = I_O - m (|c|^2 1 - c c^T)``);
     a massless link keeps its tensor about the link origin. Extra frames become fixed links.
-    Used to compare DH-built models with Pinocchio (``pin.buildModelFromXML``).
+    Used to compare DH-built models with Pinocchio (``pin.buildModelFromXML``). Revolute joints
+    without position limits are written as ``continuous`` (Pinocchio then parametrises them by
+    ``(cos q, sin q)``, two configuration entries per joint).
     """
     fmt = "{:.17g}".format
 

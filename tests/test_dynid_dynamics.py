@@ -15,7 +15,7 @@ from dynid import robot as R
 
 pin = pytest.importorskip("pinocchio")
 
-N_STATES = 4
+N_STATES = 8
 TOL = 1e-9
 
 
@@ -113,12 +113,29 @@ def test_mass_matrix_gravity_coriolis_forward_dynamics(case):
     np.testing.assert_allclose(qdd_fd, qdd, atol=1e-8)
 
 
-def test_coriolis_matrix_matches_pinocchio(shared_data):
-    urdf = shared_data / "robots" / "staubli_tx90.urdf"
-    robot = dynid.Robot.from_urdf(urdf)
-    model = pin.buildModelFromUrdf(str(urdf))
+def test_coriolis_matrix_matches_pinocchio():
+    """Christoffel-symbol C(q, qd) against pin.computeCoriolisMatrix, on a 3-joint arm (a small
+    model keeps the compile of the nested derivatives short) exported to URDF for Pinocchio."""
+    from dynid.urdf import robot_to_urdf
+
+    rng = np.random.default_rng(5)
+    inertials = [
+        {
+            "mass": 1.0 + k,
+            "com": rng.normal(size=3) * 0.1,
+            "inertia_com": np.diag([0.02, 0.03, 0.04]),
+        }
+        for k in range(3)
+    ]
+    robot = dynid.Robot.from_dh(
+        [[0, 0.3, 0.1, np.pi / 2], [0.2, 0, 0.4, 0], [0, 0.05, 0.3, -np.pi / 2]],
+        inertials=inertials,
+        lower=[-np.pi] * 3,  # bounded: exported as revolute (continuous would give pin nq = 2)
+        upper=[np.pi] * 3,
+    )
+    model = pin.buildModelFromXML(robot_to_urdf(robot))
     data = model.createData()
-    q, qd, _ = _states(6, seed=5)
+    q, qd, _ = _states(3, seed=5)
     C = np.asarray(robot.coriolis(q, qd, matrix=True))
     for k in range(N_STATES):
         Cp = pin.computeCoriolisMatrix(model, data, q[k], qd[k])
@@ -172,7 +189,9 @@ def test_mass_matrix_spd_and_power_balance(tx90, q, qd):
 def test_normal_equations_match_stacked_regressor(tx90):
     q, qd, qdd = _states(6, seed=6)
     tau = np.asarray(tx90.inverse_dynamics(q, qd, qdd))
-    ne = dynid.regressor_normal_equations(tx90, q, qd, qdd, tau, chunk=3)  # 2 chunks, padded
+    ne = dynid.regressor_normal_equations(
+        tx90, q, qd, qdd, tau, chunk=3
+    )  # 3 chunks, the last padded
     W = np.asarray(tx90.regressor(q, qd, qdd)).reshape(-1, 84)
     np.testing.assert_allclose(ne.WtW, W.T @ W, rtol=1e-12, atol=1e-9)
     np.testing.assert_allclose(ne.Wty, W.T @ tau.ravel(), rtol=1e-12, atol=1e-9)
@@ -187,3 +206,82 @@ def test_jit_functions_take_the_robot_as_pytree(tx90):
     before = R.inverse_dynamics._cache_size()
     R.inverse_dynamics(tx90.with_parameters(2 * tx90.parameters), q, qd, qdd)
     assert R.inverse_dynamics._cache_size() == before
+
+
+# SymPyBotics' golden PUMA 560 test (cdsousa/SymPyBotics, sympybotics/tests/test_results.py,
+# test_puma_dh_num_geo_kin_dyn): a state and the values of Corke's Robotics Toolbox (rne,
+# gravload, fkine, jacob0) for the standard-DH PUMA with Corke's link parameters and no friction
+# or motor inertia.
+PUMA_Q = [0.7504516826728697, 0.8395156106908136, 0.16851233582594916, 0.3849629637427072,
+          0.5252993946810777, 0.6701207256444748]  # fmt: skip
+PUMA_QD = [0.24721855939629367, 0.9805915670454258, 0.9895299755642817, 0.7861135739668947,
+           0.273842245476577, 0.17182358900767503]  # fmt: skip
+PUMA_QDD = [0.707405815485141, 0.25295715193420953, 0.9763909835998361, 0.8412822676113918,
+            0.4867768296473465, 0.11480270540937143]  # fmt: skip
+PUMA_TAU = [0.986185688341252, 16.1055550633721, -6.54839494827661, 0.00626452648190803,
+            -0.0208972707132494, 5.59805923645945e-5]  # fmt: skip
+PUMA_G = [1.0295354054077e-15, 16.8135891283022, -7.29033633567802, 0.00449992182015992,
+          -0.026719893613902, 0.0]  # fmt: skip
+PUMA_C = [-0.240237883763956, -1.0843848843681, 0.365583586254475, -0.000123404998742911,
+          0.00359951257553373, 1.1075729558421e-5]  # fmt: skip
+PUMA_M_DIAG = [2.05591694561963, 2.00048563124708, 0.361368447500762, 0.00169083802882858,
+               0.00064216, 4.0e-5]  # fmt: skip
+PUMA_T = [[-0.655113870655343, -0.474277925274361, -0.588120962109346, 0.0540498757911011],
+          [0.524340309498464, 0.275038163391149, -0.805866768463298, -0.154761559833806],
+          [0.543960528264717, -0.836310025215453, 0.0685017183295358, 0.568944734102513],
+          [0.0, 0.0, 0.0, 1.0]]  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def puma():
+    return dynid.models.puma560()
+
+
+def test_puma560_matches_published_reference(puma):
+    rb = puma.without_friction()  # the reference has no motor inertia and no friction
+    q = np.tile(PUMA_Q, (N_STATES, 1))
+    qd = np.tile(PUMA_QD, (N_STATES, 1))
+    qdd = np.tile(PUMA_QDD, (N_STATES, 1))
+    np.testing.assert_allclose(rb.inverse_dynamics(q, qd, qdd)[0], PUMA_TAU, atol=1e-10)
+    W = np.asarray(rb.regressor(q, qd, qdd))[0]
+    np.testing.assert_allclose(W @ np.asarray(rb.parameters), PUMA_TAU, atol=1e-10)
+    np.testing.assert_allclose(rb.gravity(q)[0], PUMA_G, atol=1e-10)
+    np.testing.assert_allclose(rb.coriolis(q, qd)[0], PUMA_C, atol=1e-10)
+    np.testing.assert_allclose(np.diag(np.asarray(rb.mass_matrix(q))[0]), PUMA_M_DIAG, atol=1e-10)
+    np.testing.assert_allclose(puma.frame_pose(q, "dh_6")[0], PUMA_T, atol=1e-12)
+
+
+def test_puma560_with_motors_matches_pinocchio(puma):
+    """Shipped PUMA (armature and friction on) against Pinocchio on the URDF we export."""
+    from dynid.urdf import robot_to_urdf
+
+    model = pin.buildModelFromXML(robot_to_urdf(puma))
+    model.armature = np.asarray(puma.armature)
+    q, qd, qdd = _states(6, seed=8)
+    tau = np.asarray(puma.inverse_dynamics(q, qd, qdd))
+    friction = (
+        np.asarray(puma.viscous) * qd
+        + np.asarray(puma.coulomb) * np.sign(qd)
+        + np.asarray(puma.offset)
+    )
+    np.testing.assert_allclose(tau, _pin_rnea(model, q, qd, qdd) + friction, atol=TOL)
+    np.testing.assert_allclose(
+        np.asarray(puma.regressor(q, qd, qdd)) @ puma.parameters, tau, atol=TOL
+    )
+    data = model.createData()
+    M = np.asarray(puma.mass_matrix(q))
+    for k in range(N_STATES):
+        Mp = pin.crba(model, data, q[k])
+        np.testing.assert_allclose(M[k], np.triu(Mp) + np.triu(Mp, 1).T, atol=TOL)
+
+
+def test_smooth_friction_option(puma):
+    q, qd, qdd = _states(6, seed=9)
+    smooth = puma.with_friction_eps(0.01)
+    tau_s = np.asarray(smooth.inverse_dynamics(q, qd, qdd))
+    tau = np.asarray(puma.inverse_dynamics(q, qd, qdd))
+    expected = tau + np.asarray(puma.coulomb) * (np.tanh(qd / 0.01) - np.sign(qd))
+    np.testing.assert_allclose(tau_s, expected, atol=TOL)
+    np.testing.assert_allclose(
+        np.asarray(smooth.regressor(q, qd, qdd)) @ smooth.parameters, tau_s, atol=TOL
+    )
