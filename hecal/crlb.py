@@ -164,4 +164,6 @@ def crlb(A, B, X, Z=None, noise: NoiseModel | None = None) -> Float[Array, "p p"
 def laplace_covariance(J: Float[Array, "M p"], sigma2=1.0, rtol=None) -> Covariance:
     """Laplace (Gauss-Newton) covariance ``sigma2 (J^T J)^-1`` of whitened residual Jacobian J."""
     c = covariance_from_information(J.T @ J, rtol)
-    return c._replace(covariance=c.covariance * sigma2)
+    # Scale the finite part only: inf * 0 (a perfect fit with unknown noise) must stay inf.
+    cov = jnp.where(jnp.isinf(c.covariance), c.covariance, c.covariance * sigma2)
+    return c._replace(covariance=cov)

@@ -141,6 +141,42 @@ def _solve(res, y0, args, solver, backend, max_steps, rtol, atol):
 
 
 @partial(jax.jit, static_argnames=("solver", "backend", "max_steps", "robust", "rtol", "atol"))
+def _solve_chart(A, B, X0, Z0, noise, w, c2, solver, backend, max_steps, robust, rtol, atol):
+    p = 6 if Z0 is None else 12
+    rtol, atol = _tolerances(A.dtype, rtol, atol)
+    y, ok, steps = _solve(
+        _Residual(robust),
+        jnp.zeros(p, A.dtype),
+        (X0, Z0, A, B, noise, w, c2),
+        solver,
+        backend,
+        max_steps,
+        rtol,
+        atol,
+    )
+    X = losses.retract(X0, y[:6])
+    Z = None if Z0 is None else losses.retract(Z0, y[6:12])
+    return X, Z, ok, steps
+
+
+@partial(jax.jit, static_argnames=("robust",))
+def _laplace(A, B, X, Z, noise, w, c2, robust):
+    """Residuals, cost and Laplace covariance in the tangent space of the estimate itself.
+
+    Compiled apart from the solvers so that every solver / backend shares it.
+    """
+    p = 6 if Z is None else 12
+    res = _Residual(robust)
+    args = (X, Z, A, B, noise, w, c2)
+    zero = jnp.zeros(p, A.dtype)
+    r = res(zero, args)
+    J = jax.jacfwd(lambda d: res(d, args))(zero)
+    cost = 0.5 * jnp.sum(r**2)
+    dof = jnp.maximum(6 * jnp.sum(w > 0) - p, 1)
+    sigma2 = jnp.where(noise.is_unspecified, 2 * cost / dof, jnp.ones((), A.dtype))
+    return r, cost, sigma2, laplace_covariance(J, sigma2)
+
+
 def refine_arrays(
     A: Float[Array, "N 4 4"],
     B: Float[Array, "N 4 4"],
@@ -157,38 +193,25 @@ def refine_arrays(
     rtol: float | None = None,
     atol: float | None = None,
 ) -> Estimate:
-    """Pure-array refinement core (no validation; vmap over problems with ``in_axes``).
+    """Pure-array refinement core (no validation; jit / vmap over problems with ``in_axes``).
 
     ``weights`` (0/1 per measurement, default all ones) select the measurements; ``robust`` is
     ``None``, ``"huber"`` or ``"cauchy"`` with scale ``c2`` on ``|r_k|^2``. Returns an ``Estimate``
-    whose ``Z`` is ``None`` when ``Z0`` is.
+    whose ``Z`` is ``None`` when ``Z0`` is. Made of two jitted pieces (the solve, compiled per
+    solver / backend / shape, and the Laplace step, shared by all solvers).
     """
     n = A.shape[0]
-    dtype = A.dtype
-    p = 6 if Z0 is None else 12
-    w = jnp.ones(n, dtype) if weights is None else jnp.asarray(weights, dtype)
-    rtol, atol = _tolerances(dtype, rtol, atol)
-    res = _Residual(robust)
-    args = (X0, Z0, A, B, noise, w, c2)
-    y, ok, steps = _solve(res, jnp.zeros(p, dtype), args, solver, backend, max_steps, rtol, atol)
-
-    X = losses.retract(X0, y[:6])
-    Z = None if Z0 is None else losses.retract(Z0, y[6:12])
-    # Laplace at the optimum, in the tangent space of the estimate itself.
-    args_hat = (X, Z, A, B, noise, w, c2)
-    zero = jnp.zeros(p, dtype)
-    r = res(zero, args_hat)
-    J = jax.jacfwd(lambda d: res(d, args_hat))(zero)
-    cost = 0.5 * jnp.sum(r**2)
-    dof = jnp.maximum(6 * jnp.sum(w > 0) - p, 1)
-    sigma2 = jnp.where(noise.is_unspecified, 2 * cost / dof, jnp.ones((), dtype))
-    cov = laplace_covariance(J, sigma2)
-    ok = ok & jnp.isfinite(cost)
+    w = jnp.ones(n, A.dtype) if weights is None else jnp.asarray(weights, A.dtype)
+    c2 = jnp.asarray(c2, A.dtype)
+    X, Z, ok, steps = _solve_chart(
+        A, B, X0, Z0, noise, w, c2, solver, backend, max_steps, robust, rtol, atol
+    )
+    r, cost, sigma2, cov = _laplace(A, B, X, Z, noise, w, c2, robust)
     return Estimate(
         X=X,
         Z=Z,
         covariance=cov.covariance,
-        converged=ok,
+        converged=ok & jnp.isfinite(cost),
         cost=cost,
         num_steps=steps,
         residuals=r,
