@@ -147,6 +147,12 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="N",
         help="draw N posterior samples with emcee (0: none)",
     )
+    c.add_argument(
+        "--fit-noise-scale",
+        action="store_true",
+        help="with --posterior: also sample one common factor on the noise stds (Jeffreys "
+        "prior), for sensors whose noise ratios are known but not their level",
+    )
     c.add_argument("--seed", type=int, default=0, help="seed of the posterior sampler")
     c.add_argument("--out", required=True, type=Path, help="result JSON file")
     c.add_argument("--report", type=Path, default=None, help="HTML uncertainty report")
@@ -424,7 +430,14 @@ def calibrate(args: argparse.Namespace):
 
         _log(q, f"emcee posterior, {args.posterior} samples")
         post = posterior(
-            est, A, B, noise=noise, n_samples=args.posterior, seed=args.seed, progress=not q
+            est,
+            A,
+            B,
+            noise=noise,
+            n_samples=args.posterior,
+            seed=args.seed,
+            sample_noise_scale=args.fit_noise_scale,
+            progress=not q,
         )
         result["posterior"] = {
             "n_samples": int(post.tangent.shape[0]),
@@ -437,6 +450,9 @@ def calibrate(args: argparse.Namespace):
             "chain_too_short": post.chain_too_short,
             "covariance": post.covariance.tolist(),
         }
+        if post.noise_scale is not None:
+            ns = post.summary["noise_scale"]
+            result["posterior"]["noise_scale"] = {k: float(v) for k, v in ns.items()}
         for name in ("X", "Z"):
             result["transforms"][name]["posterior"] = _posterior_entry(post.summary[name])
     return result, post
