@@ -279,15 +279,10 @@ def run_default(out=None, quick: bool = False, scheduler=None, progress: bool = 
     """Run the default study (see the module docstring); return the report's path."""
     missing = _pieces_missing()
     if missing:
-        # Interim main job (issue 2) until every piece of the full study is in the library.
-        print(
-            f"default study: {', '.join(missing)} not available yet; running the "
-            "closed-form comparison table instead."
+        raise ValueError(
+            f"the default study needs {', '.join(missing)}, which this installation lacks; "
+            "reinstall the package (make demo) or update it."
         )
-        from .closed_form_table import main as table
-
-        table()
-        return None
     from .report import write_report
 
     out = Path(out or Path("results") / "default")

@@ -178,15 +178,15 @@ def test_resume_after_kill_minus_9(tmp_path, tmp_path_factory):
 
 def test_other_spec_refused_for_existing_folder(reference, tmp_path):
     out = tmp_path / "r"
-    run(_spec(trials=2, opencv=[]), out, progress=False, max_chunks=1)
+    run(_spec(trials=2), out, progress=False, max_chunks=1)
     with pytest.raises(ValueError, match="different specification.*seed"):
-        run(_spec(trials=2, opencv=[], seed=8), out, progress=False)
+        run(_spec(trials=2, seed=8), out, progress=False)
     with pytest.raises(ValueError, match="chunk_size = 4"):
-        run(_spec(trials=2, opencv=[], chunk_size=2), out, progress=False)
+        run(_spec(trials=2, chunk_size=2), out, progress=False)
     (tmp_path / "other").mkdir()
     (tmp_path / "other" / "notes.txt").write_text("mine")
     with pytest.raises(ValueError, match="not a sweep results folder"):
-        run(_spec(trials=2, opencv=[]), tmp_path / "other", progress=False)
+        run(_spec(trials=2), tmp_path / "other", progress=False)
 
 
 @pytest.mark.parametrize(
