@@ -32,7 +32,13 @@ Methods (``METHODS``), with the parametrisation each uses:
 Design differences from OpenCV (``cv2.calibrateHandEye``, same algorithms otherwise):
 
 * Cost is linear in the number of motions: every least-squares problem is accumulated as a small
-  normal matrix (``3x3``, ``4x4``, ``8x8``, ``9x9``, ``12x12``) instead of a ``3K x 3`` SVD.
+  normal matrix (``3x3``, ``4x4``, ``8x8``, ``12x12``) instead of an SVD of the stacked rows,
+  and for Horaud, Chou, Tsai, Daniilidis and Andreff the normal matrix is summed in closed form
+  from small moments of the data (``hecal.axxb._horaud_matrix``, ``_sum_PtP``), which is what
+  makes the batched kernel fast on CPU. The price is some cancellation for tiny rotations
+  (noise-free errors ~1e-13 at 3 degrees for Horaud and Andreff instead of 1e-15), far below any
+  measurement noise. The rotation projections use the q-method (a 4x4 eigenproblem) instead of
+  a 3x3 SVD; the result is the same rotation.
 * Rotations near 180 degrees: the quaternion methods need ``q_A`` and ``q_B`` of each pair with
   the same sign, and ``w >= 0`` on both sides fails when a pair turns by nearly 180 degrees
   (``w ~ 0``; the cause of OpenCV's failures before 4.10). A first estimate ``q_0`` (Horaud's
