@@ -198,27 +198,38 @@ def robot_world(
 # --------------------------------------------------------------------------------------------
 
 
+#: problems per chunk of a large batch: chunks are vmapped and run one after the other, which
+#: keeps the working set in cache (about 4x faster than one vmap over 10^4 problems on CPU)
+CHUNK = 512
+
+
+def _batched(core, A, B, index):
+    if A.shape[0] > CHUNK:  # static; _pad makes the batch a multiple of CHUNK
+        return jax.lax.map(lambda ab: core(ab[0], ab[1], index), (A, B), batch_size=CHUNK)
+    return jax.vmap(core, in_axes=(0, 0, None))(A, B, index)
+
+
 # One compiled kernel per (batch size, N, dtype) serves every method: the method index is a
 # run-time (unbatched) argument of a lax.switch, so switching methods never recompiles.
 @jax.jit
 def _axxb_batched(A, B, index):
-    return jax.vmap(axxb.solve_indexed, in_axes=(0, 0, None))(A, B, index)
+    return _batched(axxb.solve_indexed, A, B, index)
 
 
 @jax.jit
 def _axzb_batched(A, B, index):
-    return jax.vmap(axzb.solve_indexed, in_axes=(0, 0, None))(A, B, index)
+    return _batched(axzb.solve_indexed, A, B, index)
 
 
 def _as_jax(A: np.ndarray, B: np.ndarray):
-    """Flatten the batch to ``P`` problems and pad ``P`` up to a multiple of 8 (repeating the last
-    problem), so that batches of 1 to 8 problems, and any two sizes in the same block of 8, share
-    one compiled kernel. Returns the padded jax arrays and ``P``."""
+    """Flatten the batch to ``P`` problems and pad it (repeating the last problem) to a multiple
+    of 8, or of ``CHUNK`` above ``CHUNK``, so that nearby batch sizes share one compiled kernel.
+    Returns the padded jax arrays and ``P``."""
     n = A.shape[-3]
     A = A.reshape((-1, n, 4, 4))
     B = B.reshape((-1, n, 4, 4))
     p = A.shape[0]
-    pad = -p % 8
+    pad = -p % (8 if p <= CHUNK else CHUNK)
     if pad:
         A = np.concatenate([A, np.repeat(A[-1:], pad, axis=0)])
         B = np.concatenate([B, np.repeat(B[-1:], pad, axis=0)])

@@ -312,3 +312,20 @@ def test_solvers_keep_batch_shapes(seed, batch):
     assert Xs.shape == Zs.shape == batch + (4, 4)
     assert np.max(lie.rotation_error(Xe, X)) < 1e-8
     assert np.max(lie.translation_error(Zs, Z)) < 1e-8
+
+
+def test_chunked_batches_equal_one_vmap(monkeypatch):
+    """Large batches run as sequential chunks (lax.map); same answers as a single vmap."""
+    from hecal import solve as solve_module
+
+    A, B, X, _ = _batch((8,))
+    Am, Bm = (jnp.asarray(T) for T in hecal.relative_motions(A, B, "all"))
+
+    def park(a, b, i):
+        return axxb.solve(a, b, "park")
+
+    plain = solve_module._batched(park, Am, Bm, 0)
+    monkeypatch.setattr(solve_module, "CHUNK", 4)
+    chunked = solve_module._batched(park, Am, Bm, 0)
+    np.testing.assert_allclose(chunked, plain, atol=1e-13)
+    assert np.max(lie.rotation_error(chunked, X)) < TOL
