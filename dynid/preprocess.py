@@ -4,8 +4,10 @@ The pipeline (Gautier's recipe for identification data, adapted to asynchronous 
 
 1. **Repeated rows.** A row whose positions (resp. torques) equal the previous row's exactly, on
    every joint, is a stale read of the controller's buffer: its values are dropped (positions and
-   torques separately), its time stamp is not trusted for them. Rows with equal time stamps and
-   equal values are dropped; equal time stamps with different values are refused.
+   torques separately), its time stamp is not trusted for them. A run of equal rows that lasts
+   longer than ``max_gap / 2`` is a plateau (robot at rest, or a slow signal within one
+   quantisation step), not a stale read: its rows are kept. Rows with equal time
+   stamps and equal values are dropped; equal time stamps with different values are refused.
 2. **Resampling** to a uniform grid at ``rate`` (default: the log's median rate, rounded): cubic
    splines through the fresh positions and through the fresh torques, each at its own instants.
    A known ``torque_delay`` ``d`` (the torque of a row was read ``d`` after its position, so the
@@ -44,7 +46,14 @@ from jaxtyping import Array, Float
 
 from dynid.log import JointLog
 
-__all__ = ["Samples", "preprocess", "find_repeated_rows", "lowpass", "central_differences"]
+__all__ = [
+    "Samples",
+    "preprocess",
+    "estimate_torque_delay",
+    "find_repeated_rows",
+    "lowpass",
+    "central_differences",
+]
 
 
 class Samples(eqx.Module):
@@ -142,10 +151,22 @@ def central_differences(q: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray
     return qd, qdd
 
 
-def _fresh_series(t: np.ndarray, x: np.ndarray, remove_repeats: bool, name: str):
-    """Rows of ``x`` to trust, with their times: stale repeats and exact duplicates dropped."""
-    keep = ~find_repeated_rows(x) if remove_repeats else np.ones(len(t), bool)
-    n_rep = int((~keep).sum())
+def _fresh_series(t, x, remove_repeats: bool, name: str, hold: float = np.inf):
+    """Rows of ``x`` to trust, with their times: stale repeats and exact duplicates dropped.
+
+    A run of equal rows lasting longer than ``hold`` seconds is not a stale read but a signal
+    that stayed put (at rest, or within one quantisation step): all its rows are kept, so the
+    interpolation follows the plateau to where it ends.
+    """
+    rep = find_repeated_rows(x) if remove_repeats else np.zeros(len(t), bool)
+    if np.isfinite(hold) and rep.any():
+        idx = np.arange(len(t))
+        start = np.maximum.accumulate(np.where(~rep, idx, 0))  # the fresh row of each run
+        span = np.zeros(len(t))
+        np.maximum.at(span, start, t - t[start])  # duration of each run, at its fresh row
+        rep = rep & ~(span[start] > hold)
+    keep = ~rep
+    n_rep = int(rep.sum())
     tk, xk = t[keep], x[keep]
     same_t = np.diff(tk) == 0
     if np.any(same_t):
@@ -188,8 +209,8 @@ def preprocess(
       the log's own ``qd`` instead and differentiates it for ``qdd``.
     - ``n_joints``: if given, the log must have that many joints (the robot's).
     - ``max_gap`` (s): refuse logs with a gap between fresh rows longer than this (default
-      ``1 / (2 cutoff)``, half a period of the cutoff: longer gaps cannot be interpolated
-      faithfully).
+      ``1 / cutoff``, one period of the cutoff: the spline cannot restore content near the
+      cutoff across longer holes, and a longer hole usually means the log was interrupted).
     """
     if not isinstance(log, JointLog):
         raise TypeError(f"preprocess expects a dynid.JointLog, got {type(log).__name__}")
@@ -206,9 +227,10 @@ def preprocess(
     dtype = log.q.dtype
     n_raw = t.shape[0]
 
-    tq, qf, n_rep_q = _fresh_series(t, q, remove_repeats, "positions")
-    tt, tauf, n_rep_tau = _fresh_series(t, tau, remove_repeats, "torques")
-    max_gap = 1.0 / (2 * cutoff) if max_gap is None else max_gap
+    max_gap = 1.0 / cutoff if max_gap is None else max_gap
+    hold = max_gap / 2
+    tq, qf, n_rep_q = _fresh_series(t, q, remove_repeats, "positions", hold)
+    tt, tauf, n_rep_tau = _fresh_series(t, tau, remove_repeats, "torques", hold)
     for name, ts in (("position", tq), ("torque", tt)):
         gaps = np.diff(ts)
         if gaps.max() > max_gap:
@@ -239,7 +261,7 @@ def preprocess(
     elif velocity == "logged":
         if log.qd is None:
             raise ValueError("velocity='logged' but the log has no qd")
-        tv, qdf, _ = _fresh_series(t, np.asarray(log.qd, float), remove_repeats, "velocities")
+        tv, qdf, _ = _fresh_series(t, np.asarray(log.qd, float), remove_repeats, "velocities", hold)
         qd = lowpass(scipy.interpolate.CubicSpline(tv, qdf, axis=0)(grid), cutoff, rate, order)
         qdd = np.gradient(qd, h, axis=0, edge_order=2)
     else:
@@ -275,3 +297,90 @@ def preprocess(
         n_repeated_tau=n_rep_tau,
         n_raw=n_raw,
     )
+
+
+def estimate_torque_delay(
+    log: JointLog,
+    model,
+    max_delay: float = 0.02,
+    n_grid: int = 81,
+    cutoff: float = 3.0,
+    **preprocess_kwargs,
+) -> float:
+    """Estimate the delay of the torque reads behind the position reads from the data.
+
+    For a candidate delay ``d`` the torques re-timed by ``d`` (``tau(t - d)``, cubic spline
+    through the fresh torque rows, low-passed like the positions) should be explained by the
+    base regressor of the positions' samples; the least-squares residual ``||(I - P_W) tau_d||``
+    (``P_W`` the projection on the regressor's column space) is smallest at the true delay. It is
+    scanned on ``n_grid`` delays in ``[-max_delay, max_delay]`` and refined by a parabola through
+    the best three. A time shift is not a linear function of the parameters, so any exciting
+    trajectory separates the two.
+
+    ``cutoff`` (Hz, default 3): the low-pass used here, on positions and torques alike; lower
+    than preprocessing's default because only the trajectory's own band (a few harmonics of a
+    slow fundamental) carries the delay, and the rest of the torque noise only blurs the minimum.
+    ``model``: a robot (its base parameters of kinds inertial, armature and offset are used),
+    its ``dynid.base_parameters`` (``.regressor``) or a callable ``(q, qd, qdd) -> (N, n, p)``
+    of independent columns. ``preprocess_kwargs`` go to :func:`preprocess`. Returns the delay in
+    seconds, for ``preprocess(log, torque_delay=...)``.
+
+    Friction is left out by default because a torque delay and viscous friction are partly
+    confounded: ``tau(t + d) ~ tau(t) + d dtau/dt`` and, for gravity-dominated motion,
+    ``dtau/dt ~ (dg/dq) qd`` looks like a configuration-dependent viscous term. With viscous
+    columns in the model the delay stays exact on clean data but noise pulls it far off (6 ms
+    read as 2.3 ms on the noisy TX90 log of the tests); conversely, an uncompensated delay
+    biases identified viscous friction.
+
+    Torque quantisation coarse enough that all joints often keep their value from one row to
+    the next biases the estimate slightly (such rows are dropped as stale reads): 0.2 ms for
+    0.1 N m steps on the simulated TX90.
+    """
+    if hasattr(model, "parameter_kinds") and hasattr(model, "n_joints"):
+        from dynid.base import base_parameters
+
+        model = base_parameters(model, include=("inertial", "armature", "offset"))
+    regressor = model.regressor if hasattr(model, "regressor") else model
+    if not callable(regressor):
+        raise TypeError("model must have .regressor(q, qd, qdd) or be such a callable")
+    if max_delay <= 0 or n_grid < 3:
+        raise ValueError("need max_delay > 0 and n_grid >= 3")
+    kw = dict(preprocess_kwargs, cutoff=cutoff)
+    kw["trim"] = max(kw.get("trim") or 1.0 / cutoff, max_delay) + max_delay
+    kw.pop("torque_delay", None)
+    s = preprocess(log, **kw)
+    W = np.asarray(regressor(s.q, s.qd, s.qdd))
+    W = W.reshape(-1, W.shape[-1])
+    U, sv, _ = np.linalg.svd(W, full_matrices=False)
+    U = U[:, sv > sv[0] * 1e-10]
+    t = np.asarray(log.t, float)
+    hold = (kw.get("max_gap") or 1.0 / cutoff) / 2
+    tt, tauf, _ = _fresh_series(
+        t, np.asarray(log.tau, float), kw.get("remove_repeats", True), "torques", hold
+    )
+    spline = scipy.interpolate.CubicSpline(tt, tauf, axis=0)
+    ts = np.asarray(s.t, float)
+    # The re-timed torques go through the same low-pass as the positions, on a dense grid
+    # (the log's rate), before they are read at the sample instants: the filter removes most of
+    # the torque noise, which would otherwise blur the minimum.
+    dense_rate = kw.get("rate") or float(np.round(1.0 / np.median(np.diff(t)[np.diff(t) > 0])))
+    pad = 3.0 / cutoff
+    dense = np.arange(ts[0] - pad, ts[-1] + pad, 1.0 / dense_rate)
+    dense = dense[(dense - max_delay >= tt[0]) & (dense + max_delay <= tt[-1])]
+    delays = np.linspace(-max_delay, max_delay, n_grid)
+    res = np.empty(n_grid)
+    for k, d in enumerate(delays):
+        y_dense = lowpass(spline(dense - d), cutoff, dense_rate, kw.get("order", 4))
+        y = scipy.interpolate.CubicSpline(dense, y_dense, axis=0)(ts).reshape(-1)
+        res[k] = np.sum((y - U @ (U.T @ y)) ** 2)
+    k = int(np.argmin(res))
+    if k in (0, n_grid - 1):
+        raise ValueError(
+            f"the torque delay seems to lie beyond +-{max_delay * 1e3:.0f} ms (the residual is "
+            "smallest at the edge of the scan): raise max_delay"
+        )
+    r0, r1, r2 = res[k - 1 : k + 2]
+    h = delays[1] - delays[0]
+    curvature = r0 - 2 * r1 + r2
+    shift = 0.5 * h * (r0 - r2) / curvature if curvature > 0 else 0.0
+    return float(delays[k] + shift)

@@ -142,3 +142,36 @@ def test_bad_logs_refused():
         dynid.preprocess(log, decimate=20)
     with pytest.raises(TypeError, match="JointLog"):
         dynid.preprocess({"t": t})
+
+
+def test_plateau_is_not_a_stale_read():
+    """A robot at rest logs identical rows for a long time: those are kept (a plateau), not
+    dropped as stale reads, so the log is accepted and the rest reads as zero velocity."""
+    t = np.arange(0, 4.0, 1 / RATE)
+    move = np.clip(t - 1.0, 0, None)
+    q = np.stack([0.3 * move**3 / (1 + move**2), -0.2 * move**2 / (1 + move)], 1)
+    q[t < 1.0] = 0.0
+    s = dynid.preprocess(JointLog(t, q, 2 * q))
+    assert s.n_repeated_q == 0
+    rest = np.asarray(s.t) < 0.6  # the zero-phase filter reaches ~0.2 s ahead of the start
+    assert np.abs(np.asarray(s.qd)[rest]).max() < 1e-6
+
+
+def test_torque_delay_estimated_tx90():
+    """The delay of the torque reads is found from the data by the least-squares residual of
+    the base regressor: exactly on a clean 10 s TX90 log, within 1 ms on a noisy one (the
+    spread over seeds is about 0.35 ms rms at 0.5 N m torque noise)."""
+    from dynid.preprocess import estimate_torque_delay
+
+    robot = dynid.models.tx90()
+    rng = np.random.default_rng(0)
+    traj = dynid.FourierTrajectory(
+        rng.uniform(-0.15, 0.15, (6, 5)), rng.uniform(-0.15, 0.15, (6, 5)), np.zeros(6), 0.2 * np.pi
+    )
+    kw = dict(duration=10.0, rate=250.0, torque_delay=0.006, jitter=1e-3, repeat_prob=0.1)
+    clean = dynid.simulate_controller_log(robot, traj, **kw)
+    assert abs(estimate_torque_delay(clean, robot) - 0.006) < 1e-5
+    noisy = dynid.simulate_controller_log(
+        robot, traj, noise_tau=0.5, noise_q=2e-5, quantization_tau=0.01, **kw
+    )
+    assert abs(estimate_torque_delay(noisy, robot) - 0.006) < 1e-3
