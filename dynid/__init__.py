@@ -34,7 +34,7 @@ from dynid.excitation import (  # noqa: E402
     optimize_excitation,
 )
 from dynid.log import JointLog, SamplingModel, simulate_controller_log  # noqa: E402
-from dynid.preprocess import Samples, preprocess  # noqa: E402
+from dynid.preprocess import Samples, estimate_torque_delay, preprocess  # noqa: E402
 
 __all__ = [
     # --- issue 4
@@ -63,5 +63,6 @@ __all__ = [
     "SamplingModel",
     "simulate_controller_log",
     "preprocess",
+    "estimate_torque_delay",
     "Samples",
 ]
