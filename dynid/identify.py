@@ -363,8 +363,7 @@ def _lm_block(setup, prob, theta, tol, block):
     that the data push to zero (``softplus(raw) -> 0``, ``raw -> -inf``) keeps taking ever
     smaller steps and never meets that test. The decrement ``g_F^T H_FF^-1 g_F`` over the free
     entries (all but the positive ones already near zero with the gradient pointing outward, a
-    KKT condition) is the cost decrease a Newton step could still bring: below ``1e-6`` of the
-    cost units (whitened torque squared), the estimate is converged.
+    KKT condition) is the cost decrease a Newton step could still bring.
     """
     solver = optx.LevenbergMarquardt(rtol=tol, atol=tol)
     sol = optx.least_squares(
@@ -390,10 +389,20 @@ def _lm_block(setup, prob, theta, tol, block):
     return th, ok, sol.stats["num_steps"], dec, 0.5 * (r @ r), J
 
 
+#: cost units are whitened squared torque / 2 (one unit = one standard deviation in
+#: log-posterior terms): a change below this is statistically irrelevant
+COST_TOL = 1e-2
+
+
 def _solve_physical(setup, prob, theta, tol, max_steps, block=25):
-    """LM in blocks of ``block`` steps until converged (optimistix's test or a negligible
-    projected Newton decrement), stalled (a block lowers the cost by less than 1e-6 of it: an
-    optimum on the boundary of the PD cone, which the chart puts at infinity) or out of steps.
+    """LM in blocks of ``block`` steps until converged or out of steps.
+
+    Converged: optimistix's own test, or a projected Newton decrement below :data:`COST_TOL`,
+    or a block of ``block`` steps that lowers the cost by less than :data:`COST_TOL`. The last
+    case is the common one on real data: when least squares is not physical, the constrained
+    optimum lies on the boundary of the PD cone, which the log-Cholesky chart puts at infinity
+    (only the prior keeps it finite), and LM approaches it with ever smaller gains; once those
+    gains are far below one standard deviation of the data the estimate is done.
     Returns ``(theta, converged, steps, J)``."""
     steps = 0
     last = np.inf
@@ -401,11 +410,10 @@ def _solve_physical(setup, prob, theta, tol, max_steps, block=25):
         theta, ok, k, dec, cost, J = _lm_block(setup, prob, theta, tol, block)
         steps += int(k)
         cost = float(cost)
-        converged = bool(ok) or float(dec) < 1e-6 * max(1.0, cost)
         if _DEBUG:
             print("LM block", steps, bool(ok), float(dec), cost)
-        stalled = last - cost < 1e-6 * max(1.0, cost)
-        if converged or stalled or steps >= max_steps:
+        converged = bool(ok) or float(dec) < COST_TOL or last - cost < COST_TOL
+        if converged or steps >= max_steps:
             return theta, converged, steps, J
         last = cost
 
