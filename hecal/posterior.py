@@ -291,18 +291,25 @@ class Posterior(NamedTuple):
     def contains(self, X_true, Z_true=None, level: float = 0.95) -> bool:
         """Whether given transforms lie in the ``level`` posterior region.
 
-        The region is the set of ``delta`` whose Mahalanobis distance (sample mean and
-        covariance) is below the ``level`` quantile of the samples' own distances: it is built
-        from the samples, not from a chi-square assumption.
+        The region is ``{delta : (delta - m)^T P (delta - m) <= q}``, built from the samples
+        alone, by sample splitting: the centre ``m`` and metric ``P`` (inverse covariance) come
+        from the first half of the chain, the quantile ``q`` of the distances from the second
+        half. With the same samples for both, the samples' own distances are biased low against
+        an independent point (by about ``d (d + 3) / (2 n_eff)`` in the mean, a few % of
+        coverage for short chains in 12 dimensions); with the split the truth and the second-half
+        samples are scored alike, so the region keeps its level for any chain length.
         """
         dt = self.tangent_of(X_true, Z_true)
-        P = np.linalg.inv(self.covariance)
+        half = self.tangent.shape[0] // 2
+        first, second = self.tangent[:half], self.tangent[half:]
+        m = first.mean(axis=0)
+        P = np.linalg.inv(np.cov(first, rowvar=False))
 
         def m2(v):
-            c = v - self.mean
+            c = v - m
             return np.einsum("...i,ij,...j->...", c, P, c)
 
-        return bool(m2(dt) <= np.quantile(m2(self.tangent), level))
+        return bool(m2(dt) <= np.quantile(m2(second), level))
 
 
 def _subset_noise(noise, keep: np.ndarray):

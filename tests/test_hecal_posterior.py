@@ -234,3 +234,19 @@ def test_posterior_on_motion_pairs_and_bad_input(axzb_problem):
             prob.B,
             noise=NoiseModel(rot_A=np.full(3, 1e-3), trans_A=1e-3, rot_B=1e-3, trans_B=1e-3),
         )
+
+
+def test_posterior_region_has_its_level(axzb_problem, axzb_posterior):
+    # Points drawn from the Laplace Gaussian (= the posterior at this noise, checked above) must
+    # fall in the 95 % region about 95 % of the time: 300 draws, binomial sd 1.3 %.
+    _, _, est = axzb_problem
+    post = axzb_posterior
+    rng = np.random.default_rng(0)
+    L = np.linalg.cholesky(np.asarray(est.covariance))
+    d = rng.standard_normal((300, 12)) @ L.T
+    Xs = np.asarray(est.X) @ np.asarray(exp(d[:, :6]))
+    Zs = np.asarray(est.Z) @ np.asarray(exp(d[:, 6:]))
+    frac = np.mean([post.contains(x, z) for x, z in zip(Xs, Zs)])
+    assert 0.91 < frac < 0.99, frac
+    assert post.contains(est.X, est.Z)
+    assert not post.contains(Xs[0] @ np.asarray(exp(np.r_[0.01, 0, 0, 0, 0, 0])), Zs[0])

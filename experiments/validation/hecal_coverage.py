@@ -78,7 +78,13 @@ def draw_and_refine(key, trials: int, n_poses: int, scale: float, chunk: int = 5
     stds = jnp.array([noise_kw[k] for k in ("rot_A", "trans_A", "rot_B", "trans_B")])
     n_chunks = -(-trials // chunk)
     keys = jax.random.split(key, n_chunks * chunk).reshape(n_chunks, chunk, -1)
-    parts = [jax.tree.map(np.asarray, _draw_and_refine_chunk(k, stds, n_poses)) for k in keys]
+    parts = []
+    for k in keys:
+        # Wait with the GIL released before converting: np.asarray on a pending jax array holds
+        # the GIL while it waits, and a host callback inside the computation (equinox / optimistix
+        # checks) then deadlocks (seen with jax 0.10 on CPU).
+        out = jax.block_until_ready(_draw_and_refine_chunk(k, stds, n_poses))
+        parts.append(jax.tree.map(np.asarray, out))
     prob, est, d = jax.tree.map(lambda *xs: np.concatenate(xs)[:trials], *parts)
     return NoiseModel(**noise_kw), prob, est, d
 
