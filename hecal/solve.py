@@ -91,7 +91,7 @@ def _inv(T):
         R = np.swapaxes(T[..., :3, :3], -1, -2)
         out = np.zeros_like(T)
         out[..., :3, :3] = R
-        out[..., :3, 3] = -np.einsum("...ij,...j->...i", R, T[..., :3, 3])
+        out[..., :3, 3] = -(R @ T[..., :3, 3:])[..., 0]  # matmul: much faster than einsum here
         out[..., 3, 3] = 1.0
         return out
     return inverse(T)
@@ -132,7 +132,12 @@ def relative_motions(
     xp = np if _is_numpy(A, B) else jnp
     A = xp.asarray(A)
     B = xp.asarray(B)
-    i, j = _pair_indices(A.shape[-3], pairs)
+    if pairs == "consecutive":  # slices (views), not index arrays (copies)
+        i, j = slice(None, -1), slice(1, None)
+    elif pairs == "star":  # pose 0 broadcast against the others
+        i, j = slice(0, 1), slice(1, None)
+    else:
+        i, j = _pair_indices(A.shape[-3], pairs)
     return _inv(A[..., i, :, :]) @ A[..., j, :, :], _inv(B[..., i, :, :]) @ B[..., j, :, :]
 
 
