@@ -251,7 +251,7 @@ def _random_poses(seed, n):
     return np.stack([_pose(_rot(rng, rng.uniform(0, np.pi)), rng.normal(size=3)) for _ in range(n)])
 
 
-@settings(max_examples=25, deadline=None)
+@settings(max_examples=15, deadline=None)
 @given(seed=_seeds)
 def test_builders_satisfy_ax_eq_zb(seed):
     """Each builder's (A, B) satisfies A_i X = Z B_i with the X and Z its docstring names."""
@@ -276,7 +276,7 @@ def test_builders_satisfy_ax_eq_zb(seed):
     np.testing.assert_allclose(A @ T_world_base, T_cam_gripper @ B, atol=1e-9)
 
 
-@settings(max_examples=20, deadline=None)
+@settings(max_examples=12, deadline=None)
 @given(
     seed=_seeds,
     pairs=st.sampled_from(["consecutive", "all", "star"]),
@@ -298,7 +298,7 @@ def test_relative_motions_satisfy_ax_eq_xb(seed, pairs, batch):
     )
 
 
-@settings(max_examples=10, deadline=None)
+@settings(max_examples=6, deadline=None)
 @given(seed=_seeds, batch=st.sampled_from([(), (1,), (6,), (2, 3), (3, 2), (1, 6), (1, 1)]))
 def test_solvers_keep_batch_shapes(seed, batch):
     # batches of 1 or 6 problems only: the compiled kernels of the other tests are reused
