@@ -48,7 +48,6 @@ with new parameter values (:meth:`Robot.with_parameters`) reuses the compiled co
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 from collections.abc import Sequence
 from typing import NamedTuple
@@ -186,10 +185,12 @@ class Robot(eqx.Module):
       (``+-inf`` where the source gives none).
     * ``T_link_frame (m, 4, 4)``: extra named frames (merged fixed links such as ``tool0``, DH
       frames) rigidly attached to link ``frame_parent[k]`` (``-1``: the base).
+    * ``friction_eps ()``: ``0``: Coulomb term ``sign(qd)``; ``eps > 0``: ``tanh(qd / eps)``. A
+      leaf, so that changing it (even under ``jit``) reuses the compiled functions.
 
     Static fields (part of the tree structure): ``parent``, ``joint_types`` (``"revolute"`` or
     ``"prismatic"``), ``joint_names``, ``link_names``, ``base_name``, ``frame_names``,
-    ``frame_parent``, ``friction_eps`` (``None``: ``sign(qd)``; a float: ``tanh(qd / eps)``).
+    ``frame_parent``.
     """
 
     T_parent_joint: Float[Array, "n 4 4"]
@@ -213,7 +214,7 @@ class Robot(eqx.Module):
     base_name: str = eqx.field(static=True, default="base")
     frame_names: tuple[str, ...] = eqx.field(static=True, default=())
     frame_parent: tuple[int, ...] = eqx.field(static=True, default=())
-    friction_eps: float | None = eqx.field(static=True, default=None)
+    friction_eps: Float[Array, ""] = eqx.field(default_factory=lambda: jnp.asarray(0.0))
     name: str = eqx.field(static=True, default="robot")
 
     # ---------------------------------------------------------------- construction
@@ -320,7 +321,7 @@ class Robot(eqx.Module):
             base_name=base_name,
             frame_names=frame_names,
             frame_parent=frame_parent,
-            friction_eps=friction_eps,
+            friction_eps=jnp.asarray(0.0 if friction_eps is None else float(friction_eps)),
             name=name,
         )
 
@@ -385,7 +386,8 @@ class Robot(eqx.Module):
 
     def with_friction_eps(self, eps: float | None) -> Robot:
         """A copy whose Coulomb term is ``tanh(qd / eps)`` (``None``: ``sign(qd)``)."""
-        return dataclasses.replace(self, friction_eps=None if eps is None else float(eps))
+        e = jnp.asarray(0.0 if eps is None else eps, dtype=self.gravity_vector.dtype)
+        return eqx.tree_at(lambda r: r.friction_eps, self, e)
 
     def without_friction(self) -> Robot:
         """A copy with armature, friction and offset set to zero (a pure rigid-body model)."""
@@ -556,7 +558,7 @@ def _joint_transforms(robot: Robot, q: Float[Array, " n"]):
     Rq = eye + s * K + (1 - c) * _mm(K, K)
     R = _mm(R0, Rq)
     d = jnp.where(prism, q, 0.0)
-    p = p0 + jnp.einsum("nij,nj->ni", R0, a * d[:, None])
+    p = p0 + _mv(R0, a * d[:, None])
     return R, p
 
 
@@ -712,9 +714,10 @@ def _link_regressor(w, v, dw, dv):
 
 
 def _friction(robot: Robot, qd):
-    if robot.friction_eps is None:
-        return jnp.sign(qd)
-    return jnp.tanh(qd / robot.friction_eps)
+    eps = robot.friction_eps
+    smooth = eps > 0
+    safe = jnp.where(smooth, eps, 1.0)  # no 0/0 in the branch that is not taken (nor its grad)
+    return jnp.where(smooth, jnp.tanh(qd / safe), jnp.sign(qd))
 
 
 def _rnea_single(robot: Robot, q, qd, qdd, g, joint_terms: bool = True):
@@ -765,12 +768,16 @@ def _regressor_single(robot: Robot, q, qd, qdd):
     Y = _link_regressor(W, V, DW, DV)
     # move every link wrench to the base frame (moment about the base origin)
     Rw, pw = _fk_single(robot, q)
-    Yf = jnp.einsum("nij,njk->nik", Rw, Y[:, 3:])
-    Yn = jnp.einsum("nij,njk->nik", Rw, Y[:, :3]) + jnp.cross(pw[:, :, None], Yf, axis=1)
+    # broadcast-and-sum instead of einsum: under vmap an einsum becomes a batched dot of 3x3
+    # blocks, which XLA:CPU runs one tiny matrix at a time
+    Yf = _mm(Rw, Y[:, 3:])
+    Yn = _mm(Rw, Y[:, :3]) + jnp.cross(pw[:, :, None], Yf, axis=1)
     # joint screws in the base frame: S^0 = [R s_w; p x (R s_w) + R s_v]
-    Sw0 = jnp.einsum("nij,nj->ni", Rw, Sw)
-    Sv0 = jnp.cross(pw, Sw0) + jnp.einsum("nij,nj->ni", Rw, Sv)
-    Wi = jnp.einsum("jc,ick->jik", Sw0, Yn) + jnp.einsum("jc,ick->jik", Sv0, Yf)
+    Sw0 = _mv(Rw, Sw)
+    Sv0 = jnp.cross(pw, Sw0) + _mv(Rw, Sv)
+    Wi = jnp.sum(Sw0[:, None, :, None] * Yn[None], axis=2) + jnp.sum(
+        Sv0[:, None, :, None] * Yf[None], axis=2
+    )
     Wi = Wi * jnp.asarray(_subtree_mask(robot), dtype=Wi.dtype)[:, :, None]
     Wi = Wi.reshape(n, 10 * n)
     eye = jnp.eye(n, dtype=W.dtype)
