@@ -35,6 +35,16 @@ from dynid.excitation import (  # noqa: E402
 )
 from dynid.log import JointLog, SamplingModel, simulate_controller_log  # noqa: E402
 from dynid.preprocess import Samples, estimate_torque_delay, preprocess  # noqa: E402
+from dynid.friction import FrictionModel, friction_model  # noqa: E402
+from dynid.identify import (  # noqa: E402
+    Identification,
+    NotExcitedError,
+    identification_setup,
+    identify,
+    relative_error,
+    rmse,
+)
+from dynid.posterior import IdentificationPosterior, identification_posterior  # noqa: E402
 
 __all__ = [
     # --- issue 4
@@ -65,4 +75,14 @@ __all__ = [
     "preprocess",
     "estimate_torque_delay",
     "Samples",
+    "identify",
+    "Identification",
+    "NotExcitedError",
+    "identification_setup",
+    "identification_posterior",
+    "IdentificationPosterior",
+    "FrictionModel",
+    "friction_model",
+    "relative_error",
+    "rmse",
 ]

@@ -165,16 +165,26 @@ def test_reported_covariance_matches_the_spread_over_noise_trials(tx90, noise_fr
     np.testing.assert_allclose(est.residual_std, sigma, rtol=0.25)
 
 
-def test_physical_estimate_is_consistent_and_fits_like_least_squares(tx90, noise_free):
+@pytest.fixture(scope="module")
+def physical_fit(tx90, noise_free):
     robot, setup, p = tx90
     s = noise_free
-    n = robot.n_joints
     rng = np.random.default_rng(7)
     noisy = SimpleNamespace(
         q=s.q, qd=s.qd, qdd=s.qdd, tau=s.tau + 0.05 * rng.normal(size=s.tau.shape)
     )
     est = identify(robot, noisy, method="physical", setup=setup)
     wls = identify(robot, noisy, method="wls", setup=setup)
+    return noisy, est, wls
+
+
+def test_physical_estimate_is_consistent_and_fits_like_least_squares(
+    tx90, noise_free, physical_fit
+):
+    robot, setup, p = tx90
+    s = noise_free
+    n = robot.n_joints
+    noisy, est, wls = physical_fit
     assert est.converged, est.n_steps
     pi = np.asarray(est.parameters[: 10 * n]).reshape(n, 10)
     assert np.all(np.asarray(physical.pseudo_inertia_eigenvalues(pi))[:, 0] > 0)
@@ -248,3 +258,25 @@ def test_bad_input_is_refused(tx90, noise_free):
         identify(robot, short, setup=setup)
     with pytest.raises(ValueError, match="friction terms"):
         identification_setup(robot, friction="viscous+magic")
+
+
+def test_posterior_samples_are_physical_and_centred_on_the_estimate(tx90, physical_fit):
+    from hecal.posterior import ChainTooShortWarning
+
+    robot, setup, p = tx90
+    n = robot.n_joints
+    noisy, est, wls = physical_fit
+    with pytest.warns(ChainTooShortWarning):  # a deliberately short chain for test time
+        post = dynid.identification_posterior(est, noisy, n_samples=6000, burn=50, seed=1)
+    assert post.chain_too_short and 0.0 < post.acceptance_fraction < 1.0
+    pi = post.parameters[:, : 10 * n].reshape(-1, n, 10)
+    # PD by construction (U U^T); eigvalsh of a nearly singular J rounds at ~1e-16 of its scale
+    ev = np.asarray(physical.pseudo_inertia_eigenvalues(pi))
+    assert np.all(ev[..., 0] > -1e-12 * ev[..., -1])
+    assert np.all(post.parameters[:, 10 * n : 11 * n] > 0)
+    # well-determined base parameters: posterior mean within 3 Laplace std of the estimate
+    sd = np.sqrt(np.diag(np.asarray(est.base_covariance)))
+    z = (post.base_mean - np.asarray(est.base_parameters)) / sd
+    assert np.median(np.abs(z)) < 1.0
+    with pytest.raises(ValueError, match="physical"):
+        dynid.identification_posterior(wls, noisy)

@@ -1,0 +1,133 @@
+"""Posterior of the physically consistent parameters by ensemble MCMC (emcee).
+
+The sampler runs over the log-Cholesky coordinates ``theta`` of :mod:`dynid.identify` (every
+sample is a physically consistent robot: PD pseudo-inertias, positive rotor inertia, viscous and
+Coulomb friction). The log-posterior is the one the ``"physical"`` estimate maximises,
+
+    log p(theta | data) = -1/2 |R p(theta) - z|^2 - 1/2 |theta - theta_0|^2 / s_0^2 + const,
+
+with ``R^T R = Phi^T S^-1 Phi``, ``R^T z = Phi^T S^-1 tau`` the whitened normal equations of
+the identification samples (noise standard deviations ``S^1/2`` fixed at the estimate's
+per-joint values) and the same prior. It is one ``jax.jit(jax.vmap(...))`` call per ensemble
+update. Walkers start from the Laplace approximation at the estimate. The sampling machinery
+(padding to a fixed batch, seeding, integrated autocorrelation time, acceptance, the
+chain-too-short warning when the kept chain is shorter than 50 autocorrelation times) is
+:func:`hecal.posterior.sample_ensemble`'s.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from hecal.posterior import sample_ensemble
+
+from .identify import (
+    Identification,
+    _factor_normal_equations,
+    _full_to_base,
+    full_from_theta,
+    identification_regressor,
+    theta_from_full,
+)
+
+__all__ = ["IdentificationPosterior", "identification_posterior"]
+
+
+class IdentificationPosterior(NamedTuple):
+    """Samples (numpy) of the physical parameters and their base combinations.
+
+    ``theta`` ``(S, d)`` log-Cholesky coordinates; ``parameters`` ``(S, d)`` full physical vectors
+    (``names``); ``base`` ``(S, b)`` base parameters (``base_names``) with ``base_mean``,
+    ``base_std``; ``autocorr_time`` (steps, per coordinate), ``acceptance_fraction`` (mean),
+    ``chain_too_short``, ``n_walkers``, ``n_steps``, ``burn``.
+    """
+
+    theta: np.ndarray
+    parameters: np.ndarray
+    names: tuple[str, ...]
+    base: np.ndarray
+    base_names: tuple[str, ...]
+    base_mean: np.ndarray
+    base_std: np.ndarray
+    autocorr_time: np.ndarray
+    acceptance_fraction: float
+    chain_too_short: bool
+    n_walkers: int
+    n_steps: int
+    burn: int
+
+
+def identification_posterior(
+    identification: Identification,
+    samples,
+    n_samples: int = 20_000,
+    seed: int = 0,
+    burn: int = 300,
+    n_walkers: int | None = None,
+    prior_std: float = 1.0,
+    progress: bool = False,
+) -> IdentificationPosterior:
+    """emcee posterior around a ``method="physical"`` identification on its ``samples``."""
+    if identification.method != "physical":
+        raise ValueError(
+            "the posterior is over physically consistent parameters: identify with "
+            f"method='physical' first (got {identification.method!r})"
+        )
+    setup = identification.setup
+    q, qd, qdd, tau = (jnp.asarray(x) for x in (samples.q, samples.qd, samples.qdd, samples.tau))
+    if q.shape[-1] != setup.robot.n_joints:
+        raise ValueError(
+            f"samples have {q.shape[-1]} joints, the identification {setup.robot.n_joints}"
+        )
+    T, n = tau.shape
+    w = identification.joint_weights
+    Phi = identification_regressor(setup, q, qd, qdd, full=True)
+    A = np.asarray((Phi * w[None, :, None]).reshape(T * n, -1), dtype=np.float64)
+    y = np.asarray((tau * w[None, :]).reshape(-1), dtype=np.float64)
+    R, z = _factor_normal_equations(A.T @ A, A.T @ y)
+    theta_hat = theta_from_full(setup, np.asarray(identification.parameters))
+    R, z = jnp.asarray(R), jnp.asarray(z)
+    th0 = jnp.asarray(theta_hat)
+
+    def log_prob(th):
+        r = R @ full_from_theta(setup, th) - z
+        d = (th - th0) / prior_std
+        return -0.5 * (r @ r) - 0.5 * (d @ d)
+
+    batch = jax.jit(jax.vmap(log_prob))
+    J = jax.jacfwd(
+        lambda th: jnp.concatenate([R @ full_from_theta(setup, th) - z, (th - th0) / prior_std])
+    )(th0)
+    J = np.asarray(J, dtype=np.float64)
+    cov = np.linalg.pinv(J.T @ J)
+    run = sample_ensemble(
+        lambda P: np.asarray(batch(jnp.asarray(P))),
+        theta_hat,
+        cov,
+        n_samples=n_samples,
+        n_walkers=n_walkers,
+        burn=burn,
+        seed=seed,
+        progress=progress,
+    )
+    full = np.asarray(jax.vmap(lambda th: full_from_theta(setup, th))(jnp.asarray(run.samples)))
+    base = full @ _full_to_base(setup).T
+    return IdentificationPosterior(
+        theta=run.samples,
+        parameters=full,
+        names=setup.full_names,
+        base=base,
+        base_names=setup.names,
+        base_mean=base.mean(0),
+        base_std=base.std(0, ddof=1),
+        autocorr_time=run.autocorr_time,
+        acceptance_fraction=float(np.mean(run.acceptance_fraction)),
+        chain_too_short=run.chain_too_short,
+        n_walkers=run.chain.shape[1],
+        n_steps=run.n_steps,
+        burn=run.burn,
+    )
