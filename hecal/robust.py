@@ -27,6 +27,7 @@ quantile (see ``hecal.refine(robust="ransac")``).
 
 from __future__ import annotations
 
+from functools import partial
 from typing import NamedTuple
 
 import jax
@@ -99,6 +100,7 @@ def _draw_subsets(key: PRNGKeyArray, n: int, n_hypotheses: int, size: int) -> In
     return jax.vmap(lambda k: jax.random.permutation(k, n)[:size])(keys)
 
 
+@partial(jax.jit, static_argnames=("absolute", "n_hypotheses", "method"))
 def consensus(
     key: PRNGKeyArray,
     A: Float[Array, "N 4 4"],
@@ -119,6 +121,8 @@ def consensus(
     """
     from . import axxb, axzb  # closed forms (issue 2)
 
+    A = jnp.asarray(A)
+    B = jnp.asarray(B)
     n = A.shape[0]
     idx = _draw_subsets(key, n, n_hypotheses, 3)
     t_score = threshold * hypothesis_inflation
