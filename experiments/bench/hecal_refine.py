@@ -1,0 +1,125 @@
+"""Benchmark: closed form + ML refinement, batched, against OpenCV's closed-form loop.
+
+Same process, same poses: ``--n`` eye-in-hand problems of ``--poses`` poses (OpenCV's test
+protocol generator of ``experiments.validation.hecal_refine_evidence``: tracker noise 2 mrad /
+5 mm, robot noise 1 mrad / 1 mm).
+
+* ours: ``jit(vmap(closed form (Shah, A X = Z B) + Levenberg-Marquardt refinement with the
+  Laplace covariance))`` over all problems at once (float64), with the generating per-pose
+  noise covariances;
+* OpenCV: a Python loop over ``cv2.calibrateHandEye`` (Park, closed form only, no covariance),
+  timed on ``--loop-samples`` problems and scaled to ``--n`` (said in the output).
+
+Compile time is reported apart from run time (best of ``--repeat`` after compiling).
+
+Run: ``.venv/bin/python -m experiments.bench.hecal_refine [--n 10000]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+
+os.environ.setdefault("JAX_PLATFORMS", "cpu")
+
+import jax  # noqa: E402
+
+jax.config.update("jax_enable_x64", True)
+
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+import hecal  # noqa: E402
+from hecal import axzb, lie  # noqa: E402
+from hecal.noise import NoiseModel, inverted  # noqa: E402
+from hecal.refine import refine_arrays  # noqa: E402
+
+from ..validation.hecal_refine_evidence import opencv_trial  # noqa: E402
+
+
+def _pipeline(A, B, cov_A, cov_B):
+    X0, Z0 = axzb.solve(A, B, "shah")
+    est = refine_arrays(A, B, X0, Z0, NoiseModel(cov_A=cov_A, cov_B=cov_B))
+    return est.X, est.Z, est.covariance, est.converged
+
+
+batched = jax.jit(jax.vmap(_pipeline))
+
+
+def main(argv=None) -> dict:
+    import cv2
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--n", type=int, default=10_000)
+    ap.add_argument("--poses", type=int, default=20)
+    ap.add_argument("--loop-samples", type=int, default=500)
+    ap.add_argument("--repeat", type=int, default=2)
+    a = ap.parse_args(argv)
+
+    rng = np.random.default_rng(0)
+    n_unique = min(a.n, 1000)  # the generator is a Python loop; tile its problems up to n
+    data = [opencv_trial(rng, robot_noise=True, n=a.poses) for _ in range(n_unique)]
+    reps = -(-a.n // n_unique)
+    Xt = np.tile(np.stack([d[0] for d in data]), (reps, 1, 1))[: a.n]
+    G = np.tile(np.stack([d[1] for d in data]), (reps, 1, 1, 1))[: a.n]
+    C = np.tile(np.stack([d[2] for d in data]), (reps, 1, 1, 1))[: a.n]
+    A, B = (jnp.asarray(x) for x in hecal.eye_in_hand(G, C))
+    # The generating noise (as in the validation script): per-pose covariances, B inverted.
+    cA = jnp.asarray(np.tile(np.stack([d[3] for d in data]), (reps, 1, 1, 1))[: a.n])
+    cB = np.tile(np.stack([d[4] for d in data]), (reps, 1, 1, 1))[: a.n]
+    cB = inverted(jnp.asarray(cB).reshape(-1, 6, 6), jnp.asarray(C).reshape(-1, 4, 4))
+    cB = cB.reshape(a.n, a.poses, 6, 6)
+
+    t = time.perf_counter()
+    compiled = batched.lower(A, B, cA, cB).compile()
+    t_compile = time.perf_counter() - t
+    times = []
+    for _ in range(a.repeat):
+        t = time.perf_counter()
+        X, Z, cov, ok = jax.block_until_ready(compiled(A, B, cA, cB))
+        times.append(time.perf_counter() - t)
+    t_ours = min(times)
+
+    m = min(a.loop_samples, a.n)
+    t = time.perf_counter()
+    X_cv = []
+    for i in range(m):
+        R, tt = cv2.calibrateHandEye(
+            list(G[i, :, :3, :3]),
+            list(G[i, :, :3, 3]),
+            list(C[i, :, :3, :3]),
+            list(C[i, :, :3, 3]),
+            method=cv2.CALIB_HAND_EYE_PARK,
+        )
+        Xe = np.eye(4)
+        Xe[:3, :3], Xe[:3, 3] = R, tt.ravel()
+        X_cv.append(Xe)
+    t_cv = (time.perf_counter() - t) * a.n / m
+
+    def err(Xe):
+        Xe, Xr = jnp.asarray(Xe), jnp.asarray(Xt[:m])
+        rot = np.rad2deg(np.median(np.asarray(lie.rotation_error(Xe, Xr))))
+        return rot, 1e3 * np.median(np.asarray(lie.translation_error(Xe, Xr)))
+
+    e_ours, e_cv = err(np.asarray(X)[:m]), err(np.stack(X_cv))
+    print(f"{a.n} problems x {a.poses} poses, float64, CPU ({jax.device_count()} device)")
+    print(
+        f"  hecal closed form + ML refinement + covariance, jit(vmap): {t_ours:8.3f} s "
+        f"({1e6 * t_ours / a.n:7.1f} us/problem), compile {t_compile:.1f} s (apart), "
+        f"converged {int(np.sum(ok))}/{a.n}"
+    )
+    print(
+        f"  OpenCV calibrateHandEye (Park) loop, {m} timed, scaled: {t_cv:8.3f} s "
+        f"({1e6 * t_cv / a.n:7.1f} us/problem)"
+    )
+    print(f"  ratio OpenCV / hecal: {t_cv / t_ours:.2f}x")
+    print(
+        f"  median X error on the {m} timed problems: hecal {e_ours[0]:.4f} deg "
+        f"{e_ours[1]:.3f} mm; OpenCV Park {e_cv[0]:.4f} deg {e_cv[1]:.3f} mm"
+    )
+    return dict(t_ours=t_ours, t_compile=t_compile, t_cv=t_cv, ratio=t_cv / t_ours)
+
+
+if __name__ == "__main__":
+    main()
