@@ -147,15 +147,18 @@ def base_parameters(
     n_samples = -(-int(n_samples) // _CHUNK) * _CHUNK  # round up to whole chunks
     q, qd, qdd = random_states(robot, n_samples, seed)
     # fixed-size chunks: one compiled regressor serves every n_samples
-    W = np.concatenate(
-        [
-            np.asarray(robot.regressor(*(x[k : k + _CHUNK] for x in (q, qd, qdd))), np.float64)
-            for k in range(0, n_samples, _CHUNK)
-        ]
-    )
+    chunks = [
+        robot.regressor(*(x[k : k + _CHUNK] for x in (q, qd, qdd)))
+        for k in range(0, n_samples, _CHUNK)
+    ]
+    W = np.concatenate([np.asarray(c, np.float64) for c in chunks])
     Ws = W.reshape(-1, W.shape[-1])[:, cols]
+    # in float32 (x64 disabled) the regressor carries ~1e-7 relative rounding: widen the rank
+    # tolerance to a thousand ulps of the regressor's dtype
+    eps = float(jnp.finfo(chunks[0].dtype).eps)
+    tol = max(tol, 1e3 * eps)
     norms = np.linalg.norm(Ws, axis=0)
-    zero = norms <= 1e-10 * norms.max()
+    zero = norms <= max(1e-10, 1e3 * eps) * norms.max()
     live = cols[~zero]
     A = Ws[:, ~zero] / norms[~zero]
     # rank from the pivoted QR (robust), base set from the unpivoted QR in parameter order
