@@ -82,10 +82,11 @@ cells = [
         """
         ## Robustness: 20 % gross outliers
 
-        Four of the twenty tracker poses are replaced by poses 5 cm and 10 degrees off (a marker
-        swap, a reflection). The plain closed form and the plain ML estimate follow them; the
-        robust estimate (`robust="ransac"`: consensus over minimal pose sets with an inlier
-        threshold from the noise model, then Cauchy and plain ML on the inliers) does not.
+        Four of the twenty tracker poses are moved by about 5 cm and 10 degrees (a marker swap,
+        a reflection). The plain closed form and the plain ML estimate follow them; the robust
+        estimate (`robust="cauchy"`: a Cauchy loss on each pose's whitened residual block,
+        started from the contaminated closed form) does not. (`robust="ransac"`, consensus over
+        minimal pose sets, is the option when even the start is unusable.)
         """
     ),
     code(
@@ -99,12 +100,11 @@ cells = [
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             plain = hecal.refine(A, Bo, Xc, Zc, noise=noise)
-        robust = hecal.refine(A, Bo, noise=noise, robust="ransac")
+        robust = hecal.refine(A, Bo, Xc, Zc, noise=noise, robust="cauchy")
         print("closed form, outliers:", errors(Xc, Zc))
         print("plain ML, outliers:   ", errors(plain.X, plain.Z))
-        print("robust (ransac):      ", errors(robust.X, robust.Z))
-        print("outliers found:", sorted(np.flatnonzero(~np.asarray(robust.inliers))),
-              "true:", sorted(bad))
+        print("robust (Cauchy):      ", errors(robust.X, robust.Z))
+        print("outlier-free ML:      ", errors(est.X, est.Z))
         """
     ),
     md(
