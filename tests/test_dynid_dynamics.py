@@ -114,8 +114,8 @@ def test_mass_matrix_gravity_coriolis_forward_dynamics(case):
 
 
 def test_coriolis_matrix_matches_pinocchio():
-    """Christoffel-symbol C(q, qd) against pin.computeCoriolisMatrix, on a 3-joint arm (a small
-    model keeps the compile of the nested derivatives short) exported to URDF for Pinocchio."""
+    """Christoffel-symbol C(q, qd) against pin.computeCoriolisMatrix, on a spatial 3-joint arm
+    (a small model keeps the compile of the nested derivatives short) exported to URDF."""
     from dynid.urdf import robot_to_urdf
 
     rng = np.random.default_rng(5)
@@ -130,6 +130,7 @@ def test_coriolis_matrix_matches_pinocchio():
     robot = dynid.Robot.from_dh(
         [[0, 0.3, 0.1, np.pi / 2], [0.2, 0, 0.4, 0], [0, 0.05, 0.3, -np.pi / 2]],
         inertials=inertials,
+        joint_types="RRP",
         lower=[-np.pi] * 3,  # bounded: exported as revolute (continuous would give pin nq = 2)
         upper=[np.pi] * 3,
     )
