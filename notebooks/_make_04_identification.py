@@ -65,5 +65,8 @@ cells = [
         "    print('RMSE per joint (N m):', np.round(dynid.rmse(pred, s_te.tau), 3))"
     ),
 ]
-nb = nbf.v4.new_notebook(cells=cells, metadata={"kernelspec": {"name": "python3", "display_name": "Python 3", "language": "python"}})
+nb = nbf.v4.new_notebook(
+    cells=cells,
+    metadata={"kernelspec": {"name": "python3", "display_name": "Python 3", "language": "python"}},
+)
 Path(__file__).with_name("04_identification.ipynb").write_text(nbf.writes(nb))
