@@ -156,8 +156,10 @@ def check_poses(T, name: str = "poses", min_count: int | None = None) -> np.ndar
             "Pass homogeneous 4x4 transforms T_a_b = [[R, t], [0, 1]]."
         )
     R = arr[..., :3, :3]
-    err = np.abs(np.einsum("...ji,...jk->...ik", R, R) - np.eye(3)).max(axis=(-2, -1))
-    det = np.linalg.det(R)
+    # matmul and the explicit 3x3 determinant: ~10x faster than einsum / np.linalg.det on
+    # the 10^5 small matrices of a batched study.
+    err = np.abs(np.swapaxes(R, -1, -2) @ R - np.eye(3)).max(axis=(-2, -1))
+    det = np.einsum("...i,...i->...", R[..., 0, :], np.cross(R[..., 1, :], R[..., 2, :]))
     bad = (err > 10 * tol) | (det < 0)
     if bad.any():
         idx = tuple(int(i) for i in np.argwhere(bad)[0])
