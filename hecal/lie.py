@@ -6,7 +6,8 @@ Conventions (fixed once for the whole package, see ``shared/DESIGN.md``):
   ``p_a = T_a_b @ p_b``. Arrays of poses have shape ``(..., 4, 4)``.
 * Tangent vectors follow jaxlie: ``xi = (rho, omega)``, translation part first, rotation second,
   and perturbations are applied on the right, ``T_perturbed = T @ exp(xi)``.
-* Quaternions inside jaxlie are ``wxyz``; file readers name their order explicitly (see ``hecal.io``).
+* Quaternions inside jaxlie are ``wxyz``; file readers name their order explicitly
+  (see ``hecal.io``).
 
 Everything below the ``check_*`` functions is pure JAX (jit / vmap / grad friendly). The ``check_*``
 functions are the user-facing boundary: they run on concrete arrays and raise ``ValueError`` with
@@ -182,8 +183,8 @@ def check_pose_pairs(A, B, min_count: int = 2, names=("A", "B")) -> tuple[np.nda
         )
     if A.shape != B.shape:
         raise ValueError(
-            f"{names[0]} has shape {A.shape} but {names[1]} has shape {B.shape}: the two pose lists "
-            "must be matched one to one (same number of poses, same batch shape)."
+            f"{names[0]} has shape {A.shape} but {names[1]} has shape {B.shape}: the two pose "
+            "lists must be matched one to one (same number of poses, same batch shape)."
         )
     if A.shape[-3] < min_count:
         raise ValueError(

@@ -3,7 +3,7 @@
 Noise convention, shared by the whole package (``hecal.NoiseModel`` uses the same): a measured pose
 is the true pose perturbed on the right by a Gaussian tangent vector,
 
-    T_measured = T_true @ exp(xi),   xi = (rho, omega),  rho ~ N(0, s_t^2 I3),  omega ~ N(0, s_r^2 I3)
+   T_measured = T_true @ exp(xi),  xi = (rho, omega),  rho ~ N(0, s_t^2 I3),  omega ~ N(0, s_r^2 I3)
 
 (jaxlie order: translation first). Robot poses ``A_i = T_r_h(i)`` and tracker poses
 ``B_i = T_c_e(i) = Z^-1 A_i X`` are generated so that ``A_i X = Z B_i`` holds exactly before noise.
@@ -48,7 +48,7 @@ def _ball_rotation_vectors(key: PRNGKeyArray, n: int, max_angle) -> Float[Array,
 def random_pose(
     key: PRNGKeyArray, max_angle=jnp.pi, trans_scale=1.0, shape: tuple[int, ...] = ()
 ) -> Float[Array, "... 4 4"]:
-    """Random rigid transforms: rotation angle uniform in [0, max_angle], translation N(0, scale^2)."""
+    """Random rigid transforms: angle uniform in [0, max_angle], translation N(0, scale^2)."""
     n = int(jnp.prod(jnp.array(shape))) if shape else 1
     k1, k2 = jax.random.split(key)
     w = _ball_rotation_vectors(k1, n, max_angle)
@@ -78,7 +78,7 @@ def perturb(key: PRNGKeyArray, T: Float[Array, "... 4 4"], rot_std, trans_std):
 def sample_problem(
     key: PRNGKeyArray,
     n_poses: int,
-    rot_range=jnp.deg2rad(30.0),
+    rot_range=0.5236,  # 30 deg
     trans_range=0.2,
     rot_A=0.0,
     trans_A=0.0,

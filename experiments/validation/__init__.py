@@ -1,1 +1,3 @@
-"""Validation scripts producing the statistical evidence quoted in the issues (many trials; not tests)."""
+"""Validation scripts producing the statistical evidence quoted in the issues.
+
+Many trials each; not tests."""
