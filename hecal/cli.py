@@ -461,6 +461,11 @@ def calibrate(args: argparse.Namespace):
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``hecal`` console script (and ``python -m hecal``)."""
     args = build_parser().parse_args(argv)
+    import jax
+
+    # An application, not a library call: calibrate in double precision (the library itself
+    # follows the dtype of its inputs).
+    jax.config.update("jax_enable_x64", True)
     try:
         result, post = calibrate(args)
         args.out.write_text(json.dumps(result, indent=2), encoding="utf-8")

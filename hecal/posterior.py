@@ -160,7 +160,9 @@ def sample_ensemble(
         k = p.shape[0]
         if k < n_walkers:
             p = np.concatenate([p, np.broadcast_to(p[:1], (n_walkers - k, ndim))], axis=0)
-        lp = np.asarray(log_prob_batch(p), dtype=np.float64)[:k]
+        # Wait with the GIL released before converting (np.asarray on a pending jax array
+        # holds it, which can deadlock a computation that calls back into Python).
+        lp = np.asarray(jax.block_until_ready(log_prob_batch(p)), dtype=np.float64)[:k]
         # NaN is the signature of a numerical failure; emcee refuses it, a zero-probability
         # point is the honest reading (the walker will not move there).
         return np.where(np.isnan(lp), -np.inf, lp)

@@ -5,7 +5,7 @@ poses, 10 deg rotation range, 10 cm cube, robot noise 0.1 mrad / 0.1 mm, Polaris
 noise 2 mrad / 0.25 mm; times a noise scale), with a fresh truth and fresh noise:
 
 1. closed form (``hecal.axzb.solve``, Shah) and ML refinement of ``A_k X = Z B_k``
-   (``hecal.refine.refine_arrays`` under ``jax.vmap``, the true noise model);
+   (``hecal.refine`` per trial, the true noise model);
 2. Laplace: ``delta_true = (log(X_est^-1 X_true), log(Z_est^-1 Z_true))`` is inside the 95 %
    ellipsoid iff ``delta^T C^-1 delta <= chi2_12(0.95)`` (and for X alone with its 6x6 block and
    ``chi2_6``);
@@ -46,7 +46,7 @@ from hecal import axzb, synthetic  # noqa: E402
 from hecal.lie import inverse, log  # noqa: E402
 from hecal.noise import NoiseModel  # noqa: E402
 from hecal.posterior import ChainTooShortWarning, Posterior, posterior  # noqa: E402
-from hecal.refine import refine_arrays  # noqa: E402
+from hecal.refine import refine  # noqa: E402
 
 BASE = dict(rot_A=1e-4, trans_A=1e-4, rot_B=2e-3, trans_B=2.5e-4)
 RIG = dict(rot_range=np.deg2rad(10.0), trans_range=0.05)
@@ -60,33 +60,59 @@ def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
 
 
 @partial(jax.jit, static_argnums=2)
-def _draw_and_refine_chunk(keys, stds, n_poses: int):
-    """One chunk of problems and their ML estimates, vmapped; one compile for every scale."""
+def _draw_chunk(keys, stds, n_poses: int):
+    """One chunk of problems and their closed forms, vmapped; one compile for every scale."""
     kw = dict(rot_A=stds[0], trans_A=stds[1], rot_B=stds[2], trans_B=stds[3])
-    noise = NoiseModel(**kw)
     prob = jax.vmap(lambda k: synthetic.sample_problem(k, n_poses, **RIG, **kw))(keys)
     X0, Z0 = jax.vmap(lambda a, b: axzb.solve(a, b, "shah"))(prob.A, prob.B)
-    est = jax.vmap(lambda a, b, x, z: refine_arrays(a, b, x, z, noise))(prob.A, prob.B, X0, Z0)
-    dX = jax.vmap(lambda e, t: log(inverse(e) @ t))(est.X, prob.X)
-    dZ = jax.vmap(lambda e, t: log(inverse(e) @ t))(est.Z, prob.Z)
-    return prob, est, jnp.concatenate([dX.reshape(-1, 6), dZ.reshape(-1, 6)], axis=-1)
+    return prob, X0, Z0
+
+
+class _Batch:
+    """Per-trial ``hecal.refine`` estimates stacked like a vmapped ``Estimate``."""
+
+    def __init__(self, ests):
+        self.X = np.stack([np.asarray(e.X) for e in ests])
+        self.Z = np.stack([np.asarray(e.Z) for e in ests])
+        self.covariance = np.stack([np.asarray(e.covariance) for e in ests])
+        self.converged = np.array([bool(e.converged) for e in ests])
 
 
 def draw_and_refine(key, trials: int, n_poses: int, scale: float, chunk: int = 50):
-    """``trials`` problems and their ML estimates, in fixed-size vmapped chunks (numpy out)."""
+    """``trials`` problems (vmapped draws and closed forms) and their ML estimates.
+
+    The refinement runs per trial through ``hecal.refine`` (compiled once): the same program
+    vmapped over 50 trials intermittently deadlocked the XLA CPU runtime here (jax 0.10, all
+    worker threads idle, main thread in block_until_ready), which the per-trial call never did.
+    """
     noise_kw = {k: scale * v for k, v in BASE.items()}
+    noise = NoiseModel(**noise_kw)
     stds = jnp.array([noise_kw[k] for k in ("rot_A", "trans_A", "rot_B", "trans_B")])
     n_chunks = -(-trials // chunk)
     keys = jax.random.split(key, n_chunks * chunk).reshape(n_chunks, chunk, -1)
     parts = []
     for k in keys:
-        # Wait with the GIL released before converting: np.asarray on a pending jax array holds
-        # the GIL while it waits, and a host callback inside the computation (equinox / optimistix
-        # checks) then deadlocks (seen with jax 0.10 on CPU).
-        out = jax.block_until_ready(_draw_and_refine_chunk(k, stds, n_poses))
+        out = jax.block_until_ready(_draw_chunk(k, stds, n_poses))
         parts.append(jax.tree.map(np.asarray, out))
-    prob, est, d = jax.tree.map(lambda *xs: np.concatenate(xs)[:trials], *parts)
-    return NoiseModel(**noise_kw), prob, est, d
+    prob, X0, Z0 = jax.tree.map(lambda *xs: np.concatenate(xs)[:trials], *parts)
+    ests = []
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        for i in range(trials):
+            ests.append(refine(prob.A[i], prob.B[i], X0[i], Z0[i], noise=noise))
+    est = _Batch(ests)
+    d = np.stack(
+        [
+            np.concatenate(
+                [
+                    np.asarray(log(inverse(jnp.asarray(est.X[i])) @ prob.X[i])),
+                    np.asarray(log(inverse(jnp.asarray(est.Z[i])) @ prob.Z[i])),
+                ]
+            )
+            for i in range(trials)
+        ]
+    )
+    return noise, prob, est, d
 
 
 def laplace_coverage(est, d) -> dict:
