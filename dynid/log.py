@@ -368,6 +368,12 @@ def simulate_controller_log(
             raise ValueError(f"{name} must be >= 0, got {v}")
     if repeat_prob >= 1:
         raise ValueError(f"repeat_prob must be < 1, got {repeat_prob}")
+    n_traj = getattr(trajectory, "n_joints", None)
+    if n_traj is not None and n_traj != robot.n_joints:
+        raise ValueError(
+            f"the trajectory has {n_traj} joints but the robot {robot.n_joints}: design it for "
+            "this robot (e.g. dynid.optimize_excitation(robot))"
+        )
     model = SamplingModel(
         rate, jitter, latency, torque_delay, torque_jitter, repeat_prob,
         quantization_q, quantization_tau, noise_q, noise_tau,

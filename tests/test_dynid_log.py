@@ -179,3 +179,6 @@ def test_simulate_controller_log_tx90():
     np.testing.assert_allclose(log.tau, robot.inverse_dynamics(q, qd, qdd), atol=1e-9)
     with pytest.raises(ValueError, match="repeat_prob"):
         dynid.simulate_controller_log(robot, traj, repeat_prob=1.0)
+    short = dynid.FourierTrajectory(jnp.ones((5, 3)), jnp.ones((5, 3)), jnp.zeros(5), 1.0)
+    with pytest.raises(ValueError, match="5 joints"):
+        dynid.simulate_controller_log(robot, short)

@@ -10,7 +10,8 @@ samples two ways:
   the logged (irregular) time stamps (``numpy.gradient``), torques as logged;
 * **preprocessed**: ``dynid.preprocess(log)`` with its defaults (stale rows dropped, cubic
   resampling, 10 Hz zero-phase Butterworth on positions and torques, central differences,
-  decimation), and once more with the torque delay known (``torque_delay=``).
+  decimation), and, where the torque is delayed, once with the delay known (``torque_delay=``)
+  and once with it estimated from the log (``dynid.estimate_torque_delay``, base regressor).
 
 Errors, relative RMS over all samples and joints, against the truth at the instant the sample's
 positions refer to (``t - latency``: a common shift of positions and torques is harmless to
@@ -180,20 +181,27 @@ def main(argv=None):
         T, Q, TAU = (np.asarray(x) for x in simulate(keys, model))
         latency = float(model.latency)
         delay = float(model.torque_delay)
-        rows = {"raw": [], "preprocessed": [], "pre + delay": []}
+        rows = {"raw": [], "preprocessed": [], "pre + delay": [], "pre + est.": []}
+        estimates = []
         for i in range(trials):
             log = JointLog(T[i], Q[i], TAU[i])
             rows["raw"].append(
                 evaluate(raw_samples(log), traj, latency, ID, Wb, p_base, tau_test, W_test)
             )
-            for label, d in (("preprocessed", 0.0), ("pre + delay", delay)):
-                if label == "pre + delay" and delay == 0.0:
-                    continue
+            runs = [("preprocessed", 0.0)]
+            if delay != 0.0:
+                # the delay known, and estimated from the log itself
+                estimates.append(dynid.estimate_torque_delay(log, base))
+                runs += [("pre + delay", delay), ("pre + est.", estimates[-1])]
+            for label, d in runs:
                 s = dynid.preprocess(log, torque_delay=d)
                 samples = tuple(np.asarray(x) for x in (s.t, s.q, s.qd, s.qdd, s.tau))
                 rows[label].append(
                     evaluate(samples, traj, latency, ID, Wb, p_base, tau_test, W_test)
                 )
+        if estimates:
+            e = (np.asarray(estimates) - delay) * 1e3
+            print(f"{'':<20} estimated delay error: mean {e.mean():+.2f} ms, sd {e.std():.2f} ms")
         for label, results in rows.items():
             if not results:
                 continue
