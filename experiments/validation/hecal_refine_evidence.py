@@ -1,6 +1,6 @@
 """Evidence for issue 3 (refinement, CRLB, Laplace coverage, robustness), printed as tables.
 
-Run: ``.venv/bin/python -m experiments.validation.hecal_refine_evidence [--trials 1000]``
+Run: ``.venv/bin/python -u -m experiments.validation.hecal_refine_evidence [--trials 500]``
 
 1. OpenCV's own test protocol (opencv modules/calib3d/test/test_calibration_hand_eye.cpp,
    ``simulateData``): 10 poses; X = cam2gripper with angle 10-50 deg (times the norm of an
@@ -48,7 +48,9 @@ from hecal.refine import refine_arrays  # noqa: E402
 
 
 def _rodrigues(r):
-    return np.asarray(lie.so3_exp(jnp.asarray(r)))
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.from_rotvec(r).as_matrix()
 
 
 def _pose(rng, th_lo, th_hi, t_lo, t_hi):
@@ -63,12 +65,14 @@ def _pose(rng, th_lo, th_hi, t_lo, t_hi):
 
 
 def _so3_log_np(R):
-    return np.asarray(lie.so3_log(jnp.asarray(R)))
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.from_matrix(R).as_rotvec()
 
 
 def _right_jacobian(r):
     th = np.linalg.norm(r)
-    W = np.asarray(hecal.losses._hat(jnp.asarray(r)))
+    W = np.array([[0, -r[2], r[1]], [r[2], 0, -r[0]], [-r[1], r[0], 0]])
     if th < 1e-8:
         return np.eye(3) - 0.5 * W
     return np.eye(3) - (1 - np.cos(th)) / th**2 * W + (th - np.sin(th)) / th**3 * W @ W
@@ -283,18 +287,18 @@ def outlier_section(trials: int, n=20, seed=2):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--trials", type=int, default=1000)
-    ap.add_argument("--outlier-trials", type=int, default=100)
+    ap.add_argument("--trials", type=int, default=500)
+    ap.add_argument("--outlier-trials", type=int, default=40)
     ap.add_argument("--skip", default="", help="comma list of sections to skip: 1,2,4")
     a = ap.parse_args(argv)
     skip = set(a.skip.split(","))
     t0 = time.time()
+    if "2" not in skip:
+        efficiency_section(a.trials)
+        print(f"    ({time.time() - t0:.0f} s so far)")
     if "1" not in skip:
         opencv_section(a.trials, robot_noise=False)
         opencv_section(a.trials, robot_noise=True)
-        print(f"    ({time.time() - t0:.0f} s so far)")
-    if "2" not in skip:
-        efficiency_section(a.trials)
         print(f"    ({time.time() - t0:.0f} s so far)")
     if "4" not in skip:
         outlier_section(a.outlier_trials)
