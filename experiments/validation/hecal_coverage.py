@@ -20,7 +20,8 @@ T = 500); the Wilson 95 % interval is printed with it. The target is 93 % to 97 
 Then, at low noise (the smallest scale), the first few problems with long chains: the posterior
 covariance against the Laplace covariance, per diagonal entry (target: within 10 %).
 
-Run (about 5 to 10 minutes on 2 busy cores):
+Run (9 minutes on 2 cores shared with other jobs: 500 x 2 refinements, 500 posteriors of
+32 walkers x 160 steps at 0.64 s each, 3 long chains):
     .venv/bin/python -m experiments.validation.hecal_coverage --trials 500
 """
 
