@@ -6,7 +6,7 @@ Peer: ``cv2.calibrateHandEye`` (Park, closed form only) looped over the measured
 trials, timed on a subset (``--subset``, default 2,000 trials) and scaled to the full count (printed
 as such). Compile time of the chunk function is reported apart.
 
-    python -m experiments.bench.sweep [--trials 100000] [--subset 2000] [--chunk 2000]
+    python -m experiments.bench.sweep [--trials 100000] [--subset 2000] [--chunk 8]
 """
 
 from __future__ import annotations
@@ -22,7 +22,9 @@ def main(argv=None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--trials", type=int, default=100_000)
     p.add_argument("--subset", type=int, default=2_000)
-    p.add_argument("--chunk", type=int, default=2_000)
+    # Chunks of 100+ refinements hang in jaxlib 0.10's batch-parallel LAPACK on 2 cores (see
+    # studies/default.toml); 8 is the size known to run here.
+    p.add_argument("--chunk", type=int, default=8)
     p.add_argument("--n-poses", type=int, default=20)
     args = p.parse_args(argv)
 
