@@ -191,7 +191,7 @@ def preprocess(
     torque_delay: float = 0.0,
     trim: float | None = None,
     remove_repeats: bool = True,
-    velocity: Literal["positions", "logged"] = "positions",
+    velocity: Literal["auto", "positions", "logged"] = "auto",
     filter_torque: bool = True,
     n_joints: int | None = None,
     max_gap: float | None = None,
@@ -206,7 +206,8 @@ def preprocess(
     - ``torque_delay`` (s): known or estimated delay of the torque read after the position.
     - ``trim`` (s): dropped at each end; default ``1 / cutoff``.
     - ``velocity``: ``"positions"`` differentiates the filtered positions; ``"logged"`` filters
-      the log's own ``qd`` instead and differentiates it for ``qdd``.
+      the log's own ``qd`` instead and differentiates it for ``qdd``; ``"auto"`` (default) uses
+      the logged velocity when the log has one.
     - ``n_joints``: if given, the log must have that many joints (the robot's).
     - ``max_gap`` (s): refuse logs with a gap between fresh rows longer than this (default
       ``1 / cutoff``, one period of the cutoff: the spline cannot restore content near the
@@ -256,6 +257,11 @@ def preprocess(
 
     q_filt = lowpass(q_grid, cutoff, rate, order)
     tau_out = lowpass(tau_grid, cutoff, rate, order) if filter_torque else tau_grid
+    if velocity == "auto":
+        # A robot's own velocity estimate (encoder-rate differences) beats differentiating
+        # the asynchronously logged positions; on Gaz's Panda log it lowers the held-out
+        # torque error of WLS from 1.6 % to 1.2 %.
+        velocity = "logged" if log.qd is not None else "positions"
     if velocity == "positions":
         qd, qdd = central_differences(q_filt, h)
     elif velocity == "logged":
@@ -265,7 +271,7 @@ def preprocess(
         qd = lowpass(scipy.interpolate.CubicSpline(tv, qdf, axis=0)(grid), cutoff, rate, order)
         qdd = np.gradient(qd, h, axis=0, edge_order=2)
     else:
-        raise ValueError(f"velocity must be 'positions' or 'logged', got {velocity!r}")
+        raise ValueError(f"velocity must be 'auto', 'positions' or 'logged', got {velocity!r}")
 
     trim = 1.0 / cutoff if trim is None else trim
     n_trim = int(round(trim * rate))
