@@ -19,9 +19,13 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(BIN)/python -m experiments default
 
+# One persistent XLA compilation cache for every test process and notebook kernel of the run:
+# the same solvers compile once, not once per process (compile time dominates on 2 cores).
+test: export JAX_COMPILATION_CACHE_DIR ?= $(CURDIR)/.jax_cache
+test: export JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS ?= 0.5
 test: $(STAMP)
 	$(BIN)/ruff check hecal dynid experiments tests
-	$(BIN)/python -m pytest -q -n 2 tests --nbmake notebooks
+	$(BIN)/python -m pytest -q -n 2 --durations=20 tests --nbmake notebooks
 
 lint: $(STAMP)
 	$(BIN)/ruff check hecal dynid experiments tests
