@@ -6,7 +6,7 @@ Peer: ``cv2.calibrateHandEye`` (Park, closed form only) looped over the measured
 trials, timed on a subset (``--subset``, default 2,000 trials) and scaled to the full count (printed
 as such). Compile time of the chunk function is reported apart.
 
-    python -m experiments.bench.sweep [--trials 100000] [--subset 2000] [--chunk 8]
+    python -m experiments.bench.sweep [--trials 100000] [--subset 2000] [--chunk 500]
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ def main(argv=None) -> dict:
     p.add_argument("--subset", type=int, default=2_000)
     # Chunks of 100+ refinements hang in jaxlib 0.10's batch-parallel LAPACK on 2 cores (see
     # studies/default.toml); 8 is the size known to run here.
-    p.add_argument("--chunk", type=int, default=8)
+    p.add_argument("--chunk", type=int, default=500)
     p.add_argument("--n-poses", type=int, default=20)
     args = p.parse_args(argv)
 
