@@ -45,7 +45,9 @@ def _reference(test, t):
 def evaluate(robot, setup, train, test, label):
     ours = dict(cutoff=8.0, velocity="logged")
     s_tr, s_te = dynid.preprocess(train, **ours), dynid.preprocess(test, **ours)
-    p_tr, p_te = dynid.preprocess(train), dynid.preprocess(test)
+    # the plain baseline differentiates the logged positions (as the 1.4 % LS fit)
+    plain_kw = dict(velocity="positions")
+    p_tr, p_te = dynid.preprocess(train, **plain_kw), dynid.preprocess(test, **plain_kw)
     ref = _reference(test, np.asarray(s_te.t))
     ref_plain = _reference(test, np.asarray(p_te.t))
     rows = []
@@ -53,7 +55,7 @@ def evaluate(robot, setup, train, test, label):
     plain = dynid.identify(robot, p_tr, method="ols", setup=setup)
     rows.append(
         (
-            "plain LS (defaults, OLS)",
+            "plain LS (positions differentiated, OLS)",
             plain.predict(p_te.q, p_te.qd, p_te.qdd),
             ref_plain,
             f"cond {plain.condition_number:.1f}",
