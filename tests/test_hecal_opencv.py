@@ -22,6 +22,8 @@ counterpart.
 
 import numpy as np
 import pytest
+from _rigid import pose as _pose
+from _rigid import rot as _rot
 
 import hecal
 from hecal import axxb, lie
@@ -38,20 +40,6 @@ CV_AXXB = {
 CV_AXZB = {"shah": cv2.CALIB_ROBOT_WORLD_HAND_EYE_SHAH, "li": cv2.CALIB_ROBOT_WORLD_HAND_EYE_LI}
 N = 8  # as in tests/test_hecal_solvers.py (same compiled kernels)
 SAME = 1e-9
-
-
-def _rot(rng, angle, axis=None):
-    axis = rng.normal(size=3) if axis is None else np.asarray(axis, float)
-    axis = axis / np.linalg.norm(axis)
-    K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
-    return np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K
-
-
-def _pose(R, t):
-    T = np.eye(4)
-    T[:3, :3] = R
-    T[:3, 3] = t
-    return T
 
 
 def _noisy(rng, T, rot_std, trans_std):

@@ -9,6 +9,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from _rigid import pose as _pose
+from _rigid import rot as _rot
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -21,21 +23,6 @@ from hecal import axxb, axzb, lie
 N = 8
 K = N * (N - 1) // 2
 TOL = 1e-9  # rad and m, noise-free
-
-
-def _rot(rng, angle):
-    """Rotation of the given angle about a random axis (Rodrigues, numpy)."""
-    axis = rng.normal(size=3)
-    axis /= np.linalg.norm(axis)
-    K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
-    return np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K
-
-
-def _pose(R, t):
-    T = np.eye(4)
-    T[:3, :3] = R
-    T[:3, 3] = t
-    return T
 
 
 def _angles(kind, rng, n):
