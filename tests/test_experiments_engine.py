@@ -150,7 +150,8 @@ def test_resume_after_kill_minus_9(tmp_path, tmp_path_factory):
         cmd, cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
     )
     try:
-        deadline = time.time() + 240
+        # generous: the first chunk waits for a compile that can take minutes on a loaded CPU
+        deadline = time.time() + 900
         while time.time() < deadline and proc.poll() is None:
             done = out / "done"
             if done.is_dir() and any(p.name.startswith("chunk_") for p in done.iterdir()):
