@@ -154,7 +154,10 @@ def test_resume_after_kill_minus_9(tmp_path, tmp_path_factory):
         deadline = time.time() + 900
         while time.time() < deadline and proc.poll() is None:
             done = out / "done"
-            if done.is_dir() and any(p.name.startswith("chunk_") for p in done.iterdir()):
+            # a complete record, not the temp file it is renamed from
+            if done.is_dir() and any(
+                p.name.startswith("chunk_") and ".tmp" not in p.name for p in done.iterdir()
+            ):
                 break
             time.sleep(0.005)
         proc.send_signal(signal.SIGKILL)
