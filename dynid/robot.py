@@ -786,6 +786,264 @@ def _regressor_single(robot: Robot, q, qd, qdd):
 
 
 # --------------------------------------------------------------------------------------------
+# batch-minor kernels for serial chains (the fast path of the batched functions)
+#
+# Under ``jax.vmap`` of the single-sample kernels the sample axis is leading and the minor axes
+# are 3 or 3x3, which XLA:CPU cannot vectorise. Here the sample axis is last: every 3-vector is a
+# tuple of three arrays ``(B,)`` (or ``(n, B)`` for all links), every operation is elementwise,
+# and the fusions run SIMD over the samples. Two XLA:CPU facts shape the code:
+#
+# * it has no sibling multi-output fusion: each output array recomputes everything it depends
+#   on. Intermediates are therefore materialised at ``lax.scan`` boundaries (the ys and carry of
+#   a scan over the joints of the chain), so that an output recomputes at most one joint's work;
+# * a carried buffer updated at a dynamic index (``buf.at[i].set``) is copied every iteration.
+#   Over a serial chain the carry is only the parent's state, and the per-link results leave as
+#   ys.
+#
+# Trees (``parent[i] != i - 1``) use the vmapped single-sample kernels.
+
+
+def _is_chain(robot: Robot) -> bool:
+    """Serial chain in order: joint ``i``'s parent is joint ``i - 1`` (the first: the base)."""
+    return all(pa == i - 1 for i, pa in enumerate(robot.parent))
+
+
+def _t3(x, k0=0):
+    return (x[k0], x[k0 + 1], x[k0 + 2])
+
+
+def _tcross(a, b):
+    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+
+
+def _tadd(*vs):
+    return tuple(functools.reduce(jnp.add, c) for c in zip(*vs, strict=True))
+
+
+def _tscale(v, s):
+    return tuple(x * s for x in v)
+
+
+def _tmv(R, x):
+    """``R x`` for a nested 3x3 tuple ``R``."""
+    return tuple(R[r][0] * x[0] + R[r][1] * x[1] + R[r][2] * x[2] for r in range(3))
+
+
+def _tmtv(R, x):
+    """``R^T x``."""
+    return tuple(R[0][c] * x[0] + R[1][c] * x[1] + R[2][c] * x[2] for c in range(3))
+
+
+def _tsym(v):
+    xx, xy, yy, xz, yz, zz = v
+    return ((xx, xy, xz), (xy, yy, yz), (xz, yz, zz))
+
+
+def _chain_constants(robot: Robot):
+    """Per joint ``A, B, C (n, 3, 3)`` with ``R(q) = A + sin(q) B + (1 - cos q) C`` (Rodrigues
+    after the fixed rotation: ``A = R0``, ``B = R0 [a]``, ``C = R0 [a]^2``), ``p0, R0 a (n, 3)``
+    (``p(q) = p0 + R0 a q`` for a prismatic joint) and the screws ``Sw, Sv (n, 3)``."""
+    T0 = robot.T_parent_joint
+    R0, p0 = T0[:, :3, :3], T0[:, :3, 3]
+    K = _cross_matrix(robot.axis)
+    B = _mm(R0, K)
+    Sw, Sv = _motion_subspace(robot)
+    return R0, B, _mm(B, K), p0, _mv(R0, robot.axis), Sw, Sv
+
+
+def _chain_angles(robot: Robot, qT):
+    """``sin q``, ``1 - cos q`` (zero for prismatic joints) and the prismatic offsets, ``(n, B)``.
+
+    Computed once outside the scans (as their xs they are materialised, not recomputed by every
+    consumer)."""
+    prism = np.array([t == PRISMATIC for t in robot.joint_types])[:, None]
+    s = jnp.where(prism, 0.0, jnp.sin(qT))
+    c1 = jnp.where(prism, 0.0, 1.0 - jnp.cos(qT))
+    return s, c1, jnp.where(prism, qT, 0.0)
+
+
+def _chain_step_transform(A, B, C, p0, Ra, s, c1, d):
+    """Parent-to-link rotation (nested tuple) and offset of one joint, samples ``(B,)``."""
+    R = tuple(tuple(A[r, c] + s * B[r, c] + c1 * C[r, c] for c in range(3)) for r in range(3))
+    return R, tuple(p0[k] + Ra[k] * d for k in range(3))
+
+
+def _chain_forward(robot: Robot, qT, qdT, qddT, g, screws: bool = False):
+    """Forward RNEA pass over the chain: link-frame ``w, v, dw, dv`` as 12 arrays ``(n, B)``.
+
+    With ``screws``, also the screw ``S_j`` of every joint ``j <= i`` in link ``i``'s frame,
+    ``S_j^(i) = X_{i <- i-1} S_j^(i-1)`` (motion transform; slot ``j > i`` is zero): 6 n more
+    arrays, ``[u_0, s_0, u_1, ...]`` (angular, linear).
+    """
+    n, nb = qT.shape
+    dt = qT.dtype
+    A, B, C, p0, Ra, Sw, Sv = _chain_constants(robot)
+    s, c1, d = _chain_angles(robot, qT)
+    onehot = jnp.eye(n, dtype=dt)
+
+    def step(carry, xs):
+        A_, B_, C_, p0_, Ra_, sw, sv, s_, c1_, d_, qd_, qdd_, oh = xs
+        w_p, v_p, dw_p, dv_p = (_t3(carry, k) for k in (0, 3, 6, 9))
+        R, p = _chain_step_transform(A_, B_, C_, p0_, Ra_, s_, c1_, d_)
+        sw, sv = _t3(sw), _t3(sv)
+        swq, svq = _tscale(sw, qd_), _tscale(sv, qd_)
+        # v_i = X v_p + S qd,  a_i = X a_p + S qdd + v_i x (S qd)  (Featherstone eq. 2.31)
+        w = _tadd(_tmtv(R, w_p), swq)
+        v = _tadd(_tmtv(R, _tadd(v_p, _tcross(w_p, p))), svq)
+        dw = _tadd(_tmtv(R, dw_p), _tscale(sw, qdd_), _tcross(w, swq))
+        dv = _tadd(
+            _tmtv(R, _tadd(dv_p, _tcross(dw_p, p))),
+            _tscale(sv, qdd_),
+            _tcross(w, svq),
+            _tcross(v, swq),
+        )
+        new = w + v + dw + dv
+        if screws:
+            for j in range(n):
+                u, sl = _t3(carry, 12 + 6 * j), _t3(carry, 15 + 6 * j)
+                u2 = _tmtv(R, u)
+                s2 = _tmtv(R, _tadd(sl, _tcross(u, p)))
+                # the joint's own screw enters its slot (oh[j] is 1 there, 0 elsewhere)
+                new += _tadd(u2, _tscale(sw, oh[j])) + _tadd(s2, _tscale(sv, oh[j]))
+        return new, new
+
+    z = jnp.zeros((nb,), dt)
+    init = (z,) * 9 + tuple(jnp.broadcast_to(-g[k], (nb,)) for k in range(3))
+    init += (z,) * (6 * n if screws else 0)
+    xs = (A, B, C, p0, Ra, Sw, Sv, s, c1, d, qdT, qddT, onehot)
+    _, ys = jax.lax.scan(step, init, xs)
+    return ys
+
+
+def _chain_rnea(robot: Robot, qT, qdT, qddT, g):
+    """Rigid-body torques ``(n, B)`` of a serial chain (no joint terms)."""
+    st = _chain_forward(robot, qT, qdT, qddT, g)
+    w, v, dw, dv = (_t3(st, k) for k in (0, 3, 6, 9))
+    pi = [robot.inertial[:, k : k + 1] for k in range(10)]
+    m, h, I = pi[0], tuple(pi[1:4]), _tsym(pi[4:10])
+    # link wrench I a + v x* I v about the link origin (as _link_wrench), all links at once
+    Ivn = _tadd(_tmv(I, w), _tcross(h, v))
+    Ivf = _tadd(_tscale(v, m), _tscale(_tcross(h, w), -1.0))
+    Ian = _tadd(_tmv(I, dw), _tcross(h, dv))
+    Iaf = _tadd(_tscale(dv, m), _tscale(_tcross(h, dw), -1.0))
+    f_own = _tadd(Ian, _tcross(w, Ivn), _tcross(v, Ivf)) + _tadd(Iaf, _tcross(w, Ivf))
+    A, B, C, p0, Ra, Sw, Sv = _chain_constants(robot)
+    s, c1, d = _chain_angles(robot, qT)
+
+    def step(f_child, xs):
+        # backward pass: own wrench plus the child's (already in this frame), the torque, and
+        # the total moved to the parent frame (X*_{parent <- i})
+        A_, B_, C_, p0_, Ra_, sw, sv, s_, c1_, d_ = xs[:10]
+        f = _tadd(xs[10:], f_child)
+        nn, ff = f[:3], f[3:]
+        tau = sum(sw[k] * nn[k] + sv[k] * ff[k] for k in range(3))
+        R, p = _chain_step_transform(A_, B_, C_, p0_, Ra_, s_, c1_, d_)
+        fR = _tmv(R, ff)
+        return _tadd(_tmv(R, nn), _tcross(p, fR)) + fR, tau
+
+    init = (jnp.zeros_like(qT[0]),) * 6
+    _, tau = jax.lax.scan(step, init, (A, B, C, p0, Ra, Sw, Sv, s, c1, d) + f_own, reverse=True)
+    return tau
+
+
+def _pair_columns(u, s, w, v, dw, dv):
+    """The 10 entries ``S_j . Y_i[:, c]`` of the regressor from joint ``j``'s screw in link ``i``'s
+    frame ``(u, s)`` and link ``i``'s ``w, v, dw, dv`` (closed form of ``_link_regressor``).
+
+    With ``a = dv + w x v``: mass ``s . a``; first moments ``a x u + s x dw + w x (w x s)``;
+    inertia ``L(dw)^T u + L(w)^T (u x w)``, ``I x = L(x) (I_xx, I_xy, I_yy, I_xz, I_yz, I_zz)``.
+    """
+    a = _tadd(dv, _tcross(w, v))
+    out = [s[0] * a[0] + s[1] * a[1] + s[2] * a[2]]
+    out += list(_tadd(_tcross(a, u), _tcross(s, dw), _tcross(w, _tcross(w, s))))
+
+    def LT(x, y):
+        x0, x1, x2 = x
+        return [
+            x0 * y[0],
+            x1 * y[0] + x0 * y[1],
+            x1 * y[1],
+            x2 * y[0] + x0 * y[2],
+            x2 * y[1] + x1 * y[2],
+            x2 * y[2],
+        ]
+
+    out += [p + q for p, q in zip(LT(dw, u), LT(w, _tcross(u, w)), strict=True)]
+    return out
+
+
+def _chain_inertial_regressor(robot: Robot, qT, qdT, qddT):
+    """Inertial part of the regressor of a serial chain, ``Z[j, i, c] = W[j, 10 i + c]``,
+    ``(n, n, 10, B)`` (zero unless ``j <= i``)."""
+    n = robot.n_joints
+    ys = _chain_forward(robot, qT, qdT, qddT, robot.gravity_vector, screws=True)
+    kin = [tuple(x[None] for x in _t3(ys, k)) for k in (0, 3, 6, 9)]  # (1, n_i, B)
+    u = tuple(jnp.stack([ys[12 + 6 * j + k] for j in range(n)]) for k in range(3))
+    s = tuple(jnp.stack([ys[15 + 6 * j + k] for j in range(n)]) for k in range(3))
+    Z = jnp.stack(_pair_columns(u, s, *kin), axis=2)
+    mask = jnp.asarray(_subtree_mask(robot), dtype=qT.dtype)
+    return Z * mask[:, :, None, None]
+
+
+def _joint_columns(robot: Robot, qT, qdT, qddT):
+    """Armature and friction columns of joint ``j``'s row, ``[qdd, qd, sgn(qd), 1]``,
+    ``(n, 4, B)``."""
+    return jnp.stack([qddT, qdT, _friction(robot, qdT), jnp.ones_like(qT)], axis=1)
+
+
+def _chain_regressor(robot: Robot, q, qd, qdd):
+    """Full regressor ``(B, n, 14 n)`` of a serial chain for one chunk of samples."""
+    nb, n = q.shape
+    qT, qdT, qddT = q.T, qd.T, qdd.T
+    Z = _chain_inertial_regressor(robot, qT, qdT, qddT).reshape(n, 10 * n, nb)
+    eye = jnp.eye(n, dtype=q.dtype)[:, :, None, None]
+    J = (eye * _joint_columns(robot, qT, qdT, qddT)[None]).reshape(n, 4 * n, nb)
+    return jnp.transpose(jnp.concatenate([Z, J], axis=1), (2, 0, 1))
+
+
+def _chain_inverse_dynamics(robot: Robot, q, qd, qdd):
+    """Torques ``(B, n)`` of a serial chain for one chunk, joint terms included."""
+    qT, qdT, qddT = q.T, qd.T, qdd.T
+    tau = jnp.stack(_chain_rnea(robot, qT, qdT, qddT, robot.gravity_vector))
+    tau = (
+        tau
+        + robot.armature[:, None] * qddT
+        + robot.viscous[:, None] * qdT
+        + robot.coulomb[:, None] * _friction(robot, qdT)
+        + robot.offset[:, None]
+    )
+    return tau.T
+
+
+_CHAIN_CHUNK = 4096  # samples per chunk: a chunk's arrays stay in cache
+
+
+def _chunk_size(N: int, target: int = _CHAIN_CHUNK) -> int:
+    """A chunk that divides ``N`` (no padding, no copy of a sliced output) when one between
+    ``target / 4`` and ``target`` exists, else ``target`` (the input is padded)."""
+    if N <= target:
+        return max(N, 1)
+    for c in range(target, target // 4 - 1, -1):
+        if N % c == 0:
+            return c
+    return target
+
+
+def _map_chunks(fn, *arrays):
+    """``fn`` over fixed-size chunks of the leading (sample) axis with ``lax.map``."""
+    N = arrays[0].shape[0]
+    c = _chunk_size(N)
+    n_chunks = -(-N // c)
+    pad = n_chunks * c - N
+    xs = tuple(
+        jnp.concatenate([x, jnp.zeros((pad,) + x.shape[1:], x.dtype)]) if pad else x for x in arrays
+    )
+    out = jax.lax.map(lambda a: fn(*a), tuple(x.reshape((n_chunks, c) + x.shape[1:]) for x in xs))
+    out = out.reshape((n_chunks * c,) + out.shape[2:])
+    return out[:N] if pad else out
+
+
+# --------------------------------------------------------------------------------------------
 # batched, jitted public functions (no input checks: call the Robot methods for those)
 
 
@@ -830,7 +1088,13 @@ def jacobian(robot: Robot, q: Float[Array, "N n"], link: int) -> Float[Array, "N
 
 @jax.jit
 def inverse_dynamics(robot: Robot, q, qd, qdd) -> Float[Array, "N n"]:
-    """Batched RNEA torques including armature, friction and offset."""
+    """Batched RNEA torques including armature, friction and offset.
+
+    Serial chains: batch-minor kernels over chunks of samples; trees: the vmapped single-sample
+    kernel.
+    """
+    if _is_chain(robot):
+        return _map_chunks(functools.partial(_chain_inverse_dynamics, robot), q, qd, qdd)
     return jax.vmap(_rnea_single, in_axes=(None, 0, 0, 0, None))(
         robot, q, qd, qdd, robot.gravity_vector
     )
@@ -838,7 +1102,14 @@ def inverse_dynamics(robot: Robot, q, qd, qdd) -> Float[Array, "N n"]:
 
 @jax.jit
 def regressor(robot: Robot, q, qd, qdd) -> Float[Array, "N n p"]:
-    """Batched regressor ``W (N, n, 14 n)``, ``tau = W @ robot.parameters``."""
+    """Batched regressor ``W (N, n, 14 n)``, ``tau = W @ robot.parameters``.
+
+    The stacked regressor is large (8 * 14 n^2 bytes a sample: 0.4 GB for 100,000 TX90 samples)
+    and writing it is most of the cost; least squares needs only
+    :func:`regressor_normal_equations`.
+    """
+    if _is_chain(robot):
+        return _map_chunks(functools.partial(_chain_regressor, robot), q, qd, qdd)
     return jax.vmap(_regressor_single, in_axes=(None, 0, 0, 0))(robot, q, qd, qdd)
 
 
@@ -960,6 +1231,42 @@ def coriolis_matrix(robot: Robot, q, qd) -> Float[Array, "N n n"]:
     return jax.vmap(_coriolis_matrix_single, in_axes=(None, 0, 0))(robot, q, qd)
 
 
+def _chain_row_blocks(n: int) -> list[np.ndarray]:
+    """Columns of the full regressor that can be non-zero in joint ``j``'s row of a serial chain:
+    the inertial columns of links ``j..n-1`` and joint ``j``'s own 4 columns."""
+    return [
+        np.concatenate([np.arange(10 * j, 10 * n), 10 * n + 4 * j + np.arange(4)]) for j in range(n)
+    ]
+
+
+def _chain_normal_equations_chunk(robot: Robot, q, qd, qdd, tau, wv):
+    """``(G_j, b_j)`` per joint row and ``|tau|^2`` of one chunk, rows weighted by ``wv (n, B)``.
+
+    ``G_j = Z_j Z_j^T`` with ``Z_j (P_j, B)`` the possibly non-zero columns of row ``j``
+    (:func:`_chain_row_blocks`): one matrix product per joint, contracting over the samples, and
+    ``sum_j P_j^2`` instead of ``n (14 n)^2`` multiply-adds a sample.
+    """
+    nb, n = q.shape
+    qT, qdT, qddT = q.T, qd.T, qdd.T
+    Z = _chain_inertial_regressor(robot, qT, qdT, qddT)
+    J = _joint_columns(robot, qT, qdT, qddT)
+    t = tau.T * wv
+    G, b = [], []
+    for j in range(n):
+        Zj = jnp.concatenate([Z[j, j:].reshape(-1, nb), J[j]], axis=0) * wv[j]
+        G.append(Zj @ Zj.T)
+        b.append(Zj @ t[j])
+    return G, b, jnp.sum(t * t)
+
+
+def _vmap_normal_equations_chunk(robot: Robot, q, qd, qdd, tau, wv):
+    P = robot.n_parameters
+    W = jax.vmap(_regressor_single, in_axes=(None, 0, 0, 0))(robot, q, qd, qdd)
+    Wf = (W * wv.T[:, :, None]).reshape(-1, P)
+    tf = (tau * wv.T).reshape(-1)
+    return [Wf.T @ Wf], [Wf.T @ tf], tf @ tf
+
+
 @functools.partial(jax.jit, static_argnames=("chunk",))
 def _normal_equations(robot, q, qd, qdd, tau, w, chunk):
     N, n = q.shape
@@ -973,24 +1280,29 @@ def _normal_equations(robot, q, qd, qdd, tau, w, chunk):
 
     valid = padded(jnp.ones(N, dtype=q.dtype))
     P = 14 * n
+    if _is_chain(robot):
+        chunk_fn, blocks = _chain_normal_equations_chunk, _chain_row_blocks(n)
+    else:
+        chunk_fn, blocks = _vmap_normal_equations_chunk, [np.arange(P)]
 
     def body(acc, xs):
         qc, qdc, qddc, tc, vc = xs
-        Wc = jax.vmap(_regressor_single, in_axes=(None, 0, 0, 0))(robot, qc, qdc, qddc)
-        Wc = Wc * (vc[:, None, None] * w[None, :, None])
-        tc = tc * vc[:, None] * w[None, :]
-        Wf = Wc.reshape(-1, P)
-        tf = tc.reshape(-1)
-        return (acc[0] + Wf.T @ Wf, acc[1] + Wf.T @ tf, acc[2] + tf @ tf), None
+        out = chunk_fn(robot, qc, qdc, qddc, tc, w[:, None] * vc[None, :])
+        return jax.tree.map(jnp.add, acc, out), None
 
     init = (
-        jnp.zeros((P, P), q.dtype),
-        jnp.zeros(P, q.dtype),
+        [jnp.zeros((len(c), len(c)), q.dtype) for c in blocks],
+        [jnp.zeros(len(c), q.dtype) for c in blocks],
         jnp.zeros((), q.dtype),
     )
-    (A, b, c), _ = jax.lax.scan(
+    (G, g, c), _ = jax.lax.scan(
         body, init, (padded(q), padded(qd), padded(qdd), padded(tau), valid)
     )
+    A = jnp.zeros((P, P), q.dtype)
+    b = jnp.zeros(P, q.dtype)
+    for cols, Gj, gj in zip(blocks, G, g, strict=True):
+        A = A.at[np.ix_(cols, cols)].add(Gj)
+        b = b.at[cols].add(gj)
     return A, b, c
 
 
