@@ -1,10 +1,15 @@
 """The sweep engine: every cell's trials, jit + vmap in fixed-size chunks, resumable, distributable.
 
-* Plan. The cells of the specification are ordered by number of poses (the only factor that
-  changes array shapes); the trials of a group of equal ``n_poses`` are laid out cell-major in
-  *slots*, padded to a whole number of chunks of ``chunk_size`` slots. A chunk is therefore one
-  compiled call of fixed shape: the cell's factor values enter as traced arrays, only
-  ``n_poses`` and the method set are static, so a sweep compiles once per distinct ``n_poses``.
+* Plan. The cells of the specification are ordered by their static shape
+  (:meth:`~experiments.spec.SweepSpec.shape`: ``n_poses`` for hand-eye, the log lengths
+  ``round(duration rate)`` for dynid, the only factors that change array shapes); the trials of a
+  group of equal shape are laid out cell-major in *slots*, padded to a whole number of chunks of
+  ``chunk_size`` slots. A chunk is therefore one compiled call of fixed shape: the cell's factor
+  values enter as traced arrays, only the shape and the method set are static, so a sweep
+  compiles once per distinct shape.
+* Tasks. ``kind = "handeye"`` runs :class:`experiments.handeye.HandEyeTask`, ``kind = "dynid"``
+  :class:`experiments.dynid_task.DynidTask`; a task has ``coords``, ``variables()``,
+  ``launch(cells, trials, values, shape, device)`` (asynchronous) and ``finish(handle)`` (host).
 * Randomness. Trial ``t`` of cell ``c`` uses ``fold_in(fold_in(PRNGKey(seed), c), t)``: its draws
   depend on nothing else, so results are the same for any chunk size, device count or scheduler.
 * Devices. Chunks go round-robin to ``jax.devices()`` with one chunk in flight per device (JAX
@@ -27,7 +32,7 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
-from .spec import FACTORS, SweepSpec, spec_from_dict
+from .spec import SweepSpec, spec_from_dict
 from .store import Store, open_results
 
 __all__ = ["Plan", "make_plan", "run", "compute_chunk", "use_compilation_cache"]
@@ -52,14 +57,15 @@ def use_compilation_cache(path=None) -> str:
 class Plan:
     """Where every (cell, trial) lives and which chunks exist. Pure function of the spec."""
 
-    cells: tuple[dict, ...]  # in engine order (sorted by n_poses)
+    cells: tuple[dict, ...]  # in engine order (sorted by shape)
     trials: int
     chunk_size: int
-    chunks: tuple[tuple[int, int, int], ...]  # (n_poses, first slot, stop slot)
+    chunks: tuple[tuple, ...]  # (shape, first slot, stop slot); shape = spec.shape(cell)
     slot_cell: np.ndarray  # (slots,)
     slot_trial: np.ndarray
     slot_valid: np.ndarray
     slot_index: np.ndarray  # (cells, trials) -> slot
+    factors: tuple[str, ...] = ()  # column order of :attr:`table` (the spec kind's factors)
 
     @property
     def n_slots(self) -> int:
@@ -75,20 +81,20 @@ class Plan:
 
     @functools.cached_property
     def table(self) -> np.ndarray:
-        """``(cells, factors)`` table of factor values, columns in :data:`FACTORS` order."""
-        return np.array([[float(c[k]) for k in FACTORS] for c in self.cells])
+        """``(cells, factors)`` table of factor values, columns in :attr:`factors` order."""
+        return np.array([[float(c[k]) for k in self.factors] for c in self.cells])
 
 
 def make_plan(spec: SweepSpec) -> Plan:
-    cells = sorted(spec.cells(), key=lambda c: int(c["n_poses"]))  # stable: keeps design order
+    cells = sorted(spec.cells(), key=spec.shape)  # stable: keeps design order
     T, C = spec.trials, spec.chunk_size
     slot_cell, slot_trial, slot_valid, chunks = [], [], [], []
     index = np.zeros((len(cells), T), dtype=np.int64)
     start = 0
     while start < len(cells):
-        n = int(cells[start]["n_poses"])
+        n = spec.shape(cells[start])
         stop = start
-        while stop < len(cells) and int(cells[stop]["n_poses"]) == n:
+        while stop < len(cells) and spec.shape(cells[stop]) == n:
             stop += 1
         items = [(c, t) for c in range(start, stop) for t in range(T)]
         pad = -len(items) % C
@@ -111,10 +117,15 @@ def make_plan(spec: SweepSpec) -> Plan:
         slot_trial=np.array(slot_trial, dtype=np.int64),
         slot_valid=np.array(slot_valid, dtype=bool),
         slot_index=index,
+        factors=tuple(spec.factors),
     )
 
 
 def _make_task(spec: SweepSpec):
+    if spec.kind == "dynid":
+        from .dynid_task import DynidTask
+
+        return DynidTask(spec)
     from .handeye import HandEyeTask
 
     return HandEyeTask(spec)
@@ -137,10 +148,13 @@ def _template(spec: SweepSpec, plan: Plan, task) -> xr.Dataset:
     data["slot_valid"] = ("slot", plan.slot_valid)
     data["slot_index"] = (("cell", "trial"), plan.slot_index)
     vals = plan.table
-    for j, k in enumerate(FACTORS):
-        v = vals[:, j].astype(np.int64) if FACTORS[k][3] == "int" else vals[:, j]
+    for j, k in enumerate(plan.factors):
+        v = vals[:, j].astype(np.int64) if spec.factors[k][3] == "int" else vals[:, j]
         data[k] = ("cell", v)
     ds = xr.Dataset(data, coords=coords)
+    # constants of the task (e.g. dynid's true parameters): non-index coordinates, written once
+    for name, (dim, values) in getattr(task, "constant_coords", {}).items():
+        ds = ds.assign_coords({name: (dim, np.asarray(values))})
     for name in ds.variables:
         ds[name].encoding = {}
     return ds

@@ -29,6 +29,30 @@ error, 0.1 m translation error).
 
 The optional ``[dynid]`` table holds the controller-log impairments of the identification part of
 the default study (see :data:`DYNID_FACTORS`).
+
+Dynid sweeps. ``kind = "dynid"`` makes the factors of ``[baseline]`` / ``[sweep]`` the dynid
+impairments (:data:`DYNID_FACTORS`; same designs, trials, seed, chunks) and the task the TX90
+identification of :mod:`experiments.dynid_task`; ``methods`` / ``opencv`` / ``refine`` / ``bound``
+/ ``[dynid]`` do not apply there. The excitation is designed once per sweep, so its factors
+(:data:`EXCITATION_FACTORS`) go in ``[baseline]`` only::
+
+    kind = "dynid"
+    name = "dynid_impairments"
+    seed = 0
+    trials = 8
+    chunk_size = 4
+
+    [baseline]
+    noise_tau = 0.5
+
+    [sweep]
+    noise_tau = [0.1, 0.5, 2.0]
+    jitter = [0.0, 0.002]
+
+A hand-eye specification may carry the dynid sweep of the same study in ``[dynid_sweep]``
+(``trials``, ``chunk_size``, ``design`` and a ``[dynid_sweep.sweep]`` table): its baseline is
+the ``[dynid]`` table, its seed the specification's (:meth:`SweepSpec.dynid_sweep_spec`). It does
+not enter the hand-eye sweep's hash (those results do not depend on it).
 """
 
 from __future__ import annotations
@@ -45,6 +69,8 @@ from typing import Any
 __all__ = [
     "FACTORS",
     "DYNID_FACTORS",
+    "EXCITATION_FACTORS",
+    "KINDS",
     "OPENCV_AXXB",
     "OPENCV_AXZB",
     "SweepSpec",
@@ -84,6 +110,13 @@ DYNID_FACTORS: dict[str, tuple[Any, float, float, str]] = {
     "optimize_steps": (100, 0, 10_000, "int"),  # gradient steps of the excitation design
 }
 
+# The excitation of a dynid sweep is designed once (not per cell): these are not swept.
+EXCITATION_FACTORS = ("harmonics", "base_frequency", "optimize_steps")
+PREPROCESS_CUTOFF = 10.0  # Hz, dynid.preprocess's default low-pass (needs rate > 2 cutoff)
+MAX_LOG_ROWS = 2_000_000  # rows of one simulated log (memory of a chunk)
+
+KINDS = ("handeye", "dynid")
+
 # OpenCV peers: our name -> cv2 constant name.
 OPENCV_AXXB = {
     "tsai": "CALIB_HAND_EYE_TSAI",
@@ -107,7 +140,11 @@ _TOP_KEYS = {
     "baseline",
     "sweep",
     "dynid",
+    "dynid_sweep",
+    "kind",
 }
+_HANDEYE_ONLY = ("methods", "opencv", "refine", "bound", "dynid", "dynid_sweep")
+_DYNID_SWEEP_KEYS = {"trials", "chunk_size", "design", "sweep"}
 
 
 def available_methods() -> tuple[tuple[str, ...], tuple[str, ...]]:
@@ -158,17 +195,53 @@ class SweepSpec:
     baseline: tuple[tuple[str, Any], ...] = ()
     sweep: tuple[tuple[str, tuple[Any, ...]], ...] = ()
     dynid: tuple[tuple[str, Any], ...] = ()
+    kind: str = "handeye"
+    # the [dynid_sweep] table: (("trials", T), ("design", ...), ("sweep", ((factor, values),)))
+    dynid_sweep: tuple[tuple[str, Any], ...] = ()
 
     def __post_init__(self):
         _validate(self)
 
     # -- derived ------------------------------------------------------------------------------
     @property
+    def factors(self) -> dict[str, tuple[Any, float, float, str]]:
+        """The factor table of this kind: :data:`FACTORS` or :data:`DYNID_FACTORS`."""
+        return DYNID_FACTORS if self.kind == "dynid" else FACTORS
+
+    @property
     def baseline_values(self) -> dict[str, Any]:
-        """Every factor's baseline value (defaults of :data:`FACTORS` where not given)."""
-        out = {k: v[0] for k, v in FACTORS.items()}
+        """Every factor's baseline value (defaults of :attr:`factors` where not given)."""
+        out = {k: v[0] for k, v in self.factors.items()}
         out.update(dict(self.baseline))
         return out
+
+    def shape(self, cell: dict[str, Any]):
+        """The static shape of a cell's compiled chunk (cells of equal shape share a compile).
+
+        Hand-eye: ``n_poses``. Dynid: the rows of the identification log and of the held-out
+        log, ``(round(duration rate), round(min(duration, period) rate))``.
+        """
+        if self.kind == "dynid":
+            rate, duration = float(cell["rate"]), float(cell["duration"])
+            period = 1.0 / float(cell["base_frequency"])
+            return (int(round(duration * rate)), int(round(min(duration, period) * rate)))
+        return int(cell["n_poses"])
+
+    def dynid_sweep_spec(self) -> SweepSpec | None:
+        """The dynid sweep of ``[dynid_sweep]`` (baseline ``[dynid]``, this seed), or ``None``."""
+        if not self.dynid_sweep:
+            return None
+        d = dict(self.dynid_sweep)
+        return SweepSpec(
+            name=self.name + "_dynid",
+            seed=self.seed,
+            trials=d.get("trials", 4),
+            chunk_size=d.get("chunk_size", 4),
+            design=d.get("design", "one_at_a_time"),
+            baseline=self.dynid,
+            sweep=d.get("sweep", ()),
+            kind="dynid",
+        )
 
     @property
     def dynid_values(self) -> dict[str, Any]:
@@ -205,6 +278,17 @@ class SweepSpec:
 
     def to_dict(self) -> dict[str, Any]:
         """Plain dict (TOML / JSON compatible) that :func:`spec_from_dict` reads back."""
+        if self.kind == "dynid":
+            return {
+                "kind": "dynid",
+                "name": self.name,
+                "seed": self.seed,
+                "trials": self.trials,
+                "chunk_size": self.chunk_size,
+                "design": self.design,
+                "baseline": dict(self.baseline),
+                "sweep": {k: list(v) for k, v in self.sweep},
+            }
         d = {
             "name": self.name,
             "seed": self.seed,
@@ -220,13 +304,19 @@ class SweepSpec:
         }
         if self.dynid:
             d["dynid"] = dict(self.dynid)
+        if self.dynid_sweep:
+            ds = dict(self.dynid_sweep)
+            d["dynid_sweep"] = {k: v for k, v in ds.items() if k != "sweep"}
+            d["dynid_sweep"]["sweep"] = {k: list(v) for k, v in ds.get("sweep", ())}
         return d
 
     def science_hash(self) -> str:
-        """Hash of everything that determines the results (not the name, not the chunk size)."""
+        """Hash of everything that determines the results (not the name, not the chunk size;
+        not ``[dynid_sweep]``, a sweep of its own with its own hash)."""
         d = self.to_dict()
         d.pop("name")
         d.pop("chunk_size")
+        d.pop("dynid_sweep", None)
         blob = json.dumps(d, separators=(",", ":"))  # order matters: sweep order = cell order
         return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
@@ -237,21 +327,37 @@ class SweepSpec:
 
     def quick(self) -> SweepSpec:
         """A small version of the same sweep for tests: few trials and solvers, at most 2 values
-        per factor, at most 12 poses."""
+        per factor, at most 12 poses; dynid: at most 3 trials, logs of at most one period of the
+        excitation, at most 5 design steps (the ``[dynid_sweep]`` of a hand-eye spec likewise)."""
         sweep = {}
         for k, v in self.sweep:
             sweep[k] = [v[0], v[-1]] if len(v) > 1 else list(v)
+        if self.kind == "dynid":
+            return self.replace(
+                name=self.name + "_quick",
+                trials=min(self.trials, 3),
+                chunk_size=min(self.chunk_size, 4),
+                sweep=sweep,
+                baseline=_quick_dynid(dict(self.baseline), self.baseline_values),
+            )
         base = dict(self.baseline)
         if "n_poses" in sweep:
             sweep["n_poses"] = sorted({min(int(n), 12) for n in sweep["n_poses"]})
         base["n_poses"] = min(int(self.baseline_values["n_poses"]), 12)
         if "n_poses" in sweep and base["n_poses"] not in sweep["n_poses"]:
             sweep["n_poses"] = sorted({*sweep["n_poses"], base["n_poses"]})
-        dyn = dict(self.dynid)
-        dyn["duration"] = min(
-            float(self.dynid_values["duration"]), 1.0 / float(self.dynid_values["base_frequency"])
-        )
-        dyn["optimize_steps"] = min(int(self.dynid_values["optimize_steps"]), 5)
+        dyn = _quick_dynid(dict(self.dynid), self.dynid_values)
+        extra = {}
+        if self.dynid_sweep:
+            ds = dict(self.dynid_sweep)
+            extra["dynid_sweep"] = {
+                "trials": min(int(ds.get("trials", 4)), 3),
+                "chunk_size": min(int(ds.get("chunk_size", 4)), 4),
+                "design": ds.get("design", "one_at_a_time"),
+                "sweep": {
+                    k: [v[0], v[-1]] if len(v) > 1 else list(v) for k, v in ds.get("sweep", ())
+                },
+            }
         # Few solvers (compile time dominates small runs): Park and Shah where listed.
         ours = [m for m in ("park", "shah") if m in self.methods] or list(self.methods[:1])
         peers = [m for m in ("park", "shah") if m in self.opencv] or list(self.opencv[:1])
@@ -264,7 +370,16 @@ class SweepSpec:
             sweep=sweep,
             baseline=base,
             dynid=dyn,
+            **extra,
         )
+
+
+def _quick_dynid(d: dict[str, Any], values: dict[str, Any]) -> dict[str, Any]:
+    """``d`` (a dynid baseline) with the log at most one excitation period long and at most 5
+    excitation design steps."""
+    d["duration"] = min(float(values["duration"]), 1.0 / float(values["base_frequency"]))
+    d["optimize_steps"] = min(int(values["optimize_steps"]), 5)
+    return d
 
 
 def _validate(s: SweepSpec) -> None:
@@ -276,6 +391,11 @@ def _validate(s: SweepSpec) -> None:
             raise ValueError(f"{field} = {v!r}: expected an integer in [{lo}, {hi}].")
     if s.design not in ("grid", "one_at_a_time"):
         raise ValueError(f"design = {s.design!r}: expected 'grid' or 'one_at_a_time'.")
+    if s.kind not in KINDS:
+        raise ValueError(f"kind = {s.kind!r}: expected one of {', '.join(KINDS)}.")
+    if s.kind == "dynid":
+        _validate_dynid(s)
+        return
     for k, v in s.baseline:
         if k not in FACTORS:
             raise ValueError(
@@ -328,6 +448,55 @@ def _validate(s: SweepSpec) -> None:
         raise ValueError("methods and opencv are both empty: name at least one method to run.")
     if True in s.refine and not s.methods:
         raise ValueError("refine = true needs at least one hecal method to start from (methods).")
+    if s.dynid_sweep:
+        unknown = set(dict(s.dynid_sweep)) - _DYNID_SWEEP_KEYS
+        if unknown:
+            raise ValueError(
+                f"dynid_sweep: unknown key(s) {', '.join(sorted(unknown))}. Known keys: "
+                f"{', '.join(sorted(_DYNID_SWEEP_KEYS))} (factor values go in [dynid_sweep.sweep])."
+            )
+        try:
+            s.dynid_sweep_spec()
+        except ValueError as e:
+            raise ValueError(f"dynid_sweep: {e}") from None
+
+
+def _validate_dynid(s: SweepSpec) -> None:
+    """A dynid sweep: impairment factors only, in range; the excitation fixed; usable logs."""
+    for table, items in (("baseline", s.baseline), ("sweep", s.sweep)):
+        for k, _ in items:
+            if k not in DYNID_FACTORS:
+                raise ValueError(
+                    f"{table}: unknown dynid factor {k!r}. Known factors: "
+                    f"{', '.join(DYNID_FACTORS)}."
+                )
+    for k, v in s.baseline:
+        _check_value("baseline", k, v, DYNID_FACTORS[k])
+    for k, values in s.sweep:
+        if k in EXCITATION_FACTORS:
+            raise ValueError(
+                f"sweep.{k}: the excitation is designed once per dynid sweep; set {k} in "
+                f"[baseline] (swept factors: the impairments, not {', '.join(EXCITATION_FACTORS)})."
+            )
+        if len(values) == 0:
+            raise ValueError(f"sweep.{k}: give at least one value.")
+        if len(set(values)) != len(values):
+            raise ValueError(f"sweep.{k} = {list(values)}: values repeat; list each value once.")
+        for v in values:
+            _check_value("sweep", k, v, DYNID_FACTORS[k])
+    for cell in s.cells():
+        rate, duration = float(cell["rate"]), float(cell["duration"])
+        if rate <= 2 * PREPROCESS_CUTOFF:
+            raise ValueError(
+                f"rate = {rate:g} Hz is too low: preprocessing low-passes at "
+                f"{PREPROCESS_CUTOFF:g} Hz and needs a log rate above {2 * PREPROCESS_CUTOFF:g} Hz."
+            )
+        rows = max(s.shape(cell))
+        if rows > MAX_LOG_ROWS:
+            raise ValueError(
+                f"duration = {duration:g} s at rate = {rate:g} Hz gives {rows} log rows per trial, "
+                f"more than {MAX_LOG_ROWS}; shorten the log or lower the rate."
+            )
 
 
 def _as_tuple_items(d: dict | None, name: str, sequence: bool = False):
@@ -352,6 +521,24 @@ def spec_from_dict(d: dict[str, Any]) -> SweepSpec:
         raise ValueError(
             f"unknown key(s) {', '.join(sorted(unknown))} in the sweep specification. "
             f"Known keys: {', '.join(sorted(_TOP_KEYS))}; factors go in [baseline] / [sweep]."
+        )
+    kind = d.get("kind", "handeye")
+    if kind == "dynid":
+        given = sorted(k for k in _HANDEYE_ONLY if k in d)
+        if given:
+            raise ValueError(
+                f'{", ".join(given)}: not used by a dynid sweep (kind = "dynid"); its factors '
+                "are the impairments of [baseline] / [sweep] (experiments.spec.DYNID_FACTORS)."
+            )
+        return SweepSpec(
+            name=d.get("name", "sweep"),
+            seed=d.get("seed", 0),
+            trials=d.get("trials", 100),
+            chunk_size=d.get("chunk_size", 64),
+            design=d.get("design", "one_at_a_time"),
+            baseline=_as_tuple_items(d.get("baseline"), "baseline"),
+            sweep=_as_tuple_items(d.get("sweep"), "sweep", sequence=True),
+            kind="dynid",
         )
     methods = d.get("methods", ())
     if methods == "all" or methods == ["all"]:
@@ -379,7 +566,22 @@ def spec_from_dict(d: dict[str, Any]) -> SweepSpec:
         baseline=_as_tuple_items(d.get("baseline"), "baseline"),
         sweep=_as_tuple_items(d.get("sweep"), "sweep", sequence=True),
         dynid=_as_tuple_items(d.get("dynid"), "dynid"),
+        kind=kind,
+        dynid_sweep=_dynid_sweep_items(d.get("dynid_sweep")),
     )
+
+
+def _dynid_sweep_items(d: dict | None):
+    """The ``[dynid_sweep]`` table as hashable items (its ``sweep`` a tuple of (factor, values))."""
+    if d is None:
+        return ()
+    if not isinstance(d, dict):
+        raise ValueError(
+            f"dynid_sweep must be a table (trials, design, [dynid_sweep.sweep]), got {d!r}."
+        )
+    items = [(k, v) for k, v in d.items() if k != "sweep"]
+    items.append(("sweep", _as_tuple_items(d.get("sweep", {}), "dynid_sweep.sweep", sequence=True)))
+    return tuple(items)
 
 
 def load_spec(path: str | Path) -> SweepSpec:

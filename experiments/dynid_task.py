@@ -1,0 +1,282 @@
+"""The dynid trial of a sweep: simulate a controller log, preprocess it, identify, score.
+
+The excitation is designed once per sweep (:func:`design`: ``dynid.optimize_excitation`` of the
+Staubli TX90 for the condition number of its base regressor, from the spec's ``harmonics``,
+``base_frequency``, ``optimize_steps`` and seed). One trial of cell ``c``:
+
+1. key = ``fold_in(fold_in(PRNGKey(seed), c), t)``, split into ``(k_id, k_val)``;
+2. on the device (jit + vmap over the chunk): two controller logs of the excitation by
+   :func:`dynid.log.simulate_controller_arrays` with the cell's impairments (a traced
+   :class:`dynid.log.SamplingModel`): the identification log, ``round(duration rate)`` rows from
+   ``t = 0``, and a held-out log, ``round(min(duration, period) rate)`` rows from half a period on,
+   with its own draws;
+3. on the host (:meth:`DynidTask.finish`, numpy/scipy): ``dynid.preprocess`` of both logs with
+   the known ``torque_delay``; the base regressor ``Phi = [W_b, F]`` of the identification
+   samples (``dynid.identify``'s); Gautier's two-step weighted least squares (OLS, then the rows
+   of joint ``j`` weighted by ``1 / sigma_j``, ``sigma_j^2 = |r_j|^2 / (T - P / n)`` from the OLS
+   residuals; covariance ``(Phi^T S^-1 Phi)^-1``), exactly ``dynid.identify(method="wls")`` but
+   on samples zero-padded to a power-of-two length (padded rows add nothing to ``Phi^T Phi`` nor to
+   the residual sums; the degrees of freedom use the true ``T``), so one compile serves every
+   trial of a sweep;
+4. scores against the truth ``beta`` (the simulated robot's own base parameters,
+   :func:`true_base`):
+
+   * ``base_error = beta_hat - beta`` and ``base_std = sqrt(diag cov)`` per base parameter (SI),
+     the predicted standard deviation: ``mean(base_error^2) / mean(base_std^2)`` over trials is
+     the efficiency of the estimate against its own covariance (1: the covariance is honest);
+   * ``param_error = |beta_hat - beta| / |beta|`` (Euclidean norms over the base parameters);
+   * ``model_error = |Phi_test beta_hat - tau_test| / |tau_test|``: relative RMS error of the
+     predicted torques against the true, noise-free torques of the robot along one period of the
+     excitation (100 Hz grid) -- the parameter error weighted by how it matters for torques;
+   * ``torque_error``: relative RMS error of the predicted against the measured torques of the
+     preprocessed held-out log (what one sees on real data: includes the measurement noise).
+
+   A log that preprocessing or identification refuses (``ValueError``: a gap longer than the
+   filter allows, too short, not exciting) gives ``failed = 1`` and NaN scores.
+
+Results do not depend on the chunk size: every per-trial draw comes from the trial's own key and
+the host part treats trials one by one.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .spec import SweepSpec
+
+__all__ = ["DynidTask", "design", "true_base", "wls"]
+
+# dynid.log.SamplingModel's fields, all of them dynid factors of the spec
+_IMPAIRMENTS = (
+    "rate",
+    "jitter",
+    "latency",
+    "torque_delay",
+    "torque_jitter",
+    "repeat_prob",
+    "quantization_q",
+    "quantization_tau",
+    "noise_q",
+    "noise_tau",
+)
+# the robot's joint parameter of each friction column of the identification
+_FRICTION_OF = {"viscous": "fv", "coulomb": "fc", "offset": "fo"}
+_TEST_STEP = 0.01  # s, grid of the noise-free test torques
+
+
+@functools.lru_cache(maxsize=4)
+def design(harmonics: int, base_frequency: float, steps: int, seed: int):
+    """``(robot, setup, excitation)``: the TX90, its identification setup and the excitation
+    (``dynid.optimize_excitation``, 100 design instants, checked on 2000). Cached: the default
+    study's single identification case and its impairment sweep share one design."""
+    import dynid
+    from dynid.excitation import optimize_excitation
+    from dynid.identify import identification_setup
+
+    robot = dynid.models.tx90()
+    exc = optimize_excitation(
+        robot,
+        n_harmonics=int(harmonics),
+        omega_f=2 * np.pi * float(base_frequency),
+        steps=int(steps),
+        seed=int(seed),
+        n_samples=100,
+        check_samples=2000,
+    )
+    return robot, identification_setup(robot), exc
+
+
+def true_base(robot, setup) -> np.ndarray:
+    """The simulated robot's own base parameters in the order of ``setup.names``.
+
+    Rigid-body part: ``K_rb`` times the model's inertial and armature entries; friction part:
+    the model's coefficient of that column (viscous ``fv``, Coulomb ``fc``, offset ``fo``; a
+    column the robot does not have, e.g. Stribeck, is 0: the simulated torques hold none of it).
+    """
+    from dynid.identify import _rb_columns
+
+    p = np.asarray(robot.parameters, dtype=float)
+    rb = np.asarray(setup.K_rb) @ p[_rb_columns(robot.n_joints)]
+    by_name = dict(zip(robot.parameter_names, p, strict=True))
+    fr = [
+        by_name.get(f"{j}.{_FRICTION_OF.get(c, '')}", 0.0)
+        for j in robot.joint_names
+        for c in setup.friction.columns
+    ]
+    return np.concatenate([rb, np.asarray(fr, dtype=float)])
+
+
+@jax.jit
+def wls(Phi, tau, n_valid):
+    """Gautier's two-step WLS on zero-padded samples: ``(beta, covariance)``.
+
+    ``Phi (L, n, P)``, ``tau (L, n)``: the first ``n_valid`` samples real, the rest zeros. Zero rows
+    change neither the QR solution nor the residual sums, only the degrees of freedom, which are
+    corrected to ``n_valid n - P`` (``dynid.identify.least_squares_core`` counts ``L n - P``).
+    """
+    from dynid.identify import least_squares_core
+
+    L, n, P = Phi.shape
+    ols = least_squares_core(Phi, tau)
+    sd = ols.residual_std * jnp.sqrt((L * n - P) / (n_valid * n - P))
+    w = 1.0 / jnp.maximum(sd, jnp.finfo(Phi.dtype).tiny)
+    fit = least_squares_core(Phi, tau, weights=w)
+    return fit.beta, fit.covariance
+
+
+def _padded(T: int) -> int:
+    return max(256, 1 << (T - 1).bit_length())  # powers of two: few compiles
+
+
+class DynidTask:
+    """Dynid sweep task for the engine: output variables, coordinates, chunk computation."""
+
+    def __init__(self, spec: SweepSpec):
+        from dynid.identify import identification_regressor
+
+        d = spec.baseline_values
+        self.seed = spec.seed
+        self.factors = tuple(spec.factors)
+        self.robot, self.setup, exc = design(
+            int(d["harmonics"]), float(d["base_frequency"]), int(d["optimize_steps"]), spec.seed
+        )
+        self.trajectory = exc.trajectory
+        self.period = 1.0 / float(d["base_frequency"])
+        self.true = true_base(self.robot, self.setup)
+        self.coords = {"parameter": [str(n) for n in self.setup.names]}
+        # a non-index coordinate, written with the results (the report needs the truth)
+        self.constant_coords = {"true_value": ("parameter", self.true)}
+        t = jnp.arange(0.0, self.period, _TEST_STEP)
+        q, qd, qdd = self.trajectory.sample(t)
+        self._tau_test = np.asarray(self.robot.inverse_dynamics(q, qd, qdd))
+        self._phi_test = np.asarray(identification_regressor(self.setup, q, qd, qdd))
+        self._sim = {}
+
+    def variables(self):
+        f8, par = np.dtype("float64"), ("parameter",)
+        return {
+            "base_error": (par, f8, {"units": "SI", "long_name": "estimate - true base parameter"}),
+            "base_std": (par, f8, {"units": "SI", "long_name": "predicted standard deviation"}),
+            "param_error": ((), f8, {"long_name": "|beta_hat - beta| / |beta|"}),
+            "model_error": (
+                (),
+                f8,
+                {"long_name": "relative RMS error of the torques vs the noise-free truth"},
+            ),
+            "torque_error": (
+                (),
+                f8,
+                {"long_name": "relative RMS error of the torques vs the held-out log"},
+            ),
+            "n_samples": ((), np.dtype("int32"), {"long_name": "samples after preprocessing"}),
+            "failed": (
+                (),
+                np.dtype("int8"),
+                {"long_name": "1: preprocessing or identification refused the log"},
+            ),
+        }
+
+    def _simulator(self, shape):
+        """The compiled chunk function ``(seed_key, cells, trials, values) -> logs``."""
+        if shape in self._sim:
+            return self._sim[shape]
+        from dynid.log import SamplingModel, simulate_controller_arrays
+
+        n_id, n_val = shape
+        col = {k: self.factors.index(k) for k in _IMPAIRMENTS}
+        motion, torque = self.trajectory.sample, self.robot.inverse_dynamics
+        t_val = 0.5 * self.period
+
+        def one(seed_key, cell, trial, v):
+            key = jax.random.fold_in(jax.random.fold_in(seed_key, cell), trial)
+            k_id, k_val = jax.random.split(key)
+            model = SamplingModel(**{k: v[i] for k, i in col.items()})
+            t, q, tau, _ = simulate_controller_arrays(k_id, model, motion, torque, n_id)
+            tv, qv, tauv, _ = simulate_controller_arrays(
+                k_val, model, motion, torque, n_val, t_start=t_val
+            )
+            return {"t": t, "q": q, "tau": tau, "t_val": tv, "q_val": qv, "tau_val": tauv}
+
+        fn = jax.jit(jax.vmap(one, in_axes=(None, 0, 0, 0)))
+        self._sim[shape] = fn
+        return fn
+
+    def launch(self, cells, trials, values, shape, device=None):
+        fn = self._simulator(tuple(shape))
+        dtype = jnp.zeros(()).dtype  # float64 under x64
+        args = (
+            jax.random.PRNGKey(self.seed),
+            jnp.asarray(cells, jnp.int32),
+            jnp.asarray(trials, jnp.int32),
+            jnp.asarray(values, dtype),
+        )
+        if device is not None:
+            args = jax.device_put(args, device)
+        return fn(*args), np.asarray(values, dtype=np.float64)
+
+    def finish(self, handle) -> dict[str, np.ndarray]:
+        logs, values = handle
+        logs = {k: np.asarray(v, dtype=np.float64) for k, v in jax.device_get(logs).items()}
+        C, P = len(values), len(self.true)
+        out = {k: np.full((C, P), np.nan) for k in ("base_error", "base_std")}
+        out.update({k: np.full(C, np.nan) for k in ("param_error", "model_error", "torque_error")})
+        out["n_samples"] = np.zeros(C, np.int32)
+        out["failed"] = np.zeros(C, np.int8)
+        delay = values[:, self.factors.index("torque_delay")]
+        for i in range(C):
+            try:
+                res = self._identify(logs, i, float(delay[i]))
+            except ValueError:  # refused log (gap, too short, not exciting): recorded, not fatal
+                out["failed"][i] = 1
+                continue
+            for k, v in res.items():
+                out[k][i] = v
+        return out
+
+    def _identify(self, logs, i: int, delay: float) -> dict:
+        from dynid.identify import identification_regressor
+        from dynid.log import JointLog
+        from dynid.preprocess import preprocess
+
+        n = self.robot.n_joints
+        s = preprocess(
+            JointLog(logs["t"][i], logs["q"][i], logs["tau"][i]), torque_delay=delay, n_joints=n
+        )
+        val = preprocess(
+            JointLog(logs["t_val"][i], logs["q_val"][i], logs["tau_val"][i]),
+            torque_delay=delay,
+            n_joints=n,
+        )
+        Phi = np.asarray(identification_regressor(self.setup, s.q, s.qd, s.qdd))
+        T, _, P = Phi.shape
+        if T * n <= P + n:
+            raise ValueError(f"{T} samples are too few for {P} base parameters")
+        L = _padded(T)
+        tau = np.asarray(s.tau)
+        beta, cov = wls(
+            np.concatenate([Phi, np.zeros((L - T, n, P))]),
+            np.concatenate([tau, np.zeros((L - T, n))]),
+            T,
+        )
+        beta, cov = np.asarray(beta), np.asarray(cov)
+        if not np.all(np.isfinite(beta)):
+            raise ValueError("the identification gave non-finite parameters")
+        Phi_val = np.asarray(identification_regressor(self.setup, val.q, val.qd, val.qdd))
+        tau_val = np.asarray(val.tau)
+        err = beta - self.true
+        return {
+            "base_error": err,
+            "base_std": np.sqrt(np.clip(np.diag(cov), 0.0, None)),
+            "param_error": np.linalg.norm(err) / np.linalg.norm(self.true),
+            "model_error": _rel(self._phi_test @ beta, self._tau_test),
+            "torque_error": _rel(Phi_val @ beta, tau_val),
+            "n_samples": T,
+        }
+
+
+def _rel(pred, ref) -> float:
+    return float(np.linalg.norm(pred - ref) / np.linalg.norm(ref))
