@@ -868,21 +868,16 @@ def _chain_step_transform(A, B, C, p0, Ra, s, c1, d):
     return R, tuple(p0[k] + Ra[k] * d for k in range(3))
 
 
-def _chain_forward(robot: Robot, qT, qdT, qddT, g, screws: bool = False):
-    """Forward RNEA pass over the chain: link-frame ``w, v, dw, dv`` as 12 arrays ``(n, B)``.
-
-    With ``screws``, also the screw ``S_j`` of every joint ``j <= i`` in link ``i``'s frame,
-    ``S_j^(i) = X_{i <- i-1} S_j^(i-1)`` (motion transform; slot ``j > i`` is zero): 6 n more
-    arrays, ``[u_0, s_0, u_1, ...]`` (angular, linear).
-    """
+def _chain_forward(robot: Robot, qT, qdT, qddT, g, transforms: bool = False):
+    """Forward RNEA pass over the chain: link-frame ``w, v, dw, dv`` as 12 arrays ``(n, B)``;
+    with ``transforms`` also the joint rotations (9, row-major) and offsets (3)."""
     n, nb = qT.shape
     dt = qT.dtype
     A, B, C, p0, Ra, Sw, Sv = _chain_constants(robot)
     s, c1, d = _chain_angles(robot, qT)
-    onehot = jnp.eye(n, dtype=dt)
 
     def step(carry, xs):
-        A_, B_, C_, p0_, Ra_, sw, sv, s_, c1_, d_, qd_, qdd_, oh = xs
+        A_, B_, C_, p0_, Ra_, sw, sv, s_, c1_, d_, qd_, qdd_ = xs
         w_p, v_p, dw_p, dv_p = (_t3(carry, k) for k in (0, 3, 6, 9))
         R, p = _chain_step_transform(A_, B_, C_, p0_, Ra_, s_, c1_, d_)
         sw, sv = _t3(sw), _t3(sv)
@@ -898,21 +893,40 @@ def _chain_forward(robot: Robot, qT, qdT, qddT, g, screws: bool = False):
             _tcross(v, swq),
         )
         new = w + v + dw + dv
-        if screws:
-            for j in range(n):
-                u, sl = _t3(carry, 12 + 6 * j), _t3(carry, 15 + 6 * j)
-                u2 = _tmtv(R, u)
-                s2 = _tmtv(R, _tadd(sl, _tcross(u, p)))
-                # the joint's own screw enters its slot (oh[j] is 1 there, 0 elsewhere)
-                new += _tadd(u2, _tscale(sw, oh[j])) + _tadd(s2, _tscale(sv, oh[j]))
-        return new, new
+        return new, (new + R[0] + R[1] + R[2] + p if transforms else new)
 
     z = jnp.zeros((nb,), dt)
     init = (z,) * 9 + tuple(jnp.broadcast_to(-g[k], (nb,)) for k in range(3))
-    init += (z,) * (6 * n if screws else 0)
-    xs = (A, B, C, p0, Ra, Sw, Sv, s, c1, d, qdT, qddT, onehot)
-    _, ys = jax.lax.scan(step, init, xs)
+    _, ys = jax.lax.scan(step, init, (A, B, C, p0, Ra, Sw, Sv, s, c1, d, qdT, qddT))
     return ys
+
+
+def _chain_screws(robot: Robot, R, p):
+    """The screw ``S_j`` of every joint ``j <= i`` in link ``i``'s frame (zero for ``j > i``):
+    ``S_j^(i) = X_{i <- i-1} S_j^(i-1)`` (motion transform), ``S_i^(i)`` the joint's own.
+
+    ``R`` (9) and ``p`` (3) are the joint transforms from :func:`_chain_forward` (materialised, so
+    each of the ``6 n`` outputs of a step costs a few multiply-adds). Returns per joint ``j`` the
+    pair ``u, s`` (angular, linear), each three arrays ``(n_i, B)``.
+    """
+    n = robot.n_joints
+    _, _, _, _, _, Sw, Sv = _chain_constants(robot)
+    onehot = jnp.eye(n, dtype=p[0].dtype)
+
+    def step(carry, xs):
+        Ri, pi, sw, sv, oh = (xs[0:3], xs[3:6], xs[6:9]), xs[9:12], xs[12], xs[13], xs[14]
+        new = ()
+        for j in range(n):
+            u, sl = _t3(carry, 6 * j), _t3(carry, 6 * j + 3)
+            u2 = _tmtv(Ri, u)
+            s2 = _tmtv(Ri, _tadd(sl, _tcross(u, pi)))
+            # the joint's own screw enters its slot (oh[j] is 1 there, 0 elsewhere)
+            new += _tadd(u2, _tscale(_t3(sw), oh[j])) + _tadd(s2, _tscale(_t3(sv), oh[j]))
+        return new, new
+
+    init = (jnp.zeros_like(p[0][0]),) * (6 * n)
+    _, ys = jax.lax.scan(step, init, (*R, *p, Sw, Sv, onehot))
+    return [(_t3(ys, 6 * j), _t3(ys, 6 * j + 3)) for j in range(n)]
 
 
 def _chain_rnea(robot: Robot, qT, qdT, qddT, g):
@@ -972,17 +986,15 @@ def _pair_columns(u, s, w, v, dw, dv):
     return out
 
 
-def _chain_inertial_regressor(robot: Robot, qT, qdT, qddT):
-    """Inertial part of the regressor of a serial chain, ``Z[j, i, c] = W[j, 10 i + c]``,
-    ``(n, n, 10, B)`` (zero unless ``j <= i``)."""
-    n = robot.n_joints
-    ys = _chain_forward(robot, qT, qdT, qddT, robot.gravity_vector, screws=True)
-    kin = [tuple(x[None] for x in _t3(ys, k)) for k in (0, 3, 6, 9)]  # (1, n_i, B)
-    u = tuple(jnp.stack([ys[12 + 6 * j + k] for j in range(n)]) for k in range(3))
-    s = tuple(jnp.stack([ys[15 + 6 * j + k] for j in range(n)]) for k in range(3))
-    Z = jnp.stack(_pair_columns(u, s, *kin), axis=2)
-    mask = jnp.asarray(_subtree_mask(robot), dtype=qT.dtype)
-    return Z * mask[:, :, None, None]
+def _chain_inertial_regressor(robot: Robot, qT, qdT, qddT) -> list:
+    """Inertial part of the regressor of a serial chain: per joint row ``j``, ``Z_j (n, 10, B)``
+    with ``Z_j[i, c] = W[j, 10 i + c]`` (exactly zero for ``i < j``: the screw slots are)."""
+    ys = _chain_forward(robot, qT, qdT, qddT, robot.gravity_vector, transforms=True)
+    kin = [_t3(ys, k) for k in (0, 3, 6, 9)]
+    return [
+        jnp.stack(_pair_columns(u, s, *kin), axis=1)
+        for u, s in _chain_screws(robot, ys[12:21], ys[21:24])
+    ]
 
 
 def _joint_columns(robot: Robot, qT, qdT, qddT):
@@ -995,7 +1007,7 @@ def _chain_regressor(robot: Robot, q, qd, qdd):
     """Full regressor ``(B, n, 14 n)`` of a serial chain for one chunk of samples."""
     nb, n = q.shape
     qT, qdT, qddT = q.T, qd.T, qdd.T
-    Z = _chain_inertial_regressor(robot, qT, qdT, qddT).reshape(n, 10 * n, nb)
+    Z = jnp.stack(_chain_inertial_regressor(robot, qT, qdT, qddT)).reshape(n, 10 * n, nb)
     eye = jnp.eye(n, dtype=q.dtype)[:, :, None, None]
     J = (eye * _joint_columns(robot, qT, qdT, qddT)[None]).reshape(n, 4 * n, nb)
     return jnp.transpose(jnp.concatenate([Z, J], axis=1), (2, 0, 1))
@@ -1253,7 +1265,7 @@ def _chain_normal_equations_chunk(robot: Robot, q, qd, qdd, tau, wv):
     t = tau.T * wv
     G, b = [], []
     for j in range(n):
-        Zj = jnp.concatenate([Z[j, j:].reshape(-1, nb), J[j]], axis=0) * wv[j]
+        Zj = jnp.concatenate([Z[j][j:].reshape(-1, nb), J[j]], axis=0) * wv[j]
         G.append(Zj @ Zj.T)
         b.append(Zj @ t[j])
     return G, b, jnp.sum(t * t)

@@ -5,7 +5,9 @@ Same process, same robot (the shipped Staubli TX90; Pinocchio reads the URDF tha
 torques), same 100,000 random states, float64:
 
 * ``robot.regressor`` (N x 6 x 84) vs a Python loop over ``pin.computeJointTorqueRegressor``
-  (inertial columns only: Pinocchio's regressor has no armature or friction columns);
+  (inertial columns only: Pinocchio's regressor has no armature or friction columns). Writing
+  the 0.4 GB of 100,000 stacked regressors is itself a large part of the time, so a plain fill
+  of an array of the same shape is timed too (the memory-bandwidth floor of this machine);
 * ``robot.inverse_dynamics`` vs a Python loop over ``pin.rnea`` and vs ``pin.rneaInParallel``
   (Pinocchio's own batched call, ``ModelPool``, 2 threads);
 * what identification needs: the normal equations ``W^T W``, ``W^T tau`` accumulated chunk by
@@ -29,6 +31,7 @@ import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 
+import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 import dynid  # noqa: E402
@@ -57,7 +60,7 @@ def main(argv=None) -> dict:
     ap.add_argument("--n", type=int, default=100_000, help="number of samples")
     ap.add_argument("--loop-samples", type=int, default=5_000, help="subset for Python loops")
     ap.add_argument("--repeat", type=int, default=3)
-    ap.add_argument("--chunk", type=int, default=8192, help="normal-equation chunk")
+    ap.add_argument("--chunk", type=int, default=4096, help="normal-equation chunk")
     ap.add_argument("--threads", type=int, default=2, help="rneaInParallel threads")
     args = ap.parse_args(argv)
 
@@ -90,6 +93,10 @@ def main(argv=None) -> dict:
     res["W_compile_s"] = _compile_time(R.regressor, robot, qj, qdj, qddj)
     res["W_jax_s"], W = _best(lambda: R.regressor(robot, qj, qdj, qddj), args.repeat)
     del W
+    fill = jax.jit(lambda x: jnp.broadcast_to(x[:, :1, None], (N, n, 14 * n)) * 2.0)
+    jax.block_until_ready(fill(qj))
+    res["W_fill_s"], W = _best(lambda: fill(qj), args.repeat)
+    del W
     t = time.perf_counter()
     for i in range(n_loop):
         pin.computeJointTorqueRegressor(model, data, q[i], qd[i], qdd[i])
@@ -115,13 +122,15 @@ def main(argv=None) -> dict:
 
     # --- normal equations (what identification needs)
     taun = np.asarray(tau)
-    ne = dynid.regressor_normal_equations(robot, q, qd, qdd, taun, chunk=args.chunk)  # compile
-    t0 = time.perf_counter()
+    w1 = jnp.ones(n, qj.dtype)
+    res["ne_compile_s"] = _compile_time(
+        R._normal_equations, robot, qj, qdj, qddj, jnp.asarray(taun), w1, chunk=args.chunk
+    )
+    ne = dynid.regressor_normal_equations(robot, q, qd, qdd, taun, chunk=args.chunk)  # warm up
     res["ne_jax_s"], ne = _best(
         lambda: dynid.regressor_normal_equations(robot, qj, qdj, qddj, taun, chunk=args.chunk),
         args.repeat,
     )
-    del t0
     P = 14 * n
     A = np.zeros((10 * n, 10 * n))
     b = np.zeros(10 * n)
@@ -140,22 +149,25 @@ def main(argv=None) -> dict:
     err_ne2 = np.abs(np.asarray(ne_full.WtW)[: 10 * n, : 10 * n] - A).max() / np.abs(A).max()
 
     us = 1e6 / N
-    print(f"\n{'':34s}{'total s':>10s}{'us/sample':>11s}")
+    print(f"\n{'':38s}{'total s':>10s}{'us/sample':>11s}")
     rows = [
-        ("regressor, dynid (jit, vmap)", res["W_jax_s"]),
+        ("regressor, dynid (jit)", res["W_jax_s"]),
         (f"regressor, pin loop (x{N // n_loop} of {n_loop})", res["W_pin_loop_s"]),
-        ("inverse dyn., dynid (jit, vmap)", res["id_jax_s"]),
+        ("  (writing an array that size)", res["W_fill_s"]),
+        ("inverse dyn., dynid (jit)", res["id_jax_s"]),
         ("inverse dyn., pin.rnea loop (scaled)", res["id_pin_loop_s"]),
         (f"inverse dyn., pin.rneaInParallel({args.threads})", res["id_pin_parallel_s"]),
         (f"normal eq., dynid (chunk {args.chunk})", res["ne_jax_s"]),
         ("normal eq., pin loop + numpy (scaled)", res["ne_pin_loop_s"]),
     ]
     for name, s in rows:
-        print(f"{name:34s}{s:10.3f}{s * us:11.2f}")
+        print(f"{name:38s}{s:10.3f}{s * us:11.2f}")
     print(f"\ncompile: regressor {res['W_compile_s']:.1f} s, inverse dynamics "
-          f"{res['id_compile_s']:.1f} s (apart from the run times above)")  # fmt: skip
+          f"{res['id_compile_s']:.1f} s, normal equations {res['ne_compile_s']:.1f} s "
+          "(apart from the run times above)")  # fmt: skip
     print("ratios (> 1: dynid faster)")
-    print(f"  regressor vs pin loop:            {res['W_pin_loop_s'] / res['W_jax_s']:7.1f}x")
+    print(f"  regressor vs pin loop:            {res['W_pin_loop_s'] / res['W_jax_s']:7.1f}x"
+          f"   (the write alone: {res['W_pin_loop_s'] / res['W_fill_s']:.1f}x)")  # fmt: skip
     print(f"  inverse dyn. vs pin.rnea loop:    {res['id_pin_loop_s'] / res['id_jax_s']:7.1f}x")
     print(f"  inverse dyn. vs rneaInParallel:   {res['id_pin_parallel_s'] / res['id_jax_s']:7.2f}x")
     print(f"  normal eq. vs pin loop + numpy:   {res['ne_pin_loop_s'] / res['ne_jax_s']:7.1f}x")
