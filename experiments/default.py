@@ -1,6 +1,6 @@
 """The default study of ``shared/DESIGN.md``: what ``python -m experiments default`` runs.
 
-Three parts, each written under ``OUT`` (default ``results/default``) and each resumable:
+Four parts, each written under ``OUT`` (default ``results/default``) and each resumable:
 
 1. ``OUT/sweep``: the Monte Carlo sweep of ``studies/default.toml`` (every solver, OpenCV on the
    same draws, the Cramer-Rao bound) through :func:`experiments.engine.run`;
@@ -11,7 +11,11 @@ Three parts, each written under ``OUT`` (default ``results/default``) and each r
    log of it (``dynid.simulate_controller_log``, impairments from the spec's ``[dynid]`` table),
    ``dynid.preprocess``, ``dynid.identify`` (weighted least squares), its base parameters, their
    relative standard deviations, the true base parameters, and measured against predicted
-   torques on a second log of the same trajectory (held out).
+   torques on a second log of the same trajectory (held out);
+4. ``OUT/dynid_sweep``: the impairment sweep of the spec's ``[dynid_sweep]`` (baseline: the
+   ``[dynid]`` table) through the same engine (:class:`experiments.dynid_task.DynidTask`): how the
+   errors of the base parameters and of the predicted torques grow with each impairment, on the
+   very excitation of part 3.
 
 Then ``OUT/report.html`` (:func:`experiments.report.write_report`).
 """
@@ -19,6 +23,7 @@ Then ``OUT/report.html`` (:func:`experiments.report.write_report`).
 from __future__ import annotations
 
 import json
+import time
 from pathlib import Path
 
 import numpy as np
@@ -152,26 +157,20 @@ def dynid_case(spec: SweepSpec, path, quick: bool = False) -> xr.Dataset:
     import jax
     import jax.numpy as jnp
 
-    import dynid
-    from dynid.excitation import optimize_excitation
     from dynid.identify import identify
     from dynid.log import simulate_controller_log
     from dynid.preprocess import preprocess
+
+    from .dynid_task import design, true_base
 
     path = Path(path)
     key = spec.science_hash() + ("q" if quick else "")
     if _done(path, key):
         return xr.open_zarr(path, consolidated=False).load()
     d = spec.dynid_values
-    robot = dynid.models.tx90()
-    exc = optimize_excitation(
-        robot,
-        n_harmonics=int(d["harmonics"]),
-        omega_f=2 * np.pi * d["base_frequency"],
-        steps=int(d["optimize_steps"]),
-        seed=spec.seed,
-        n_samples=40 if quick else 100,
-        check_samples=200 if quick else 2000,
+    # the excitation of the impairment sweep too (cached: designed once per process)
+    robot, setup, exc = design(
+        int(d["harmonics"]), float(d["base_frequency"]), int(d["optimize_steps"]), spec.seed
     )
     imp = {
         k: d[k]
@@ -202,11 +201,11 @@ def dynid_case(spec: SweepSpec, path, quick: bool = False) -> xr.Dataset:
     )
     samples = preprocess(log, torque_delay=d["torque_delay"])
     val = preprocess(val_log, torque_delay=d["torque_delay"])
-    ident = identify(robot, samples, method="wls")
+    ident = identify(robot, samples, method="wls", setup=setup)
     pred = np.asarray(ident.predict(jnp.asarray(val.q), jnp.asarray(val.qd), jnp.asarray(val.qdd)))
     names = [str(n) for n in ident.base_names]
     est = np.asarray(ident.base_parameters)
-    true = _true_base(robot, ident)
+    true = true_base(robot, ident.setup)
     joints = [str(j) for j in robot.joint_names]
     t_val = np.asarray(getattr(val, "t", np.arange(len(val.q)) / max(d["rate"], 1.0)))
     ds = xr.Dataset(
@@ -231,22 +230,6 @@ def dynid_case(spec: SweepSpec, path, quick: bool = False) -> xr.Dataset:
     )
     _write(ds, path, key)
     return ds
-
-
-def _true_base(robot, ident) -> np.ndarray:
-    """The simulated robot's own base parameters in the identification's order.
-
-    Rigid-body part: ``K_rb`` times the model's inertial and armature entries; friction part:
-    the model's coefficient of the same name (NaN where the model has none of that name).
-    """
-    from dynid.identify import _rb_columns
-
-    setup = ident.setup
-    p = np.asarray(robot.parameters, dtype=float)
-    rb = np.asarray(setup.K_rb) @ p[_rb_columns(robot.n_joints)]
-    by_name = dict(zip(robot.parameter_names, p, strict=True))
-    fr = np.array([by_name.get(n, np.nan) for n in setup.friction_names], dtype=float)
-    return np.concatenate([rb, fr])
 
 
 def _pieces_missing() -> list[str]:
@@ -290,12 +273,21 @@ def run_default(out=None, quick: bool = False, scheduler=None, progress: bool = 
     spec = load_spec(DEFAULT_SPEC)
     if quick:
         spec = spec.quick()
-    print(f"[1/4] sweep: {len(spec.cells())} cells x {spec.trials} trials -> {out / 'sweep'}")
+    print(f"[1/5] sweep: {len(spec.cells())} cells x {spec.trials} trials -> {out / 'sweep'}")
     run(spec, out / "sweep", scheduler=scheduler, progress=progress)
-    print(f"[2/4] posterior of the typical case -> {out / 'posterior.zarr'}")
+    print(f"[2/5] posterior of the typical case -> {out / 'posterior.zarr'}")
     posterior_case(spec, out / "posterior.zarr", quick=quick)
-    print(f"[3/4] TX90 identification from a simulated controller log -> {out / 'dynid.zarr'}")
+    print(f"[3/5] TX90 identification from a simulated controller log -> {out / 'dynid.zarr'}")
     dynid_case(spec, out / "dynid.zarr", quick=quick)
+    dyn = spec.dynid_sweep_spec()
+    if dyn is not None:
+        print(
+            f"[4/5] TX90 impairment sweep: {len(dyn.cells())} cells x {dyn.trials} trials -> "
+            f"{out / 'dynid_sweep'}"
+        )
+        t0 = time.perf_counter()
+        run(dyn, out / "dynid_sweep", scheduler=scheduler, progress=progress)
+        print(f"      ({time.perf_counter() - t0:.0f} s)")
     path = write_report(out)
-    print(f"[4/4] report -> {path}")
+    print(f"[5/5] report -> {path}")
     return path

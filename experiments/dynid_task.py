@@ -12,12 +12,10 @@ Staubli TX90 for the condition number of its base regressor, from the spec's ``h
    with its own draws;
 3. on the host (:meth:`DynidTask.finish`, numpy/scipy): ``dynid.preprocess`` of both logs with
    the known ``torque_delay``; the base regressor ``Phi = [W_b, F]`` of the identification
-   samples (``dynid.identify``'s); Gautier's two-step weighted least squares (OLS, then the rows
-   of joint ``j`` weighted by ``1 / sigma_j``, ``sigma_j^2 = |r_j|^2 / (T - P / n)`` from the OLS
-   residuals; covariance ``(Phi^T S^-1 Phi)^-1``), exactly ``dynid.identify(method="wls")`` but
-   on samples zero-padded to a power-of-two length (padded rows add nothing to ``Phi^T Phi`` nor to
-   the residual sums; the degrees of freedom use the true ``T``), so one compile serves every
-   trial of a sweep;
+   samples (``dynid.identify``'s, compiled for fixed-size chunks of samples); Gautier's two-step
+   weighted least squares (:func:`wls`: OLS, then the rows of joint ``j`` weighted by
+   ``1 / sigma_j``, ``sigma_j^2 = |r_j|^2 / (T - P / n)`` from the OLS residuals; covariance
+   ``(Phi^T S^-1 Phi)^-1``), the estimator of ``dynid.identify(method="wls")`` in numpy;
 4. scores against the truth ``beta`` (the simulated robot's own base parameters,
    :func:`true_base`):
 
@@ -110,26 +108,48 @@ def true_base(robot, setup) -> np.ndarray:
     return np.concatenate([rb, np.asarray(fr, dtype=float)])
 
 
-@jax.jit
-def wls(Phi, tau, n_valid):
-    """Gautier's two-step WLS on zero-padded samples: ``(beta, covariance)``.
+def wls(Phi: np.ndarray, tau: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Gautier's two-step WLS in numpy: ``(beta, covariance)`` of ``tau = Phi beta``.
 
-    ``Phi (L, n, P)``, ``tau (L, n)``: the first ``n_valid`` samples real, the rest zeros. Zero rows
-    change neither the QR solution nor the residual sums, only the degrees of freedom, which are
-    corrected to ``n_valid n - P`` (``dynid.identify.least_squares_core`` counts ``L n - P``).
+    ``Phi (T, n, P)``, ``tau (T, n)``. OLS first; ``sigma_j^2 = |r_j|^2 / (T - P / n)`` per joint
+    from its residuals; then the rows of joint ``j`` weighted by ``1 / sigma_j``; covariance
+    ``(Phi^T S^-1 Phi)^-1``: the estimator of ``dynid.identify(method="wls")``, with its
+    excitation check (``ValueError`` when a combination of base parameters is not excited).
+
+    Solved by the normal equations of the column-scaled regressor (unit column norms, so their
+    condition number is that of the scaled regressor squared, ~1e2-1e6 for a designed excitation:
+    ~1e-10 relative agreement with the QR of ``dynid.identify``). The products are ``einsum``
+    loops, not BLAS: a threaded BLAS next to XLA's threads on a loaded CPU took up to seconds
+    per trial, these take tens of milliseconds.
     """
-    from dynid.identify import least_squares_core
+    import scipy.linalg
 
-    L, n, P = Phi.shape
-    ols = least_squares_core(Phi, tau)
-    sd = ols.residual_std * jnp.sqrt((L * n - P) / (n_valid * n - P))
-    w = 1.0 / jnp.maximum(sd, jnp.finfo(Phi.dtype).tiny)
-    fit = least_squares_core(Phi, tau, weights=w)
-    return fit.beta, fit.covariance
+    T, n, P = Phi.shape
+    norms = np.sqrt(np.einsum("tnp,tnp->p", Phi, Phi))
+    scale = np.where(norms > 0, norms, 1.0)
+    A = Phi / scale  # unit columns
+    # per-joint normal equations, once: weighting joint j by w_j scales its share by w_j^2
+    G_j = np.einsum("tnp,tnq->npq", A, A)
+    b_j = np.einsum("tnp,tn->np", A, tau)
+    # dynid.identify's excitation check: a singular value of the scaled regressor below
+    # sqrt(eps) of the largest (an eigenvalue of its Gram matrix below eps) is not excited
+    ev = np.linalg.eigvalsh(G_j.sum(0))
+    if not ev[0] > np.finfo(float).eps * ev[-1]:
+        raise ValueError(
+            f"the samples do not excite every base parameter (scaled regressor condition number "
+            f"{np.sqrt(ev[-1] / max(ev[0], np.finfo(float).tiny)):.3g})"
+        )
 
+    def solve(w):
+        c = scipy.linalg.cho_factor(np.einsum("n,npq->pq", w**2, G_j))
+        beta = scipy.linalg.cho_solve(c, np.einsum("n,np->p", w**2, b_j))
+        cov = scipy.linalg.cho_solve(c, np.eye(P))
+        return beta / scale, cov / np.outer(scale, scale)
 
-def _padded(T: int) -> int:
-    return max(256, 1 << (T - 1).bit_length())  # powers of two: few compiles
+    beta, _ = solve(np.ones(n))
+    r = tau - np.einsum("tnp,p->tn", Phi, beta)
+    sd = np.sqrt(np.einsum("tn,tn->n", r, r) / ((T * n - P) / n))
+    return solve(1.0 / np.maximum(sd, np.finfo(float).tiny))
 
 
 class DynidTask:
@@ -255,14 +275,7 @@ class DynidTask:
         T, _, P = Phi.shape
         if T * n <= P + n:
             raise ValueError(f"{T} samples are too few for {P} base parameters")
-        L = _padded(T)
-        tau = np.asarray(s.tau)
-        beta, cov = wls(
-            np.concatenate([Phi, np.zeros((L - T, n, P))]),
-            np.concatenate([tau, np.zeros((L - T, n))]),
-            T,
-        )
-        beta, cov = np.asarray(beta), np.asarray(cov)
+        beta, cov = wls(Phi, np.asarray(s.tau, dtype=np.float64))
         if not np.all(np.isfinite(beta)):
             raise ValueError("the identification gave non-finite parameters")
         Phi_val = np.asarray(identification_regressor(self.setup, val.q, val.qd, val.qdd))

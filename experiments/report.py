@@ -10,7 +10,13 @@ Sections (each present when its results are):
 * posterior (``RESULTS/posterior.zarr``): corner plot of the posterior of X for the typical case
   with the truth marked, and its standard deviations next to Laplace's and the bound's;
 * dynid (``RESULTS/dynid.zarr``): the identified TX90 base parameters with relative standard
-  deviations (and the true values), measured against predicted torques on a held-out log.
+  deviations (and the true values), measured against predicted torques on a held-out log;
+* dynid impairment sweep (``RESULTS/dynid_sweep``, or ``RESULTS`` itself for a ``kind = "dynid"``
+  sweep): for every swept impairment, the median over trials of the relative error of the base
+  parameters, of the predicted torques against the noise-free truth and against the held-out log
+  (:mod:`experiments.dynid_task`), all other impairments at their baseline; a table of every
+  cell with those medians, the failed trials, and the efficiency of the estimate against its own
+  covariance (median over parameters of ``mean(error^2) / mean(predicted variance)``).
 
 Figures are matplotlib (Agg) PNGs embedded as base64.
 """
@@ -33,7 +39,7 @@ import xarray as xr  # noqa: E402
 from .spec import FACTORS, spec_from_dict  # noqa: E402
 from .store import SPEC_FILE, open_results  # noqa: E402
 
-__all__ = ["write_report", "build_report", "error_summary", "efficiency"]
+__all__ = ["write_report", "build_report", "error_summary", "efficiency", "dynid_summary"]
 
 QUANTITIES = {  # variable -> (CRLB variable, label, unit scale, unit)
     "rot_err_X": ("crlb_rot_X", "rotation error of X", np.rad2deg(1.0), "deg"),
@@ -51,6 +57,26 @@ FACTOR_LABELS = {
     "trans_B": ("tracker translation noise", 1e3, "mm"),
     "trans_range": ("translation range", 1e3, "mm"),
     "outlier_fraction": ("outlier fraction", 1.0, ""),
+}
+
+
+DYNID_LABELS = {  # dynid factor -> (label, display scale, unit)
+    "duration": ("log duration", 1.0, "s"),
+    "rate": ("query rate", 1.0, "Hz"),
+    "jitter": ("query jitter (std)", 1e3, "ms"),
+    "latency": ("position latency", 1e3, "ms"),
+    "torque_delay": ("torque delay", 1e3, "ms"),
+    "torque_jitter": ("torque jitter (std)", 1e3, "ms"),
+    "repeat_prob": ("repeated rows (probability)", 1.0, ""),
+    "quantization_q": ("position quantisation step", 1e6, "urad"),
+    "quantization_tau": ("torque quantisation step", 1.0, "N m"),
+    "noise_q": ("position noise (std)", 1e6, "urad"),
+    "noise_tau": ("torque noise (std)", 1.0, "N m"),
+}
+DYNID_ERRORS = {  # variable -> label
+    "param_error": "base parameters |b_hat - b| / |b|",
+    "model_error": "torques vs noise-free truth",
+    "torque_error": "torques vs held-out log",
 }
 
 
@@ -104,7 +130,7 @@ def _baseline_cells(ds: xr.Dataset, spec) -> dict[str, np.ndarray]:
     out = {}
     for f, _ in spec.sweep:
         keep = np.ones(ds.sizes["cell"], bool)
-        for g in FACTORS:
+        for g in spec.factors:
             if g != f:
                 keep &= np.isclose(ds[g].values, float(base[g]))
         idx = np.flatnonzero(keep)
@@ -115,7 +141,7 @@ def _baseline_cells(ds: xr.Dataset, spec) -> dict[str, np.ndarray]:
 def _baseline_cell(ds: xr.Dataset, spec) -> int:
     base = spec.baseline_values
     keep = np.ones(ds.sizes["cell"], bool)
-    for g in FACTORS:
+    for g in spec.factors:
         keep &= np.isclose(ds[g].values, float(base[g]))
     return int(np.flatnonzero(keep)[0])
 
@@ -374,6 +400,95 @@ def _dynid_section(dyn: xr.Dataset) -> str:
     return "\n".join(parts)
 
 
+def dynid_summary(ds: xr.Dataset) -> dict[str, np.ndarray]:
+    """Per cell of a dynid sweep: the median over the trials that did not fail of each error of
+    :data:`DYNID_ERRORS`, the counts of ``ok`` and ``failed`` trials, and ``efficiency``: the
+    median over base parameters of ``mean(base_error^2) / mean(base_std^2)`` over those trials
+    (1: the WLS covariance predicts the actual spread; above 1: it is optimistic)."""
+    ok = (ds.failed.values == 0) & ds.trial_done.values
+    out = {"ok": ok.sum(1), "failed": ((ds.failed.values == 1) & ds.trial_done.values).sum(1)}
+    for v in DYNID_ERRORS:
+        x = np.where(ok, ds[v].values, np.nan)
+        out[v] = np.array(
+            [np.median(r[np.isfinite(r)]) if np.isfinite(r).any() else np.nan for r in x]
+        )
+    err = np.where(ok[..., None], ds.base_error.values, np.nan)
+    std = np.where(ok[..., None], ds.base_std.values, np.nan)
+    eff = np.full(ds.sizes["cell"], np.nan)
+    for c in range(ds.sizes["cell"]):
+        if ok[c].any():
+            eff[c] = float(
+                np.median(np.nanmean(err[c] ** 2, axis=0) / np.nanmean(std[c] ** 2, axis=0))
+            )
+    out["efficiency"] = eff
+    return out
+
+
+def _dynid_sweep_section(ds: xr.Dataset, spec) -> str:
+    parts = ["<h2>TX90 identification against the sampling impairments</h2>"]
+    base = spec.baseline_values
+    parts.append(
+        f"<p>{ds.sizes['cell']} cells, {ds.sizes['trial']} trials per cell, seed {spec.seed}, "
+        f"design {html.escape(spec.design)}; per trial a simulated controller log of "
+        f"{base['duration']:g} s of the excitation ({base['harmonics']} harmonics, "
+        f"{base['base_frequency']:g} Hz) is preprocessed and identified by weighted least "
+        "squares; the errors are relative to the true base parameters of the simulated robot "
+        "and to the torques (noise-free along one period; measured on a held-out log). Medians "
+        "over the trials whose log preprocessing accepted.</p>"
+    )
+    summ = dynid_summary(ds)
+    colour = {v: plt.get_cmap("tab10")(i) for i, v in enumerate(DYNID_ERRORS)}
+    cells = {f: c for f, c in _baseline_cells(ds, spec).items() if len(c) >= 2}
+    if cells:
+        fig, axes = plt.subplots(
+            1, len(cells), figsize=(4 * len(cells), 3.6), squeeze=False, sharey=True
+        )
+        for ax, (f, idx) in zip(axes[0], cells.items(), strict=True):
+            name, fscale, funit = DYNID_LABELS.get(f, (f, 1.0, ""))
+            x = ds[f].values[idx] * fscale
+            for v, lab in DYNID_ERRORS.items():
+                ax.plot(x, summ[v][idx], "o-", ms=3, color=colour[v], label=lab)
+            ax.set_xlabel(f"{name} ({funit})" if funit else name)
+            ax.set_yscale("log")
+            ax.grid(True, which="both", alpha=0.3)
+        axes[0, 0].set_ylabel("median relative error")
+        axes[0, 0].legend(fontsize=7)
+        fig.suptitle("TX90 identification error against each impairment, others at baseline")
+        parts.append(
+            _figure(
+                "fig-dynid-impairments",
+                "Identification error against the sampling impairments",
+                fig,
+                f"({', '.join(cells)}; medians over trials)",
+            )
+        )
+    swept = [f for f, _ in spec.sweep]
+    rows = []
+    for c in range(ds.sizes["cell"]):
+        moved = [f for f in swept if not np.isclose(ds[f].values[c], float(base[f]))]
+        desc = ", ".join(f"{f} = {ds[f].values[c]:.4g}" for f in moved) or "baseline"
+        rows.append(
+            [c, desc, int(summ["ok"][c]), int(summ["failed"][c])]
+            + [float(summ[v][c]) for v in DYNID_ERRORS]
+            + [float(summ["efficiency"][c])]
+        )
+    desc = ", ".join(f"{k} = {base[k]:g}" for k in swept)
+    parts.append(
+        _table(
+            "table-dynid-impairments",
+            "Identification error in every cell",
+            ["cell", "impairments (off baseline)", "trials", "failed"]
+            + [f"median {lab}" for lab in DYNID_ERRORS.values()]
+            + ["efficiency (MSE / predicted variance)"],
+            rows,
+            f"Baseline: {desc}. Failed: logs that preprocessing or identification refused "
+            "(e.g. a gap between fresh rows longer than the low-pass allows). Efficiency: median "
+            "over base parameters; 1 means the WLS covariance predicts the actual spread.",
+        )
+    )
+    return "\n".join(parts)
+
+
 _CSS = (
     "body{font-family:sans-serif;max-width:1200px;margin:auto}table{border-collapse:collapse;"
     "font-size:12px}td,th{border:1px solid #bbb;padding:2px 6px;text-align:right}"
@@ -391,7 +506,10 @@ def build_report(results) -> str:
         meta = json.loads((sweep_dir / SPEC_FILE).read_text())
         spec = spec_from_dict(meta["spec"])
         ds = open_results(sweep_dir, complete=False)
-        parts.append(_sweep_section(ds, spec))
+        if spec.kind == "dynid":
+            parts.append(_dynid_sweep_section(ds, spec))
+        else:
+            parts.append(_sweep_section(ds, spec))
     if (results / "posterior.zarr").exists():
         parts.append(
             _posterior_section(xr.open_zarr(results / "posterior.zarr", consolidated=False).load())
@@ -400,6 +518,10 @@ def build_report(results) -> str:
         parts.append(
             _dynid_section(xr.open_zarr(results / "dynid.zarr", consolidated=False).load())
         )
+    dyn_dir = results / "dynid_sweep"
+    if (dyn_dir / SPEC_FILE).exists():
+        dyn_spec = spec_from_dict(json.loads((dyn_dir / SPEC_FILE).read_text())["spec"])
+        parts.append(_dynid_sweep_section(open_results(dyn_dir, complete=False), dyn_spec))
     if not parts:
         raise ValueError(f"{results} holds no sweep, posterior or dynid results to report.")
     head = "<h1>Uncertainty report</h1>"

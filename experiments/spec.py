@@ -351,7 +351,7 @@ class SweepSpec:
         if self.dynid_sweep:
             ds = dict(self.dynid_sweep)
             extra["dynid_sweep"] = {
-                "trials": min(int(ds.get("trials", 4)), 3),
+                "trials": min(int(ds.get("trials", 4)), 2),
                 "chunk_size": min(int(ds.get("chunk_size", 4)), 4),
                 "design": ds.get("design", "one_at_a_time"),
                 "sweep": {

@@ -180,6 +180,74 @@ def test_resume_after_kill_minus_9(tmp_path, tmp_path_factory):
     _same(uninterrupted, resumed)
 
 
+# A tiny dynid sweep: a 4 s excitation period (random start, no design steps), 4 s logs at 200 Hz,
+# two noise levels; every code path of a dynid trial (two shapes would only add a compile).
+DYNID = dict(
+    kind="dynid",
+    name="dynid_test",
+    seed=3,
+    trials=3,
+    chunk_size=2,
+    baseline=dict(duration=4.0, base_frequency=0.25, optimize_steps=0, rate=200.0),
+    sweep=dict(noise_tau=[0.5, 2.0]),
+)
+DYNID_VARS = (
+    "base_error",
+    "base_std",
+    "param_error",
+    "model_error",
+    "torque_error",
+    "n_samples",
+    "failed",
+)
+
+
+def test_dynid_sweep_from_the_command_line_and_chunk_size_independent(tmp_path):
+    from experiments.__main__ import main
+
+    spec_file = tmp_path / "dynid.toml"
+    spec_file.write_text(_toml(DYNID))
+    out = tmp_path / "cli"
+    assert main(["run", str(spec_file), "--out", str(out), "--no-progress"]) == 0
+    a = open_results(out)
+    assert a.sizes["cell"] == 2 and a.sizes["trial"] == 3 and bool(a.trial_done.all())
+    assert json.loads(a.attrs["spec"])["kind"] == "dynid"
+    assert a.sizes["parameter"] == a.true_value.size and np.all(np.isfinite(a.true_value))
+    assert np.all(a.failed.values == 0) and np.all(a.n_samples.values > 300)
+    for v in DYNID_VARS[:5]:
+        assert np.all(np.isfinite(a[v].values)), v
+    assert np.all(a.base_std.values > 0)
+    # more torque noise, larger errors (4x the noise: about 4x the error)
+    low, high = (a.noise_tau.values == 0.5), (a.noise_tau.values == 2.0)
+    for v in ("param_error", "model_error", "torque_error"):
+        assert np.median(a[v].values[high]) > 2 * np.median(a[v].values[low]), v
+    assert np.median(a.model_error.values[low]) < 0.05
+    b = run(spec_from_dict(dict(DYNID, chunk_size=3)), tmp_path / "c3", progress=False)
+    for v in DYNID_VARS:
+        np.testing.assert_array_equal(a[v].values, b[v].values, err_msg=v)
+    np.testing.assert_array_equal(a.noise_tau.values, b.noise_tau.values)
+
+
+@pytest.mark.parametrize(
+    "change, match",
+    [
+        (dict(sweep=dict(noise_tua=[0.1])), "unknown dynid factor 'noise_tua'"),
+        (dict(baseline=dict(n_poses=10)), "unknown dynid factor 'n_poses'"),
+        (dict(sweep=dict(noise_tau=[0.5, -1.0])), r"noise_tau = -1.0 is out of range"),
+        (dict(sweep=dict(repeat_prob=[0.95])), r"repeat_prob = 0.95 is out of range"),
+        (dict(sweep=dict(harmonics=[3, 5])), "designed once"),
+        (dict(sweep=dict(rate=[10.0])), "rate = 10 Hz is too low"),
+        (dict(methods=["park"]), "not used by a dynid sweep"),
+        (dict(kind="dynamics"), "kind = 'dynamics'"),
+    ],
+)
+def test_dynid_spec_validation_names_the_problem(change, match):
+    d = json.loads(json.dumps(DYNID))
+    d.update(change)
+    with pytest.raises(ValueError, match=match):
+        spec_from_dict(d)
+
+
 def test_other_spec_refused_for_existing_folder(reference, tmp_path):
     out = tmp_path / "r"
     run(_spec(trials=2), out, progress=False, max_chunks=1)
@@ -206,6 +274,8 @@ def test_other_spec_refused_for_existing_folder(reference, tmp_path):
         (dict(chunks=4), "unknown key"),
         (dict(methods=[], opencv=[]), "both empty"),
         (dict(refine=["yes"]), "refine"),
+        (dict(dynid_sweep=dict(sweep=dict(jiter=[0.1]))), "dynid_sweep: .*'jiter'"),
+        (dict(dynid_sweep=dict(trial=3)), "dynid_sweep: unknown key"),
     ],
 )
 def test_spec_validation_names_the_problem(change, match):
@@ -221,3 +291,12 @@ def test_packaged_default_study_is_valid():
     assert spec.bound and "refined" in spec.stages
     quick = spec.quick()
     assert quick.trials <= 6 and quick.science_hash() != spec.science_hash()
+    # the dynid impairment sweep of the study: its own spec, baseline [dynid], not in the hash
+    dyn = spec.dynid_sweep_spec()
+    assert dyn.kind == "dynid" and dyn.baseline_values == spec.dynid_values
+    assert {"noise_tau", "jitter", "torque_delay", "quantization_tau"} <= dict(dyn.sweep).keys()
+    assert spec.replace(dynid_sweep=None).science_hash() == spec.science_hash()
+    q = quick.dynid_sweep_spec()
+    assert q.trials <= 3 and len(q.cells()) <= len(dyn.cells())
+    ex = load_spec(ROOT / "experiments" / "studies" / "dynid_impairments.toml")
+    assert ex.kind == "dynid" and len(ex.cells()) > 10

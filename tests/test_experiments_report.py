@@ -8,12 +8,27 @@ import numpy as np
 import pytest
 import xarray as xr
 
-from experiments.report import efficiency, error_summary
+from experiments.report import dynid_summary, efficiency, error_summary
 from experiments.store import open_results
 
-FIGURES = ("fig-rot_range", "fig-noise_scale", "fig-n_poses", "fig-corner", "fig-torques")
-TABLES = ("table-errors", "table-bound", "table-efficiency", "table-efficiency-cells",
-          "table-posterior", "table-dynid-parameters", "table-torque-rmse")
+FIGURES = (
+    "fig-rot_range",
+    "fig-noise_scale",
+    "fig-n_poses",
+    "fig-corner",
+    "fig-torques",
+    "fig-dynid-impairments",
+)
+TABLES = (
+    "table-errors",
+    "table-bound",
+    "table-efficiency",
+    "table-efficiency-cells",
+    "table-posterior",
+    "table-dynid-parameters",
+    "table-torque-rmse",
+    "table-dynid-impairments",
+)
 
 
 @pytest.fixture(scope="module")
@@ -42,7 +57,7 @@ def test_report_has_every_figure_and_table(quick_study):
         assert base64.b64decode(m.group(1))[:8] == b"\x89PNG\r\n\x1a\n"
     for tid in TABLES:
         assert len(_table(text, tid)) >= 2, tid
-    assert "src=\"http" not in text and "<script" not in text  # self-contained
+    assert 'src="http' not in text and "<script" not in text  # self-contained
 
 
 def test_report_numbers_come_from_the_results_on_disk(quick_study):
@@ -52,9 +67,13 @@ def test_report_numbers_come_from_the_results_on_disk(quick_study):
     # The baseline cell of the sweep: median rotation error of X of hecal's Park, and its
     # efficiency, recomputed here from the zarr store, appear in the tables.
     base = {k: v for k, v in spec["baseline"].items()}
-    cell = int(np.flatnonzero(np.isclose(ds.rot_range.values, base["rot_range"])
-                              & np.isclose(ds.noise_scale.values, base["noise_scale"])
-                              & (ds.n_poses.values == base["n_poses"]))[0])
+    cell = int(
+        np.flatnonzero(
+            np.isclose(ds.rot_range.values, base["rot_range"])
+            & np.isclose(ds.noise_scale.values, base["noise_scale"])
+            & (ds.n_poses.values == base["n_poses"])
+        )[0]
+    )
     med = error_summary(ds, cell)[("rot_err_X", "park", "closed_form")][0]
     rows = {r[0]: r for r in _table(text, "table-errors")[1:]}
     assert float(rows["park"][1]) == pytest.approx(med, rel=1e-3)
@@ -71,6 +90,20 @@ def test_report_numbers_come_from_the_results_on_disk(quick_study):
     assert len(rows) == dyn.sizes["parameter"]
     assert rows[0][0] == str(dyn.parameter.values[0])
     assert float(rows[0][1]) == pytest.approx(float(dyn.estimate.values[0]), rel=1e-3)
+    # The dynid impairment sweep: one row per cell, its medians recomputed from its zarr store;
+    # more torque noise, larger parameter error.
+    dsw = open_results(out / "dynid_sweep")
+    summ = dynid_summary(dsw)
+    rows = _table(text, "table-dynid-impairments")[1:]
+    assert len(rows) == dsw.sizes["cell"]
+    for r in rows:
+        c = int(r[0])
+        assert int(r[2]) == summ["ok"][c] and int(r[3]) == summ["failed"][c]
+        assert float(r[4]) == pytest.approx(summ["param_error"][c], rel=1e-3)
+        assert float(r[6]) == pytest.approx(summ["torque_error"][c], rel=1e-3)
+    assert summ["failed"].sum() == 0
+    noise = dsw.noise_tau.values
+    assert summ["param_error"][noise.argmax()] > summ["param_error"][noise.argmin()]
     post = xr.open_zarr(out / "posterior.zarr", consolidated=False).load()
     assert post.tangent.shape[1] == 12 and np.all(np.isfinite(post.tangent.values))
 
