@@ -893,12 +893,18 @@ def _chain_forward(robot: Robot, qT, qdT, qddT, g, transforms: bool = False):
             _tcross(v, swq),
         )
         new = w + v + dw + dv
-        return new, (new + R[0] + R[1] + R[2] + p if transforms else new)
+        if not transforms:
+            return new, new
+        # many outputs a step: one stacked array each for the carry and the ys (fewer kernels)
+        return jnp.stack(new), jnp.stack(new + R[0] + R[1] + R[2] + p)
 
     z = jnp.zeros((nb,), dt)
     init = (z,) * 9 + tuple(jnp.broadcast_to(-g[k], (nb,)) for k in range(3))
-    _, ys = jax.lax.scan(step, init, (A, B, C, p0, Ra, Sw, Sv, s, c1, d, qdT, qddT))
-    return ys
+    xs = (A, B, C, p0, Ra, Sw, Sv, s, c1, d, qdT, qddT)
+    if not transforms:
+        return jax.lax.scan(step, init, xs)[1]
+    ys = jax.lax.scan(step, jnp.stack(init), xs)[1]
+    return tuple(ys[:, k] for k in range(ys.shape[1]))
 
 
 def _chain_screws(robot: Robot, R, p):
@@ -922,10 +928,12 @@ def _chain_screws(robot: Robot, R, p):
             s2 = _tmtv(Ri, _tadd(sl, _tcross(u, pi)))
             # the joint's own screw enters its slot (oh[j] is 1 there, 0 elsewhere)
             new += _tadd(u2, _tscale(_t3(sw), oh[j])) + _tadd(s2, _tscale(_t3(sv), oh[j]))
+        new = jnp.stack(new)
         return new, new
 
-    init = (jnp.zeros_like(p[0][0]),) * (6 * n)
+    init = jnp.zeros((6 * n,) + p[0].shape[1:], p[0].dtype)
     _, ys = jax.lax.scan(step, init, (*R, *p, Sw, Sv, onehot))
+    ys = tuple(ys[:, k] for k in range(6 * n))
     return [(_t3(ys, 6 * j), _t3(ys, 6 * j + 3)) for j in range(n)]
 
 
@@ -1251,32 +1259,32 @@ def _chain_row_blocks(n: int) -> list[np.ndarray]:
     ]
 
 
-def _chain_normal_equations_chunk(robot: Robot, q, qd, qdd, tau, wv):
-    """``(G_j, b_j)`` per joint row and ``|tau|^2`` of one chunk, rows weighted by ``wv (n, B)``.
+def _chain_normal_equations_chunk(robot: Robot, qT, qdT, qddT, tauT, wv):
+    """Per joint row ``j`` of one chunk (inputs ``(n, B)``, rows weighted by ``wv (n, B)``) the
+    augmented Gram matrix ``[Z_j; t_j] [Z_j; t_j]^T``: ``G_j = Z_j Z_j^T``, ``b_j = Z_j t_j`` and
+    ``|t_j|^2`` from one matrix product.
 
-    ``G_j = Z_j Z_j^T`` with ``Z_j (P_j, B)`` the possibly non-zero columns of row ``j``
-    (:func:`_chain_row_blocks`): one matrix product per joint, contracting over the samples, and
-    ``sum_j P_j^2`` instead of ``n (14 n)^2`` multiply-adds a sample.
+    ``Z_j (P_j, B)`` holds the possibly non-zero columns of row ``j`` (:func:`_chain_row_blocks`):
+    one product per joint, contracting over the samples, ``sum_j P_j^2`` instead of
+    ``n (14 n)^2`` multiply-adds a sample.
     """
-    nb, n = q.shape
-    qT, qdT, qddT = q.T, qd.T, qdd.T
+    n, nb = qT.shape
     Z = _chain_inertial_regressor(robot, qT, qdT, qddT)
     J = _joint_columns(robot, qT, qdT, qddT)
-    t = tau.T * wv
-    G, b = [], []
+    t = tauT[:, None, :]
+    out = []
     for j in range(n):
-        Zj = jnp.concatenate([Z[j][j:].reshape(-1, nb), J[j]], axis=0) * wv[j]
-        G.append(Zj @ Zj.T)
-        b.append(Zj @ t[j])
-    return G, b, jnp.sum(t * t)
+        Zj = jnp.concatenate([Z[j][j:].reshape(-1, nb), J[j], t[j]], axis=0) * wv[j]
+        out.append(Zj @ Zj.T)
+    return out
 
 
 def _vmap_normal_equations_chunk(robot: Robot, q, qd, qdd, tau, wv):
     P = robot.n_parameters
     W = jax.vmap(_regressor_single, in_axes=(None, 0, 0, 0))(robot, q, qd, qdd)
-    Wf = (W * wv.T[:, :, None]).reshape(-1, P)
-    tf = (tau * wv.T).reshape(-1)
-    return [Wf.T @ Wf], [Wf.T @ tf], tf @ tf
+    Wt = jnp.concatenate([W, tau[:, :, None]], axis=2) * wv.T[:, :, None]
+    Wf = Wt.reshape(-1, P + 1)
+    return [Wf.T @ Wf]
 
 
 @functools.partial(jax.jit, static_argnames=("chunk",))
@@ -1284,38 +1292,35 @@ def _normal_equations(robot, q, qd, qdd, tau, w, chunk):
     N, n = q.shape
     n_chunks = -(-N // chunk)
     pad = n_chunks * chunk - N
+    chain = _is_chain(robot)
 
     def padded(x):
-        return jnp.concatenate([x, jnp.zeros((pad,) + x.shape[1:], x.dtype)]).reshape(
-            (n_chunks, chunk) + x.shape[1:]
-        )
+        x = jnp.concatenate([x, jnp.zeros((pad,) + x.shape[1:], x.dtype)])
+        x = x.reshape((n_chunks, chunk) + x.shape[1:])
+        # the chain kernels take samples last: transposed once here, not chunk by chunk
+        return jnp.swapaxes(x, 1, 2) if chain and x.ndim == 3 else x
 
     valid = padded(jnp.ones(N, dtype=q.dtype))
     P = 14 * n
-    if _is_chain(robot):
+    if chain:
         chunk_fn, blocks = _chain_normal_equations_chunk, _chain_row_blocks(n)
     else:
         chunk_fn, blocks = _vmap_normal_equations_chunk, [np.arange(P)]
 
     def body(acc, xs):
         qc, qdc, qddc, tc, vc = xs
-        out = chunk_fn(robot, qc, qdc, qddc, tc, w[:, None] * vc[None, :])
-        return jax.tree.map(jnp.add, acc, out), None
+        wv = w[:, None] * vc[None, :]
+        out = chunk_fn(robot, qc, qdc, qddc, tc, wv)
+        return [a + g for a, g in zip(acc, out, strict=True)], None
 
-    init = (
-        [jnp.zeros((len(c), len(c)), q.dtype) for c in blocks],
-        [jnp.zeros(len(c), q.dtype) for c in blocks],
-        jnp.zeros((), q.dtype),
-    )
-    (G, g, c), _ = jax.lax.scan(
-        body, init, (padded(q), padded(qd), padded(qdd), padded(tau), valid)
-    )
+    init = [jnp.zeros((len(c) + 1, len(c) + 1), q.dtype) for c in blocks]
+    G, _ = jax.lax.scan(body, init, (padded(q), padded(qd), padded(qdd), padded(tau), valid))
     A = jnp.zeros((P, P), q.dtype)
     b = jnp.zeros(P, q.dtype)
-    for cols, Gj, gj in zip(blocks, G, g, strict=True):
-        A = A.at[np.ix_(cols, cols)].add(Gj)
-        b = b.at[cols].add(gj)
-    return A, b, c
+    for cols, Gj in zip(blocks, G, strict=True):
+        A = A.at[np.ix_(cols, cols)].add(Gj[:-1, :-1])
+        b = b.at[cols].add(Gj[:-1, -1])
+    return A, b, sum(Gj[-1, -1] for Gj in G)
 
 
 def regressor_normal_equations(
