@@ -3,6 +3,8 @@
 * :mod:`experiments.spec`: the sweep specification (TOML or Python), validated before anything runs;
 * :mod:`experiments.engine`: jit + vmap chunks over local devices or Dask, resumable zarr results;
 * :mod:`experiments.handeye`: the hand-eye trial (hecal solvers, OpenCV on the same draws, CRLB);
+* :mod:`experiments.dynid_task`: the dynid trial (simulated TX90 controller log, preprocessing,
+  weighted least squares) of a ``kind = "dynid"`` impairment sweep;
 * :mod:`experiments.report`: the self-contained HTML uncertainty report;
 * :mod:`experiments.default`: the default study (``python -m experiments default``).
 """

@@ -440,10 +440,14 @@ def _dynid_sweep_section(ds: xr.Dataset, spec) -> str:
     colour = {v: plt.get_cmap("tab10")(i) for i, v in enumerate(DYNID_ERRORS)}
     cells = {f: c for f, c in _baseline_cells(ds, spec).items() if len(c) >= 2}
     if cells:
+        ncols = min(4, len(cells))  # rows of at most 4 panels
+        nrows = -(-len(cells) // ncols)
         fig, axes = plt.subplots(
-            1, len(cells), figsize=(4 * len(cells), 3.6), squeeze=False, sharey=True
+            nrows, ncols, figsize=(4 * ncols, 3.4 * nrows), squeeze=False, sharey=True
         )
-        for ax, (f, idx) in zip(axes[0], cells.items(), strict=True):
+        for ax in axes.ravel()[len(cells) :]:
+            ax.set_visible(False)
+        for ax, (f, idx) in zip(axes.ravel(), cells.items(), strict=False):
             name, fscale, funit = DYNID_LABELS.get(f, (f, 1.0, ""))
             x = ds[f].values[idx] * fscale
             for v, lab in DYNID_ERRORS.items():
@@ -451,7 +455,8 @@ def _dynid_sweep_section(ds: xr.Dataset, spec) -> str:
             ax.set_xlabel(f"{name} ({funit})" if funit else name)
             ax.set_yscale("log")
             ax.grid(True, which="both", alpha=0.3)
-        axes[0, 0].set_ylabel("median relative error")
+        for row in axes:
+            row[0].set_ylabel("median relative error")
         axes[0, 0].legend(fontsize=7)
         fig.suptitle("TX90 identification error against each impairment, others at baseline")
         parts.append(

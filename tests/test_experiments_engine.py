@@ -300,3 +300,5 @@ def test_packaged_default_study_is_valid():
     assert q.trials <= 3 and len(q.cells()) <= len(dyn.cells())
     ex = load_spec(ROOT / "experiments" / "studies" / "dynid_impairments.toml")
     assert ex.kind == "dynid" and len(ex.cells()) > 10
+    exq = ex.quick()
+    assert exq.trials <= 3 and exq.baseline_values["duration"] <= 1 / 0.075 + 1e-9
