@@ -1,0 +1,88 @@
+"""The batch-minor serial-chain kernels (dynid.robot's fast path) against the vmapped
+single-sample kernels (the general path, checked against Pinocchio elsewhere), on robots the
+Pinocchio tests do not cover: prismatic joints in a chain, and a tree (which takes the general
+path through the same public functions)."""
+
+import numpy as np
+import pytest
+
+import dynid
+from dynid import robot as R
+
+N_STATES = 8
+TOL = 1e-10
+
+
+def _random_robot(parent, types, seed=0):
+    rng = np.random.default_rng(seed)
+    n = len(parent)
+    T = np.stack([R.pose_np(rng.normal(size=3) * 0.3, rng.normal(size=3)) for _ in range(n)])
+    inertial = []
+    for _ in range(n):
+        M = rng.normal(size=(3, 3))
+        Ic = M @ M.T * 0.1 + 0.05 * np.eye(3)
+        inertial.append(R.inertial_from_com(rng.uniform(0.5, 3.0), rng.normal(size=3) * 0.1, Ic))
+    joint = rng.uniform(0.1, 1.0, size=(4, n))
+    return R.Robot.create(
+        parent=parent,
+        joint_types=types,
+        T_parent_joint=T,
+        axis=rng.normal(size=(n, 3)),
+        inertial=np.array(inertial),
+        armature=joint[0],
+        viscous=joint[1],
+        coulomb=joint[2],
+        offset=joint[3],
+    )
+
+
+@pytest.fixture(
+    scope="module",
+    params=[
+        ((-1, 0, 1, 2, 3), ("revolute", "prismatic", "revolute", "prismatic", "revolute"), True),
+        ((-1, 0, 1, 1, 3), ("revolute", "revolute", "prismatic", "revolute", "revolute"), False),
+    ],
+    ids=["chain-with-prismatic", "tree"],
+)
+def case(request):
+    parent, types, chain = request.param
+    robot = _random_robot(parent, types)
+    rng = np.random.default_rng(1)
+    n = robot.n_joints
+    q, qd, qdd = (rng.normal(size=(N_STATES, n)) for _ in range(3))
+    return robot, q, qd, qdd, chain
+
+
+def test_fast_path_taken_only_for_chains(case):
+    assert R._is_chain(case[0]) is case[-1]
+
+
+def test_inverse_dynamics_and_regressor_match_single_sample_kernels(case):
+    import jax
+
+    robot, q, qd, qdd, _ = case
+    tau_ref = jax.vmap(R._rnea_single, in_axes=(None, 0, 0, 0, None))(
+        robot, q, qd, qdd, robot.gravity_vector
+    )
+    W_ref = jax.vmap(R._regressor_single, in_axes=(None, 0, 0, 0))(robot, q, qd, qdd)
+    tau = robot.inverse_dynamics(q, qd, qdd)
+    W = robot.regressor(q, qd, qdd)
+    np.testing.assert_allclose(tau, tau_ref, rtol=0, atol=TOL)
+    np.testing.assert_allclose(W, W_ref, rtol=0, atol=TOL)
+    np.testing.assert_allclose(np.asarray(W) @ np.asarray(robot.parameters), tau, atol=TOL)
+
+
+def test_weighted_normal_equations_match_stacked_regressor(case):
+    robot, q, qd, qdd, _ = case
+    n = robot.n_joints
+    tau = np.asarray(robot.inverse_dynamics(q, qd, qdd)) + 0.1
+    w = np.arange(1.0, n + 1)
+    # chunk 3: two full chunks and a zero-weight padded one
+    ne = dynid.regressor_normal_equations(robot, q, qd, qdd, tau, chunk=3, joint_weights=w)
+    Wf = (np.asarray(robot.regressor(q, qd, qdd)) * w[None, :, None]).reshape(-1, 14 * n)
+    tf = (tau * w).reshape(-1)
+    scale = np.abs(Wf.T @ Wf).max()
+    np.testing.assert_allclose(ne.WtW, Wf.T @ Wf, rtol=0, atol=1e-12 * scale)
+    np.testing.assert_allclose(ne.Wty, Wf.T @ tf, rtol=0, atol=1e-12 * np.abs(Wf.T @ tf).max())
+    np.testing.assert_allclose(ne.yty, tf @ tf, rtol=1e-12)
+    assert float(ne.n_rows) == N_STATES * n
