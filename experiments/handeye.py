@@ -9,8 +9,9 @@ One trial (pure JAX, vmapped over a chunk, jit-compiled once per ``n_poses``):
    ``B_i exp(xi)``, ``xi`` a uniformly random rotation and a 0.1 m random translation;
 3. every hecal closed form (``AX = XB`` methods on consecutive relative motions, ``AX = ZB``
    methods on the absolute poses), optionally followed by the maximum-likelihood refinement of
-   ``(X, Z)`` on the absolute poses (``hecal.refine``'s array core, started from that closed
-   form; for an ``AX = XB`` method ``Z`` is started from :func:`z_from_x`);
+   ``(X, Z)`` on the absolute poses (``hecal.refine.refine_fast``, the batched solver of the
+   same ML problem as ``hecal.refine``, started from that closed form; for an ``AX = XB``
+   method ``Z`` is started from :func:`z_from_x`);
 4. errors against the truth: geodesic rotation error (rad) and translation error (m) of X and Z;
 5. the Cramer-Rao bound at the true X, Z and poses (``hecal.crlb``): the traces of its rotation
    and translation blocks (rad^2, m^2), the floor of the mean squared error of any unbiased
@@ -29,6 +30,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from hecal.lie import inverse, rotation_error, translation_error
+from hecal.losses import _mm
 from hecal.synthetic import random_pose, sample_problem
 
 from .spec import FACTORS, OPENCV_AXXB, OPENCV_AXZB, SweepSpec, available_methods
@@ -38,8 +40,12 @@ __all__ = ["HandEyeTask", "draw", "z_from_x", "opencv_estimate"]
 _F = {k: i for i, k in enumerate(FACTORS)}
 
 
-def draw(key, v, n: int):
-    """One trial's problem: ``(A, B, X, Z, A_true, B_true)`` for factor values ``v``."""
+def draw(key, v, n: int, outliers: bool = True):
+    """One trial's problem: ``(A, B, X, Z, A_true, B_true)`` for factor values ``v``.
+
+    ``outliers=False`` (static) skips drawing the gross outliers, for sweeps whose outlier
+    fraction is zero in every cell; the other draws are the same either way.
+    """
     kp, ko, kb = jax.random.split(key, 3)
     s = v[_F["noise_scale"]]
     prob = sample_problem(
@@ -52,8 +58,10 @@ def draw(key, v, n: int):
         rot_B=s * v[_F["rot_B"]],
         trans_B=s * v[_F["trans_B"]],
     )
+    if not outliers:
+        return prob, jnp.zeros((), jnp.int32)
     outlier = jax.random.uniform(ko, (n,)) < v[_F["outlier_fraction"]]
-    gross = prob.B @ jax.vmap(lambda k: random_pose(k, jnp.pi, 0.1))(jax.random.split(kb, n))
+    gross = _mm(prob.B, jax.vmap(lambda k: random_pose(k, jnp.pi, 0.1))(jax.random.split(kb, n)))
     B = jnp.where(outlier[:, None, None], gross, prob.B)
     return prob._replace(B=B), outlier.sum()
 
@@ -84,12 +92,37 @@ def _closed_forms(A, B, axxb: tuple[str, ...], axzb: tuple[str, ...]):
     return out
 
 
-def _refine(A, B, X0, Z0, noise):
-    """ML refinement of ``(X, Z)`` on the absolute poses: ``(X, Z, converged)``."""
-    from hecal.refine import refine_arrays
+def _refine_chunk(A, B, X0, Z0, noise):
+    """ML refinement of ``(X, Z)`` on the absolute poses for a chunk: ``(X, Z, converged)``.
 
-    est = refine_arrays(A, B, X0, Z0, noise)
-    return est.X, est.Z, est.converged
+    Shapes: ``A, B (C, N, 4, 4)``, starts ``X0, Z0 (C, M, 4, 4)`` (M closed forms per trial).
+    ``hecal.refine.refine_fast`` with its fixed first-order Hessian for every start; where that
+    has not converged in 12 steps (gross outliers make the first-order model poor), the same
+    solver with the Gauss-Newton Hessian recomputed at every step, from the same start, replaces
+    it. The fallback is a branch at the chunk level (``lax.cond`` on "any member failed"), so
+    chunks of clean trials never pay for the Jacobians; every member's result depends on its
+    own data only (finished members are frozen), whatever else is in its chunk.
+    """
+    from hecal.refine import refine_fast
+
+    per_start = (None, None, 0, 0, None)
+    per_trial = (0, 0, 0, 0, 0)
+
+    def solve(**kw):
+        def one(A, B, X0, Z0, nz):
+            e = refine_fast(A, B, X0, Z0, nz, **kw)
+            return e.X, e.Z, e.converged
+
+        return jax.vmap(jax.vmap(one, per_start), per_trial)(A, B, X0, Z0, noise)
+
+    Xf, Zf, okf = solve()
+
+    def fallback(_):
+        Xg, Zg, okg = solve(hessian="gauss_newton", max_steps=50)
+        m = okf[..., None, None]
+        return jnp.where(m, Xf, Xg), jnp.where(m, Zf, Zg), jnp.where(okf, okf, okg)
+
+    return jax.lax.cond(jnp.all(okf), lambda _: (Xf, Zf, okf), fallback, None)
 
 
 def _bound(A_true, B_true, X, Z, noise):
@@ -113,27 +146,37 @@ def _noise(v):
 
 
 @functools.cache
-def batched_trial(n: int, axxb: tuple, axzb: tuple, refine: bool, bound: bool, draws: bool):
-    """The compiled chunk function ``(seed_key, cells, trials, values) -> dict of arrays``."""
+def batched_trial(
+    n: int, axxb: tuple, axzb: tuple, refine: bool, bound: bool, draws: bool, outliers: bool = True
+):
+    """The compiled chunk function ``(seed_key, cells, trials, values) -> dict of arrays``.
 
-    def one(seed_key, cell, trial, v):
+    Three stages: the draw and the closed forms (vmapped per trial), the refinement of every
+    start (a chunk-level function, see :func:`_refine_chunk`), the errors and the bound
+    (vmapped per trial).
+    """
+
+    def start(seed_key, cell, trial, v):
         key = jax.random.fold_in(jax.random.fold_in(seed_key, cell), trial)
-        prob, n_out = draw(key, v, n)
-        A, B = prob.A, prob.B
-        ests = _closed_forms(A, B, axxb, axzb)
-        out = {}
+        prob, n_out = draw(key, v, n, outliers)
+        ests = _closed_forms(prob.A, prob.B, axxb, axzb)
         if ests:
             X0 = jnp.stack([X for X, _ in ests])  # (M, 4, 4)
-            has_z = jnp.array([Z is not None for _, Z in ests])
-            Z0 = jnp.stack([z_from_x(A, B, X) if Z is None else Z for X, Z in ests])
-            stages = [(X0, Z0, has_z, jnp.full(len(ests), -1, jnp.int8))]
-            if refine:
-                # One LM in the graph, vmapped over the starting points (compiles once, not M
-                # times); every start gets (X, Z) from the absolute-pose ML problem.
-                Xr, Zr, ok = jax.vmap(_refine, in_axes=(None, None, 0, 0, None))(
-                    A, B, X0, Z0, _noise(v)
-                )
-                stages.append((Xr, Zr, jnp.ones(len(ests), bool), ok.astype(jnp.int8)))
+            Z0 = jnp.stack([z_from_x(prob.A, prob.B, X) if Z is None else Z for X, Z in ests])
+        else:
+            X0 = Z0 = jnp.zeros((0, 4, 4), prob.A.dtype)
+        return prob, n_out, X0, Z0
+
+    has_z = np.array([m not in axxb for m in axxb + axzb], bool)
+    M = len(has_z)
+
+    def score(prob, n_out, v, X0, Z0, ref):
+        out = {}
+        if M:
+            stages = [(X0, Z0, jnp.asarray(has_z), jnp.full(M, -1, jnp.int8))]
+            if ref is not None:
+                Xr, Zr, ok = ref
+                stages.append((Xr, Zr, jnp.ones(M, bool), ok.astype(jnp.int8)))
             cols = {k: [] for k in ("rot_err_X", "trans_err_X", "rot_err_Z", "trans_err_Z")}
             conv = []
             for X, Z, zmask, c in stages:
@@ -142,7 +185,7 @@ def batched_trial(n: int, axxb: tuple, axzb: tuple, refine: bool, bound: bool, d
                 cols["rot_err_Z"].append(jnp.where(zmask, rotation_error(Z, prob.Z), jnp.nan))
                 cols["trans_err_Z"].append(jnp.where(zmask, translation_error(Z, prob.Z), jnp.nan))
                 conv.append(c)
-            out = {k: jnp.stack(v, axis=-1) for k, v in cols.items()}  # (M, S)
+            out = {k: jnp.stack(c, axis=-1) for k, c in cols.items()}  # (M, S)
             out["conv"] = jnp.stack(conv, axis=-1)
         out["n_outliers"] = n_out.astype(jnp.int32)
         if bound:
@@ -150,10 +193,20 @@ def batched_trial(n: int, axxb: tuple, axzb: tuple, refine: bool, bound: bool, d
                 prob.A_true, prob.B_true, prob.X, prob.Z, _noise(v)
             )
         if draws:
-            out.update(A=A, B=B, X=prob.X, Z=prob.Z)
+            out.update(A=prob.A, B=prob.B, X=prob.X, Z=prob.Z)
         return out
 
-    return jax.jit(jax.vmap(one, in_axes=(None, 0, 0, 0)))
+    def chunk(seed_key, cells, trials, values):
+        prob, n_out, X0, Z0 = jax.vmap(start, in_axes=(None, 0, 0, 0))(
+            seed_key, cells, trials, values
+        )
+        ref = None
+        if refine and M:
+            # every start gets (X, Z) from the absolute-pose ML problem
+            ref = _refine_chunk(prob.A, prob.B, X0, Z0, jax.vmap(_noise)(values))
+        return jax.vmap(score)(prob, n_out, values, X0, Z0, ref)
+
+    return jax.jit(chunk)
 
 
 def opencv_estimate(A: np.ndarray, B: np.ndarray, method: str):
@@ -212,6 +265,7 @@ class HandEyeTask:
         self.refine = "refined" in self.stages
         self.bound = spec.bound
         self.seed = spec.seed
+        self.outliers = any(float(c["outlier_fraction"]) > 0 for c in spec.cells())
         self.methods = self.axxb + self.axzb + tuple(f"opencv_{m}" for m in self.cv)
         self.coords = {"solver": list(self.methods), "stage": list(self.stages)}
 
@@ -241,7 +295,9 @@ class HandEyeTask:
         return v
 
     def launch(self, cells, trials, values, n: int, device=None):
-        fn = batched_trial(n, self.axxb, self.axzb, self.refine, self.bound, bool(self.cv))
+        fn = batched_trial(
+            n, self.axxb, self.axzb, self.refine, self.bound, bool(self.cv), self.outliers
+        )
         dtype = jnp.zeros(()).dtype  # float64 under x64, float32 otherwise
         args = (
             jax.random.PRNGKey(self.seed),

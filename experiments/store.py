@@ -240,8 +240,12 @@ def open_results(path, complete: bool = True) -> xr.Dataset:
     # (selecting a label returns the whole axis); fixed-width unicode behaves.
     out = xr.Dataset(
         coords={
-            k: (raw[k].dims, np.asarray(raw[k].values.tolist()) if raw[k].dtype.kind not in "iufb"
-                else raw[k].values)
+            k: (
+                raw[k].dims,
+                np.asarray(raw[k].values.tolist())
+                if raw[k].dtype.kind not in "iufb"
+                else raw[k].values,
+            )
             for k in raw.coords
             if "slot" not in raw[k].dims
         }

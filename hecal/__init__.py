@@ -40,7 +40,7 @@ from .solve import (
 from . import losses, noise, robust
 from .noise import NoiseModel
 from .crlb import crlb, crlb_arrays
-from .refine import Estimate, refine, refine_arrays
+from .refine import Estimate, FastEstimate, refine, refine_arrays, refine_fast
 from .posterior import Posterior, posterior
 
 __all__ = [
@@ -87,6 +87,8 @@ __all__ = [
     "Estimate",
     "refine",
     "refine_arrays",
+    "refine_fast",
+    "FastEstimate",
     "posterior",
     "Posterior",
 ]

@@ -65,6 +65,8 @@ __all__ = [
     "negative_log_likelihood",
     "full_ml_residuals",
     "retract",
+    "is_shared",
+    "first_order_jacobian",
 ]
 
 
@@ -74,7 +76,19 @@ def _se3(T):
 
 # Lean matrix forms of exp / log / adjoint. They compute the same maps as jaxlie (checked in the
 # tests) but skip the quaternion round trip, which makes the residuals several times cheaper to
-# compile under the solvers' nested jacfwd / linearize.
+# compile under the solvers' nested jacfwd / linearize. Poses travel as (R, t): products of 3x3
+# blocks are written as broadcast-and-sum (``_mm``, ``_mv``) and the log picks its axis without
+# a gather, so that under vmap XLA fuses the whole residual into a few loops over the batch
+# (batched dots of 3x3 / 4x4 blocks, and a gather's transpose, a scatter, run one tiny item at a
+# time on CPU: together 2-3x the cost of the residual gradient).
+
+
+def _mm(a, b):
+    return jnp.sum(a[..., :, :, None] * b[..., None, :, :], axis=-2)
+
+
+def _mv(a, x):
+    return jnp.sum(a * x[..., None, :], axis=-1)
 
 
 def _hat(w):
@@ -100,19 +114,41 @@ def _coeffs(theta2):
     return a, b, c
 
 
-def _se3_exp(xi):
-    """``exp(xi)`` as a 4x4 matrix, xi = (rho, omega) (jaxlie order)."""
+def _split(T):
+    return T[..., :3, :3], T[..., :3, 3]
+
+
+def _pose(R, t):
+    top = jnp.concatenate([R, t[..., None]], -1)
+    bottom = jnp.broadcast_to(jnp.array([0, 0, 0, 1], R.dtype), top.shape[:-2] + (1, 4))
+    return jnp.concatenate([top, bottom], -2)
+
+
+def _exp_rt(xi):
+    """``exp(xi)`` as ``(R, t)``, xi = (rho, omega) (jaxlie order)."""
     rho, w = xi[..., :3], xi[..., 3:]
     W = _hat(w)
     a, b, c = _coeffs(jnp.sum(w**2, -1))
     eye = jnp.eye(3, dtype=xi.dtype)
-    W2 = W @ W
+    W2 = _mm(W, W)
     R = eye + a[..., None, None] * W + b[..., None, None] * W2
     V = eye + b[..., None, None] * W + c[..., None, None] * W2
-    t = jnp.einsum("...ij,...j->...i", V, rho)
-    top = jnp.concatenate([R, t[..., None]], -1)
-    bottom = jnp.broadcast_to(jnp.array([0, 0, 0, 1], xi.dtype), top.shape[:-2] + (1, 4))
-    return jnp.concatenate([top, bottom], -2)
+    return R, _mv(V, rho)
+
+
+def _se3_exp(xi):
+    """``exp(xi)`` as a 4x4 matrix, xi = (rho, omega) (jaxlie order)."""
+    return _pose(*_exp_rt(xi))
+
+
+def _compose(R1, t1, R2, t2):
+    """``(R1, t1) (R2, t2)``."""
+    return _mm(R1, R2), _mv(R1, t2) + t1
+
+
+def _inv_rt(R, t):
+    Rt = jnp.swapaxes(R, -1, -2)
+    return Rt, -_mv(Rt, t)
 
 
 def _so3_log(R):
@@ -120,66 +156,96 @@ def _so3_log(R):
     v = 0.5 * jnp.stack(
         [R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]], -1
     )
-    cos = 0.5 * (jnp.trace(R, axis1=-2, axis2=-1) - 1.0)
-    sin = jnp.linalg.norm(v, axis=-1)
+    cos = 0.5 * (R[..., 0, 0] + R[..., 1, 1] + R[..., 2, 2] - 1.0)
+    sin = jnp.sqrt(jnp.sum(v**2, -1))
     theta = jnp.arctan2(sin, cos)
     # Generic and small angles: w = theta / sin * v (series 1 + t^2 / 6 near 0).
     small = sin < 1e-6
     factor = jnp.where(small, 1.0 + theta**2 / 6, theta / jnp.where(small, 1.0, sin))
     w_generic = factor[..., None] * v
-    # Near pi, v loses the axis: read it from the symmetric part, a a^T = (S - cos I) / (1 - cos).
+    # Near pi, v loses the axis: read it from the symmetric part, a a^T = (S - cos I) / (1 - cos),
+    # the column of its largest diagonal entry (picked by masks, not a gather).
     S = 0.5 * (R + jnp.swapaxes(R, -1, -2))
     aaT = (S - cos[..., None, None] * jnp.eye(3, dtype=R.dtype)) / jnp.maximum(1.0 - cos, 1.0)[
         ..., None, None
     ]
-    d = jnp.diagonal(aaT, axis1=-2, axis2=-1)
-    j = jnp.argmax(d, axis=-1)
-    col = jnp.take_along_axis(aaT, j[..., None, None], axis=-1)[..., 0]
-    axis = col / jnp.sqrt(jnp.maximum(jnp.take_along_axis(d, j[..., None], -1), 1e-30))
+    d0, d1, d2 = aaT[..., 0, 0], aaT[..., 1, 1], aaT[..., 2, 2]
+    j0 = (d0 >= d1) & (d0 >= d2)
+    j1 = ~j0 & (d1 >= d2)
+    col = jnp.where(
+        j0[..., None], aaT[..., :, 0], jnp.where(j1[..., None], aaT[..., :, 1], aaT[..., :, 2])
+    )
+    dj = jnp.where(j0, d0, jnp.where(j1, d1, d2))
+    axis = col / jnp.sqrt(jnp.maximum(dj, 1e-30))[..., None]
     sgn = jnp.where(jnp.sum(axis * v, -1) < 0, -1.0, 1.0)
     w_pi = (sgn * theta)[..., None] * axis
     return jnp.where((cos < -0.9)[..., None], w_pi, w_generic)
 
 
-def _se3_log(T):
-    """``log(T)`` = (rho, omega) in jaxlie order."""
-    w = _so3_log(T[..., :3, :3])
+def _log_rt(R, t):
+    """``log((R, t))`` = (rho, omega) in jaxlie order."""
+    w = _so3_log(R)
     W = _hat(w)
     theta2 = jnp.sum(w**2, -1)
     a, b, _ = _coeffs(theta2)
     small = theta2 < 1e-3
     # V^-1 = I - W / 2 + d W^2, d = (1 - a / (2 b)) / theta^2 (series 1/12 + theta^2 / 720).
     d = jnp.where(small, 1 / 12 + theta2 / 720, (1 - a / (2 * b)) / jnp.where(small, 1.0, theta2))
-    Vinv = jnp.eye(3, dtype=T.dtype) - 0.5 * W + d[..., None, None] * (W @ W)
-    rho = jnp.einsum("...ij,...j->...i", Vinv, T[..., :3, 3])
-    return jnp.concatenate([rho, w], -1)
+    Vinv = jnp.eye(3, dtype=R.dtype) - 0.5 * W + d[..., None, None] * _mm(W, W)
+    return jnp.concatenate([_mv(Vinv, t), w], -1)
+
+
+def _se3_log(T):
+    """``log(T)`` = (rho, omega) in jaxlie order."""
+    return _log_rt(*_split(T))
 
 
 def _inv(T):
-    Rt = jnp.swapaxes(T[..., :3, :3], -1, -2)
-    t = -jnp.einsum("...ij,...j->...i", Rt, T[..., :3, 3])
-    top = jnp.concatenate([Rt, t[..., None]], -1)
-    return jnp.concatenate([top, T[..., 3:, :]], -2)
+    return _pose(*_inv_rt(*_split(T)))
 
 
 def _adjoint_inv(X):
     """``Ad_{X^-1}`` in jaxlie order: ``[[R^T, -R^T [t]x], [0, R^T]]``."""
     Rt = X[:3, :3].T
-    top = jnp.concatenate([Rt, -Rt @ _hat(X[:3, 3])], -1)
+    top = jnp.concatenate([Rt, -_mm(Rt, _hat(X[:3, 3]))], -1)
     bottom = jnp.concatenate([jnp.zeros_like(Rt), Rt], -1)
     return jnp.concatenate([top, bottom], -2)
 
 
+def _adjoint(T):
+    """``Ad_T`` in jaxlie order, batched: ``[[R, [t]x R], [0, R]]``."""
+    R, t = T[..., :3, :3], T[..., :3, 3]
+    top = jnp.concatenate([R, _mm(_hat(t), R)], -1)
+    bottom = jnp.concatenate([jnp.zeros_like(R), R], -1)
+    return jnp.concatenate([top, bottom], -2)
+
+
+def first_order_jacobian(B: Float[Array, "N 4 4"], absolute: bool) -> Float[Array, "N 6 p"]:
+    r"""Jacobian of the raw residuals ``e_k`` w.r.t. ``delta`` to first order in ``e_k``.
+
+    Absolute poses: ``(Z e^{dz} B_k)^-1 A_k X e^{dx} = e^{-Ad_{B_k^-1} dz} E_k e^{dx}``, so
+    ``de_k = dx - Ad_{B_k^-1} dz + O(|e_k| |delta|)``: ``J_k = [I, -Ad_{B_k^-1}]`` (6 x 12).
+    Motion pairs: ``(A_k X e^d)^-1 X e^d B_k = e^{-d} E_k e^{Ad_{B_k^-1} d}``, so
+    ``J_k = Ad_{B_k^-1} - I`` (6 x 6). Exact when the residuals vanish; it depends on the data
+    only, which makes it the fixed Hessian model of ``hecal.refine.refine_fast``.
+    """
+    Ad = _adjoint(_inv(B))
+    eye = jnp.broadcast_to(jnp.eye(6, dtype=B.dtype), Ad.shape)
+    return jnp.concatenate([eye, -Ad], -1) if absolute else Ad - eye
+
+
 def retract(T: Float[Array, "4 4"], delta: Float[Array, "6"]) -> Float[Array, "4 4"]:
     """``T @ exp(delta)`` (right retraction, jaxlie tangent order)."""
-    return T @ _se3_exp(delta)
+    return _pose(*_compose(*_split(T), *_exp_rt(delta)))
 
 
 def motion_residuals(
     X: Float[Array, "4 4"], A: Float[Array, "N 4 4"], B: Float[Array, "N 4 4"]
 ) -> Float[Array, "N 6"]:
     """``e_k = log((A_k X)^-1 X B_k)`` for motion pairs; zero when ``A_k X = X B_k``."""
-    return _se3_log(_inv(A @ X) @ (X @ B))
+    RX, tX = _split(X)
+    left = _inv_rt(*_compose(*_split(A), RX, tX))
+    return _log_rt(*_compose(*left, *_compose(RX, tX, *_split(B))))
 
 
 def absolute_residuals(
@@ -189,7 +255,8 @@ def absolute_residuals(
     B: Float[Array, "N 4 4"],
 ) -> Float[Array, "N 6"]:
     """``e_k = log((Z B_k)^-1 A_k X)`` for absolute poses; zero when ``A_k X = Z B_k``."""
-    return _se3_log(_inv(Z @ B) @ (A @ X))
+    left = _inv_rt(*_compose(*_split(Z), *_split(B)))
+    return _log_rt(*_compose(*left, *_compose(*_split(A), *_split(X))))
 
 
 def residual_covariances(
@@ -202,14 +269,38 @@ def residual_covariances(
     dtype = dtype or X.dtype
     SA, SB = noise.covariances(n, dtype)
     Ad = _adjoint_inv(X)
-    S = Ad @ SA @ Ad.T + SB
+    S = _mm(_mm(Ad, SA), Ad.T) + SB
     eye = jnp.broadcast_to(jnp.eye(6, dtype=dtype), S.shape)
     return jnp.where(noise.is_unspecified, eye, S)
 
 
-def _whiten(e: Float[Array, "N 6"], S: Float[Array, "N 6 6"]) -> Float[Array, "N 6"]:
-    L = jnp.linalg.cholesky(S)
-    return jax.vmap(lambda l, v: jax.scipy.linalg.solve_triangular(l, v, lower=True))(L, e)
+def _whiten(e: Float[Array, "N 6"], S: Float[Array, "*N 6 6"]) -> Float[Array, "N 6"]:
+    """``L_k^-1 e_k`` with ``S_k = L_k L_k^T``; ``S`` one ``(6, 6)`` for all k or ``(N, 6, 6)``.
+
+    Unrolled Cholesky and forward substitution (6x6 is tiny): elementwise over k and over any
+    vmapped batch, so they fuse; a LAPACK call per matrix and per evaluation otherwise dominates
+    the cost of the batched solvers.
+    """
+    n = S.shape[-1]
+    L = [[None] * n for _ in range(n)]
+    for j in range(n):
+        d = S[..., j, j] - sum(L[j][k] ** 2 for k in range(j))
+        L[j][j] = jnp.sqrt(d)
+        for i in range(j + 1, n):
+            L[i][j] = (S[..., i, j] - sum(L[i][k] * L[j][k] for k in range(j))) / L[j][j]
+    y = []
+    for i in range(n):
+        y.append((e[..., i] - sum(L[i][k] * y[k] for k in range(i))) / L[i][i])
+    return jnp.stack(y, -1)
+
+
+def is_shared(noise: NoiseModel) -> bool:
+    """Statically: does every measurement have the same covariance (scalar levels, one 6x6)?"""
+    scalars = all(
+        jnp.ndim(getattr(noise, k)) == 0 for k in ("rot_A", "trans_A", "rot_B", "trans_B")
+    )
+    covs = all(c is None or jnp.ndim(c) == 2 for c in (noise.cov_A, noise.cov_B))
+    return scalars and covs
 
 
 def whitened_residuals(
@@ -234,7 +325,10 @@ def whitened_residuals(
     else:
         Zd = retract(Z, delta[6:12])
         e = absolute_residuals(Xd, Zd, A, B)
-    S = residual_covariances(Xd, noise, n, e.dtype)
+    # one covariance for all measurements: factorise it once
+    S = residual_covariances(Xd, noise, 1, e.dtype)[0] if is_shared(noise) else None
+    if S is None:
+        S = residual_covariances(Xd, noise, n, e.dtype)
     return _whiten(e, S).reshape(-1)
 
 

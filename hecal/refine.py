@@ -40,11 +40,19 @@ from jaxtyping import Array, Bool, Float, Int, PRNGKeyArray
 
 from . import losses
 from . import robust as robust_mod
-from .crlb import laplace_covariance
+from .crlb import _default_rtol, laplace_covariance
 from .lie import check_pose_pairs, check_poses
 from .noise import NoiseModel
 
-__all__ = ["Estimate", "refine", "refine_arrays", "SOLVERS", "BACKENDS"]
+__all__ = [
+    "Estimate",
+    "FastEstimate",
+    "refine",
+    "refine_arrays",
+    "refine_fast",
+    "SOLVERS",
+    "BACKENDS",
+]
 
 SOLVERS = ("lm", "gn")
 BACKENDS = ("optimistix", "jaxopt")
@@ -55,7 +63,10 @@ class Estimate(eqx.Module):
 
     ``covariance``: of ``delta`` in ``T_true = T_est @ exp(delta)``, 6x6 (X) or 12x12 (X then Z),
     jaxlie order; ``+inf`` along unobservable directions. ``converged``: the solver met its
-    tolerance within ``max_steps``. ``cost``: ``0.5 |r|^2`` at the optimum (whitened).
+    tolerance within ``max_steps``, or its result passes the first-order test (Gauss-Newton
+    step ``J^+ r`` with predicted decrease below ``1e-12 cost``, or below 1e-10 rad / m; float32:
+    1e-5), which LM can miss when it stalls at the optimum. ``cost``: ``0.5 |r|^2`` at the
+    optimum (whitened).
     ``residuals``: whitened residuals ``(6N,)``. ``sigma2``: variance factor applied to the
     covariance (1 for a known noise model). ``rank`` / ``identifiable`` / ``null_space``: how well
     the data determine the unknowns. ``inliers``: measurements used (all, unless robust).
@@ -174,7 +185,21 @@ def _laplace(A, B, X, Z, noise, w, c2, robust):
     cost = 0.5 * jnp.sum(r**2)
     dof = jnp.maximum(6 * jnp.sum(w > 0) - p, 1)
     sigma2 = jnp.where(noise.is_unspecified, 2 * cost / dof, jnp.ones((), A.dtype))
-    return r, cost, sigma2, laplace_covariance(J, sigma2)
+    # First-order optimality at the result, independent of the solver's own (step-based) test:
+    # the Gauss-Newton step delta = J^+ r and its predicted decrease 0.5 |J delta|^2.
+    delta = jnp.linalg.lstsq(J, r)[0]
+    dec = 0.5 * jnp.sum((J @ delta) ** 2)
+    stationary = _stationary(cost, delta, dec, A.dtype)
+    return r, cost, sigma2, laplace_covariance(J, sigma2), stationary
+
+
+def _stationary(f, delta, dec, dtype, rtol=None):
+    """First-order stopping test: the predicted decrease ``dec`` of the step ``delta`` is below
+    ``rtol f`` (the cost's scale is arbitrary for unknown noise), or, for (near) noise-free data
+    where ``f -> 0``, the step is below ``xtol`` rad / m in every component."""
+    rtol_d, xtol = (1e-12, 1e-10) if dtype == jnp.float64 else (1e-5, 1e-5)
+    rtol = rtol_d if rtol is None else rtol
+    return jnp.isfinite(dec) & ((dec <= rtol * f) | (jnp.max(jnp.abs(delta)) <= xtol))
 
 
 def refine_arrays(
@@ -206,12 +231,13 @@ def refine_arrays(
     X, Z, ok, steps = _solve_chart(
         A, B, X0, Z0, noise, w, c2, solver, backend, max_steps, robust, rtol, atol
     )
-    r, cost, sigma2, cov = _laplace(A, B, X, Z, noise, w, c2, robust)
+    r, cost, sigma2, cov, stationary = _laplace(A, B, X, Z, noise, w, c2, robust)
     return Estimate(
         X=X,
         Z=Z,
         covariance=cov.covariance,
-        converged=ok & jnp.isfinite(cost),
+        # a solver that stalls at the optimum without meeting its step criterion still converged
+        converged=(ok | stationary) & jnp.isfinite(cost),
         cost=cost,
         num_steps=steps,
         residuals=r,
@@ -220,6 +246,149 @@ def refine_arrays(
         identifiable=cov.identifiable,
         null_space=cov.null_space,
         inliers=w > 0,
+    )
+
+
+class FastEstimate(eqx.Module):
+    """Result of :func:`refine_fast` (arrays only, so it crosses ``jax.vmap``).
+
+    ``converged``: the predicted decrease at the last accepted iterate met the tolerance within
+    ``max_steps``, every value is finite and the data determine every unknown; ``decrement``:
+    that predicted decrease ``0.5 g^T H^-1 g`` (cost units); ``cost``: ``0.5 |r|^2`` there;
+    ``identifiable``: the first-order information matrix has full rank (``hecal.crlb``'s test).
+    """
+
+    X: Float[Array, "4 4"]
+    Z: Float[Array, "4 4"] | None
+    converged: Bool[Array, ""]
+    cost: Float[Array, ""]
+    decrement: Float[Array, ""]
+    num_steps: Int[Array, ""]
+    identifiable: Bool[Array, ""]
+
+
+def refine_fast(
+    A: Float[Array, "N 4 4"],
+    B: Float[Array, "N 4 4"],
+    X0: Float[Array, "4 4"],
+    Z0: Float[Array, "4 4"] | None,
+    noise: NoiseModel,
+    *,
+    max_steps: int = 12,
+    rtol: float | None = None,
+    hessian: str = "first_order",
+) -> FastEstimate:
+    r"""The same maximum-likelihood (X, Z) as :func:`refine_arrays`, for batched sweeps.
+
+    A chord (fixed-Hessian quasi-Newton) iteration on the cost ``f = 0.5 |r|^2`` of
+    ``hecal.losses.whitened_residuals``:
+
+        delta = -H^-1 grad f(X, Z),   X <- X exp(delta_X),   Z <- Z exp(delta_Z),
+
+    with the *exact* gradient (reverse mode, including the dependence of the whitening on X) and
+    ``H = sum_k J_k^T S_k^-1 J_k`` from the first-order Jacobian
+    ``hecal.losses.first_order_jacobian`` and the residual covariances at the start, built and
+    factorised once. Its fixed points are exactly the stationary points of ``f``, the same optimum
+    as Levenberg-Marquardt's. The model Hessian differs from the Gauss-Newton one by terms of
+    the order of the residuals (small at the noise level), so the iteration converges linearly
+    and fast: at the default study's noise, from a Park-Martin start, the step shrinks about
+    30-fold per iteration and 3-5 steps meet the tolerance in float64. It stops
+    when, at the last accepted iterate, the predicted decrease ``0.5 g^T H^-1 g`` is below
+    ``rtol f`` (1e-12 in float64, 1e-5 in float32) or the next step is below 1e-10
+    (float32: 1e-5) rad / m in every component, or after ``max_steps``. A step
+    that fails the Armijo test is retried at a quarter of its length, so the cost never
+    increases (``-H^-1 g`` is a descent direction: ``H`` is positive definite), which keeps far
+    starts and outliers from diverging. Under ``jax.vmap`` the loop runs until the slowest
+    member stops, finished members frozen. No covariance (``hecal.crlb.crlb_arrays`` or
+    :func:`refine_arrays` give it). A degenerate motion set (rank-deficient ``H``) ends with
+    ``converged=False`` and ``identifiable=False``.
+
+    ``hessian="gauss_newton"`` recomputes ``H = J^T J`` from the exact Jacobian (``jax.jacfwd``)
+    at every accepted step instead: a damped Gauss-Newton method, about four times the cost of
+    a step, for starts far from the optimum and data with gross outliers, where the first-order
+    model is poor.
+    """
+    absolute = Z0 is not None
+    dtype = A.dtype
+    n = A.shape[0]
+    p = 12 if absolute else 6
+    eye = jnp.eye(p, dtype=dtype)
+
+    def inverse(H):
+        return jax.scipy.linalg.cho_solve((jnp.linalg.cholesky(0.5 * (H + H.T)), True), eye)
+
+    def residuals(d, X, Z):
+        return losses.whitened_residuals(d, X, Z, A, B, noise)
+
+    if hessian not in ("first_order", "gauss_newton"):
+        raise ValueError(f"hessian={hessian!r}; use 'first_order' or 'gauss_newton'.")
+    J = losses.first_order_jacobian(B, absolute)  # (N, 6, p)
+    if losses.is_shared(noise):
+        W = jnp.linalg.inv(losses.residual_covariances(X0, noise, 1, dtype)[0])
+        H = jnp.einsum("kia,ij,kjb->ab", J, W, J)
+    else:
+        W = jnp.linalg.inv(losses.residual_covariances(X0, noise, n, dtype))
+        H = jnp.einsum("kia,kij,kjb->ab", J, W, J)
+    Hinv0 = inverse(H)
+    # The first-order information depends on the motions only: a (near) null direction means
+    # the data do not determine the unknowns (planar motion, pure translation), whatever the
+    # solver reports, the same rank test as ``hecal.crlb``.
+    lam = jnp.linalg.eigvalsh(0.5 * (H + H.T))
+    identifiable = lam[0] > _default_rtol(dtype, p) * lam[-1]
+
+    def value_and_grad(X, Z):
+        def cost(d):
+            return 0.5 * jnp.sum(residuals(d, X, Z) ** 2)
+
+        f, g = jax.value_and_grad(cost)(jnp.zeros(p, dtype))
+        if hessian == "first_order":
+            Hinv = Hinv0
+        else:
+            J = jax.jacfwd(residuals)(jnp.zeros(p, dtype), X, Z)
+            Hinv = inverse(J.T @ J)
+        d = -Hinv @ g
+        return f, d, -0.5 * jnp.dot(g, d)
+
+    def move(X, Z, d):
+        return losses.retract(X, d[:6]), (losses.retract(Z, d[6:12]) if absolute else Z)
+
+    slack = 8 * jnp.finfo(dtype).eps
+
+    def small(f, d, dec):
+        return _stationary(f, d, dec, dtype, rtol)
+
+    def body(c):
+        i, X, Z, f, d, dec, alpha, _ = c
+        Xc, Zc = move(X, Z, alpha * d)
+        fc, dc, decc = value_and_grad(Xc, Zc)
+        # Armijo test (g.d = -2 dec); rounding slack so that a converged point is not refused
+        accept = fc <= f - 2e-4 * alpha * dec + slack * (1 + jnp.abs(f))
+        keep = lambda new, old: jnp.where(accept, new, old)  # noqa: E731
+        X, Z = keep(Xc, X), (keep(Zc, Z) if absolute else Z)
+        f, d, dec = keep(fc, f), keep(dc, d), keep(decc, dec)
+        alpha = jnp.where(accept, 1.0, 0.25 * alpha).astype(dtype)
+        done = (accept & small(f, d, dec)) | ~jnp.isfinite(dec)
+        return i + 1, X, Z, f, d, dec, alpha, done
+
+    def cond(c):
+        i, *_, done = c
+        return (i < max_steps) & ~done
+
+    f0, d0, dec0 = value_and_grad(X0, Z0)
+    one = jnp.ones((), dtype)
+    init = (jnp.zeros((), jnp.int32), X0, Z0, f0, d0, dec0, one, jnp.zeros((), bool))
+    i, X, Z, f, d, dec, _, _ = jax.lax.while_loop(cond, body, init)
+    finite = jnp.isfinite(dec) & jnp.all(jnp.isfinite(X))
+    if absolute:
+        finite = finite & jnp.all(jnp.isfinite(Z))
+    return FastEstimate(
+        X=X,
+        Z=Z if absolute else None,
+        converged=finite & identifiable & small(f, d, dec),
+        cost=f,
+        decrement=dec,
+        num_steps=i,
+        identifiable=identifiable,
     )
 
 

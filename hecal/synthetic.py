@@ -20,7 +20,9 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float, PRNGKeyArray
 
-from .lie import exp, inverse
+from .lie import inverse
+from .losses import _mm
+from .losses import _se3_exp as exp  # the lean matrix form: fuses under vmap (same map as jaxlie)
 
 __all__ = ["SyntheticProblem", "random_pose", "perturb", "sample_problem"]
 
@@ -72,7 +74,7 @@ def perturb(key: PRNGKeyArray, T: Float[Array, "... 4 4"], rot_std, trans_std):
         ],
         axis=-1,
     )
-    return T @ exp(xi * scale)
+    return _mm(T, exp(xi * scale))
 
 
 def sample_problem(
@@ -104,8 +106,8 @@ def sample_problem(
     w = _ball_rotation_vectors(kR, n_poses, rot_range)
     t = trans_range * jax.random.uniform(kT, (n_poses, 3), minval=-1.0, maxval=1.0)
     motion = exp(jnp.concatenate([jnp.zeros_like(t), w], axis=-1)).at[:, :3, 3].set(t)
-    A_true = nominal @ motion
-    B_true = inverse(Z) @ A_true @ X
+    A_true = _mm(nominal, motion)
+    B_true = _mm(_mm(inverse(Z), A_true), X)
     A = perturb(kA, A_true, rot_A, trans_A)
     B = perturb(kB, B_true, rot_B, trans_B)
     return SyntheticProblem(A=A, B=B, X=X, Z=Z, A_true=A_true, B_true=B_true)

@@ -83,11 +83,8 @@ def test_consensus_with_20_percent_outliers(consensus_runs):
     assert np.all(cf_rms > 5 * clean_rms), (cf_rms, clean_rms)  # the plain closed form breaks
 
 
-@pytest.mark.xfail(
-    reason="known issue: with jax 0.9.2 the LM of seed 3 stalls at the optimum (cost constant "
-    "to 1e-14 over 300 steps) without meeting optimistix's Cauchy criterion at rtol = atol = "
-    "1e-10, so it is honestly reported converged=False; needs a first-order stopping test",
-    strict=False,
-)
 def test_consensus_refinement_reports_converged(consensus_runs):
+    """Every consensus refinement converges. Seed 3's LM stalls at the optimum (cost constant to
+    1e-14) without meeting optimistix's step criterion; the first-order test of the result
+    (``hecal.refine._stationary``) recognises the optimum."""
     assert all(bool(est.converged) for *_, est, _ in consensus_runs)

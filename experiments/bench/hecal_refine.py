@@ -6,7 +6,8 @@ protocol generator of ``experiments.validation.hecal_refine_evidence``: tracker 
 
 * ours: ``jit(vmap(closed form (Shah, A X = Z B) + Levenberg-Marquardt refinement with the
   Laplace covariance))`` over all problems at once (float64), with the generating per-pose
-  noise covariances;
+  noise covariances; and the same with ``hecal.refine.refine_fast`` (the batched solver of the
+  same ML problem) and the Laplace covariance at its optimum;
 * OpenCV: a Python loop over ``cv2.calibrateHandEye`` (Park, closed form only, no covariance),
   timed on ``--loop-samples`` problems and scaled to ``--n`` (said in the output).
 
@@ -31,9 +32,10 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 import hecal  # noqa: E402
-from hecal import axzb, lie  # noqa: E402
+from hecal import axzb, lie, losses  # noqa: E402
+from hecal.crlb import laplace_covariance  # noqa: E402
 from hecal.noise import NoiseModel, inverted  # noqa: E402
-from hecal.refine import refine_arrays  # noqa: E402
+from hecal.refine import refine_arrays, refine_fast  # noqa: E402
 
 from ..validation.hecal_refine_evidence import opencv_trial  # noqa: E402
 
@@ -44,7 +46,19 @@ def _pipeline(A, B, cov_A, cov_B):
     return est.X, est.Z, est.covariance, est.converged
 
 
+def _pipeline_fast(A, B, cov_A, cov_B):
+    X0, Z0 = axzb.solve(A, B, "shah")
+    noise = NoiseModel(cov_A=cov_A, cov_B=cov_B)
+    est = refine_fast(A, B, X0, Z0, noise)
+    # the same Laplace covariance as refine_arrays: J of the whitened residuals at the optimum
+    J = jax.jacfwd(lambda d: losses.whitened_residuals(d, est.X, est.Z, A, B, noise))(
+        jnp.zeros(12, A.dtype)
+    )
+    return est.X, est.Z, laplace_covariance(J).covariance, est.converged
+
+
 batched = jax.jit(jax.vmap(_pipeline))
+batched_fast = jax.jit(jax.vmap(_pipeline_fast))
 
 
 def main(argv=None) -> dict:
@@ -71,15 +85,21 @@ def main(argv=None) -> dict:
     cB = inverted(jnp.asarray(cB).reshape(-1, 6, 6), jnp.asarray(C).reshape(-1, 4, 4))
     cB = cB.reshape(a.n, a.poses, 6, 6)
 
-    t = time.perf_counter()
-    compiled = batched.lower(A, B, cA, cB).compile()
-    t_compile = time.perf_counter() - t
-    times = []
-    for _ in range(a.repeat):
+    def timed(fn):
         t = time.perf_counter()
-        X, Z, cov, ok = jax.block_until_ready(compiled(A, B, cA, cB))
-        times.append(time.perf_counter() - t)
-    t_ours = min(times)
+        compiled = fn.lower(A, B, cA, cB).compile()
+        t_compile = time.perf_counter() - t
+        times = []
+        for _ in range(a.repeat):
+            t = time.perf_counter()
+            out = jax.block_until_ready(compiled(A, B, cA, cB))
+            times.append(time.perf_counter() - t)
+        return min(times), t_compile, out
+
+    t_ours, t_compile, (X, Z, cov, ok) = timed(batched)
+    t_fast, t_compile_fast, (Xf, Zf, covf, okf) = timed(batched_fast)
+    d_fast = float(jnp.max(lie.rotation_error(Xf, X))), float(jnp.max(lie.translation_error(Xf, X)))
+    d_cov = float(jnp.max(jnp.abs(covf - cov) / jnp.abs(cov).max(axis=(-1, -2), keepdims=True)))
 
     m = min(a.loop_samples, a.n)
     t = time.perf_counter()
@@ -110,15 +130,24 @@ def main(argv=None) -> dict:
         f"converged {int(np.sum(ok))}/{a.n}"
     )
     print(
+        f"  hecal closed form + refine_fast + covariance, jit(vmap):  {t_fast:8.3f} s "
+        f"({1e6 * t_fast / a.n:7.1f} us/problem), compile {t_compile_fast:.1f} s (apart), "
+        f"converged {int(np.sum(okf))}/{a.n}; vs LM: X within {d_fast[0]:.1e} rad / "
+        f"{d_fast[1]:.1e} m, covariance within {d_cov:.1e} (relative)"
+    )
+    print(
         f"  OpenCV calibrateHandEye (Park) loop, {m} timed, scaled: {t_cv:8.3f} s "
         f"({1e6 * t_cv / a.n:7.1f} us/problem)"
     )
-    print(f"  ratio OpenCV / hecal: {t_cv / t_ours:.2f}x")
+    print(f"  ratio OpenCV / hecal (LM): {t_cv / t_ours:.2f}x; (refine_fast): {t_cv / t_fast:.2f}x")
     print(
         f"  median X error on the {m} timed problems: hecal {e_ours[0]:.4f} deg "
         f"{e_ours[1]:.3f} mm; OpenCV Park {e_cv[0]:.4f} deg {e_cv[1]:.3f} mm"
     )
-    return dict(t_ours=t_ours, t_compile=t_compile, t_cv=t_cv, ratio=t_cv / t_ours)
+    return dict(
+        t_ours=t_ours, t_fast=t_fast, t_compile=t_compile, t_cv=t_cv, ratio=t_cv / t_ours,
+        ratio_fast=t_cv / t_fast,
+    )  # fmt: skip
 
 
 if __name__ == "__main__":

@@ -1,12 +1,13 @@
 """Benchmark: 100,000 hand-eye trials at N = 20 through the sweep engine, against OpenCV.
 
-Ours: the full engine path (draw, Park-Martin closed form, maximum-likelihood refinement of (X, Z),
-errors, chunked jit + vmap, zarr writes with completion records) on one cell of the default rig.
+Ours: the full engine path (draw, Park-Martin closed form, maximum-likelihood refinement of (X, Z)
+by ``hecal.refine.refine_fast``, errors, chunked jit + vmap, zarr writes with completion records)
+on one cell of the default rig.
 Peer: ``cv2.calibrateHandEye`` (Park, closed form only) looped over the measured poses of the same
 trials, timed on a subset (``--subset``, default 2,000 trials) and scaled to the full count (printed
 as such). Compile time of the chunk function is reported apart.
 
-    python -m experiments.bench.sweep [--trials 100000] [--subset 2000] [--chunk 500]
+    python -m experiments.bench.sweep [--trials 100000] [--subset 2000] [--chunk 2000]
 """
 
 from __future__ import annotations
@@ -22,9 +23,8 @@ def main(argv=None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--trials", type=int, default=100_000)
     p.add_argument("--subset", type=int, default=2_000)
-    # Chunks of 100+ refinements hang in jaxlib 0.10's batch-parallel LAPACK on 2 cores (see
-    # studies/default.toml); 8 is the size known to run here.
-    p.add_argument("--chunk", type=int, default=500)
+    # Large chunks amortise the per-chunk host work (zarr writes, completion records).
+    p.add_argument("--chunk", type=int, default=2000)
     p.add_argument("--n-poses", type=int, default=20)
     args = p.parse_args(argv)
 
@@ -47,10 +47,11 @@ def main(argv=None) -> dict:
     plan = make_plan(spec)
     C = args.chunk
     first = (plan.slot_cell[:C], plan.slot_trial[:C], plan.table[plan.slot_cell[:C]], args.n_poses)
+    dev = jax.devices()[0]  # the engine commits chunks to a device: compile that variant
     t0 = time.perf_counter()
-    jax.block_until_ready(task.launch(*first))  # compiles the engine's chunk function
+    jax.block_until_ready(task.launch(*first, device=dev))  # compiles the engine's chunk function
     t1 = time.perf_counter()
-    jax.block_until_ready(task.launch(*first))
+    jax.block_until_ready(task.launch(*first, device=dev))
     t2 = time.perf_counter()
     compile_s = (t1 - t0) - (t2 - t1)
     print(
