@@ -161,7 +161,7 @@ def dynid_case(spec: SweepSpec, path, quick: bool = False) -> xr.Dataset:
     from dynid.log import simulate_controller_log
     from dynid.preprocess import preprocess
 
-    from .dynid_task import design, true_base
+    from .dynid_task import IMPAIRMENTS, design, true_base
 
     path = Path(path)
     key = spec.science_hash() + ("q" if quick else "")
@@ -172,21 +172,7 @@ def dynid_case(spec: SweepSpec, path, quick: bool = False) -> xr.Dataset:
     robot, setup, exc = design(
         int(d["harmonics"]), float(d["base_frequency"]), int(d["optimize_steps"]), spec.seed
     )
-    imp = {
-        k: d[k]
-        for k in (
-            "rate",
-            "jitter",
-            "latency",
-            "torque_delay",
-            "torque_jitter",
-            "repeat_prob",
-            "quantization_q",
-            "quantization_tau",
-            "noise_q",
-            "noise_tau",
-        )
-    }
+    imp = {k: d[k] for k in IMPAIRMENTS}
     period = 1.0 / d["base_frequency"]
     k_id, k_val = jax.random.split(jax.random.PRNGKey(spec.seed))
     log = simulate_controller_log(robot, exc.trajectory, duration=d["duration"], key=k_id, **imp)

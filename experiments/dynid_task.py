@@ -44,12 +44,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .engine import chunk_arguments
 from .spec import SweepSpec
 
-__all__ = ["DynidTask", "design", "true_base", "wls"]
+__all__ = ["DynidTask", "IMPAIRMENTS", "design", "true_base", "wls"]
 
 # dynid.log.SamplingModel's fields, all of them dynid factors of the spec
-_IMPAIRMENTS = (
+IMPAIRMENTS = (
     "rate",
     "jitter",
     "latency",
@@ -207,7 +208,7 @@ class DynidTask:
         from dynid.log import SamplingModel, simulate_controller_arrays
 
         n_id, n_val = shape
-        col = {k: self.factors.index(k) for k in _IMPAIRMENTS}
+        col = {k: self.factors.index(k) for k in IMPAIRMENTS}
         motion, torque = self.trajectory.sample, self.robot.inverse_dynamics
         t_val = 0.5 * self.period
 
@@ -227,15 +228,7 @@ class DynidTask:
 
     def launch(self, cells, trials, values, shape, device=None):
         fn = self._simulator(tuple(shape))
-        dtype = jnp.zeros(()).dtype  # float64 under x64
-        args = (
-            jax.random.PRNGKey(self.seed),
-            jnp.asarray(cells, jnp.int32),
-            jnp.asarray(trials, jnp.int32),
-            jnp.asarray(values, dtype),
-        )
-        if device is not None:
-            args = jax.device_put(args, device)
+        args = chunk_arguments(self.seed, cells, trials, values, device)
         return fn(*args), np.asarray(values, dtype=np.float64)
 
     def finish(self, handle) -> dict[str, np.ndarray]:

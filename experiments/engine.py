@@ -35,7 +35,14 @@ import xarray as xr
 from .spec import SweepSpec, spec_from_dict
 from .store import Store, open_results
 
-__all__ = ["Plan", "make_plan", "run", "compute_chunk", "use_compilation_cache"]
+__all__ = [
+    "Plan",
+    "make_plan",
+    "run",
+    "compute_chunk",
+    "chunk_arguments",
+    "use_compilation_cache",
+]
 
 
 def use_compilation_cache(path=None) -> str:
@@ -119,6 +126,25 @@ def make_plan(spec: SweepSpec) -> Plan:
         slot_index=index,
         factors=tuple(spec.factors),
     )
+
+
+def chunk_arguments(seed: int, cells, trials, values, device=None) -> tuple:
+    """``(seed key, cells, trials, values)`` of a chunk call, on ``device`` when given.
+
+    Values in the default float dtype (float64 under x64, float32 otherwise); every trial's key
+    is derived from the seed key inside the compiled call.
+    """
+    import jax
+    import jax.numpy as jnp
+
+    dtype = jnp.zeros(()).dtype
+    args = (
+        jax.random.PRNGKey(seed),
+        jnp.asarray(cells, jnp.int32),
+        jnp.asarray(trials, jnp.int32),
+        jnp.asarray(values, dtype),
+    )
+    return args if device is None else jax.device_put(args, device)
 
 
 def _make_task(spec: SweepSpec):

@@ -33,6 +33,7 @@ from hecal.lie import inverse, rotation_error, translation_error
 from hecal.losses import _mm
 from hecal.synthetic import random_pose, sample_problem
 
+from .engine import chunk_arguments
 from .spec import FACTORS, OPENCV_AXXB, OPENCV_AXZB, SweepSpec, available_methods
 
 __all__ = ["HandEyeTask", "draw", "z_from_x", "opencv_estimate"]
@@ -298,16 +299,7 @@ class HandEyeTask:
         fn = batched_trial(
             n, self.axxb, self.axzb, self.refine, self.bound, bool(self.cv), self.outliers
         )
-        dtype = jnp.zeros(()).dtype  # float64 under x64, float32 otherwise
-        args = (
-            jax.random.PRNGKey(self.seed),
-            jnp.asarray(cells, jnp.int32),
-            jnp.asarray(trials, jnp.int32),
-            jnp.asarray(values, dtype),
-        )
-        if device is not None:
-            args = jax.device_put(args, device)
-        return fn(*args)
+        return fn(*chunk_arguments(self.seed, cells, trials, values, device))
 
     def finish(self, handle) -> dict[str, np.ndarray]:
         res = {k: np.asarray(v) for k, v in jax.device_get(handle).items()}

@@ -165,6 +165,16 @@ def available_methods() -> tuple[tuple[str, ...], tuple[str, ...]]:
     return out[0], out[1]
 
 
+def _check_sweep(k: str, values, factors) -> None:
+    """A swept factor's values: at least one, none repeated, each in range."""
+    if len(values) == 0:
+        raise ValueError(f"sweep.{k}: give at least one value.")
+    if len(set(values)) != len(values):
+        raise ValueError(f"sweep.{k} = {list(values)}: values repeat; list each value once.")
+    for v in values:
+        _check_value("sweep", k, v, factors[k])
+
+
 def _check_value(table: str, name: str, value, spec: tuple[Any, float, float, str]):
     _, lo, hi, kind = spec
     if isinstance(value, bool) or not isinstance(value, int | float):
@@ -405,12 +415,7 @@ def _validate(s: SweepSpec) -> None:
     for k, values in s.sweep:
         if k not in FACTORS:
             raise ValueError(f"sweep: unknown factor {k!r}. Known factors: {', '.join(FACTORS)}.")
-        if len(values) == 0:
-            raise ValueError(f"sweep.{k}: give at least one value.")
-        if len(set(values)) != len(values):
-            raise ValueError(f"sweep.{k} = {list(values)}: values repeat; list each value once.")
-        for v in values:
-            _check_value("sweep", k, v, FACTORS[k])
+        _check_sweep(k, values, FACTORS)
     for k, v in s.dynid:
         if k not in DYNID_FACTORS:
             raise ValueError(
@@ -478,12 +483,7 @@ def _validate_dynid(s: SweepSpec) -> None:
                 f"sweep.{k}: the excitation is designed once per dynid sweep; set {k} in "
                 f"[baseline] (swept factors: the impairments, not {', '.join(EXCITATION_FACTORS)})."
             )
-        if len(values) == 0:
-            raise ValueError(f"sweep.{k}: give at least one value.")
-        if len(set(values)) != len(values):
-            raise ValueError(f"sweep.{k} = {list(values)}: values repeat; list each value once.")
-        for v in values:
-            _check_value("sweep", k, v, DYNID_FACTORS[k])
+        _check_sweep(k, values, DYNID_FACTORS)
     for cell in s.cells():
         rate, duration = float(cell["rate"]), float(cell["duration"])
         if rate <= 2 * PREPROCESS_CUTOFF:
@@ -523,6 +523,13 @@ def spec_from_dict(d: dict[str, Any]) -> SweepSpec:
             f"Known keys: {', '.join(sorted(_TOP_KEYS))}; factors go in [baseline] / [sweep]."
         )
     kind = d.get("kind", "handeye")
+    common = dict(
+        name=d.get("name", "sweep"),
+        seed=d.get("seed", 0),
+        trials=d.get("trials", 100),
+        chunk_size=d.get("chunk_size", 64),
+        design=d.get("design", "one_at_a_time"),
+    )
     if kind == "dynid":
         given = sorted(k for k in _HANDEYE_ONLY if k in d)
         if given:
@@ -531,11 +538,7 @@ def spec_from_dict(d: dict[str, Any]) -> SweepSpec:
                 "are the impairments of [baseline] / [sweep] (experiments.spec.DYNID_FACTORS)."
             )
         return SweepSpec(
-            name=d.get("name", "sweep"),
-            seed=d.get("seed", 0),
-            trials=d.get("trials", 100),
-            chunk_size=d.get("chunk_size", 64),
-            design=d.get("design", "one_at_a_time"),
+            **common,
             baseline=_as_tuple_items(d.get("baseline"), "baseline"),
             sweep=_as_tuple_items(d.get("sweep"), "sweep", sequence=True),
             kind="dynid",
@@ -554,11 +557,7 @@ def spec_from_dict(d: dict[str, Any]) -> SweepSpec:
         if isinstance(val, str) or not isinstance(val, list | tuple):
             raise ValueError(f"{key} = {val!r}: expected a list.")
     return SweepSpec(
-        name=d.get("name", "sweep"),
-        seed=d.get("seed", 0),
-        trials=d.get("trials", 100),
-        chunk_size=d.get("chunk_size", 64),
-        design=d.get("design", "one_at_a_time"),
+        **common,
         methods=tuple(methods),
         opencv=tuple(opencv),
         refine=tuple(refine),
