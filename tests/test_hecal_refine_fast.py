@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import hecal
-from hecal import lie, synthetic
+from hecal import lie, losses, synthetic
 from hecal.refine import refine_arrays, refine_fast
 
 NOISE = dict(rot_A=1e-3, trans_A=1e-3, rot_B=2e-3, trans_B=5e-3)
@@ -64,7 +64,9 @@ def test_same_optimum_as_levenberg_marquardt(noise):
     A, B, X0, Z0, _ = _batch()
     X, Z, ok, cost = _lm(A, B, X0, Z0, noise)
     assert bool(jnp.all(ok))
-    for hessian in ("first_order", "gauss_newton"):
+    # the Gauss-Newton Hessian once (shared noise; it also runs in the outlier test)
+    hessians = ("first_order", "gauss_newton") if losses.is_shared(noise) else ("first_order",)
+    for hessian in hessians:
         est = _fast(hessian)(A, B, X0, Z0, noise)
         assert bool(jnp.all(est.converged)) and bool(jnp.all(est.identifiable))
         # stopping at a predicted decrease of 1e-12 f leaves ~1e-8 rad / m to go
