@@ -121,7 +121,7 @@ def _refine_chunk(A, B, X0, Z0, noise):
     def fallback(_):
         Xg, Zg, okg = solve(hessian="gauss_newton", max_steps=50)
         m = okf[..., None, None]
-        return jnp.where(m, Xf, Xg), jnp.where(m, Zf, Zg), jnp.where(okf, okf, okg)
+        return jnp.where(m, Xf, Xg), jnp.where(m, Zf, Zg), okf | okg
 
     return jax.lax.cond(jnp.all(okf), lambda _: (Xf, Zf, okf), fallback, None)
 

@@ -260,13 +260,17 @@ def absolute_residuals(
 
 
 def residual_covariances(
-    X: Float[Array, "4 4"], noise: NoiseModel, n: int, dtype=None
+    X: Float[Array, "4 4"], noise: NoiseModel, n: int, dtype=None, compact: bool = False
 ) -> Float[Array, "n 6 6"]:
     """First-order residual covariances ``S_k = Ad_{X^-1} Sigma_A_k Ad_{X^-1}^T + Sigma_B_k``.
 
-    Identity for an all-zero (unknown) noise model.
+    Identity for an all-zero (unknown) noise model. ``compact=True`` returns shape ``(1, 6, 6)``
+    when every measurement has the same covariance (:func:`is_shared`), which broadcasts against
+    the ``n`` measurements: whatever uses it then factorises one matrix, not ``n``.
     """
     dtype = dtype or X.dtype
+    if compact and is_shared(noise):
+        n = 1
     SA, SB = noise.covariances(n, dtype)
     Ad = _adjoint_inv(X)
     S = _mm(_mm(Ad, SA), Ad.T) + SB
@@ -275,7 +279,8 @@ def residual_covariances(
 
 
 def _whiten(e: Float[Array, "N 6"], S: Float[Array, "*N 6 6"]) -> Float[Array, "N 6"]:
-    """``L_k^-1 e_k`` with ``S_k = L_k L_k^T``; ``S`` one ``(6, 6)`` for all k or ``(N, 6, 6)``.
+    """``L_k^-1 e_k`` with ``S_k = L_k L_k^T``; ``S`` of shape ``(N, 6, 6)``, or ``(1, 6, 6)``
+    / ``(6, 6)`` for one covariance shared by all k.
 
     Unrolled Cholesky and forward substitution (6x6 is tiny): elementwise over k and over any
     vmapped batch, so they fuse; a LAPACK call per matrix and per evaluation otherwise dominates
@@ -325,11 +330,7 @@ def whitened_residuals(
     else:
         Zd = retract(Z, delta[6:12])
         e = absolute_residuals(Xd, Zd, A, B)
-    # one covariance for all measurements: factorise it once
-    S = residual_covariances(Xd, noise, 1, e.dtype)[0] if is_shared(noise) else None
-    if S is None:
-        S = residual_covariances(Xd, noise, n, e.dtype)
-    return _whiten(e, S).reshape(-1)
+    return _whiten(e, residual_covariances(Xd, noise, n, e.dtype, compact=True)).reshape(-1)
 
 
 def negative_log_likelihood(delta, X, Z, A, B, noise) -> Float[Array, ""]:

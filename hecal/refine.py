@@ -323,18 +323,16 @@ def refine_fast(
     if hessian not in ("first_order", "gauss_newton"):
         raise ValueError(f"hessian={hessian!r}; use 'first_order' or 'gauss_newton'.")
     J = losses.first_order_jacobian(B, absolute)  # (N, 6, p)
-    if losses.is_shared(noise):
-        W = jnp.linalg.inv(losses.residual_covariances(X0, noise, 1, dtype)[0])
-        H = jnp.einsum("kia,ij,kjb->ab", J, W, J)
-    else:
-        W = jnp.linalg.inv(losses.residual_covariances(X0, noise, n, dtype))
-        H = jnp.einsum("kia,kij,kjb->ab", J, W, J)
-    Hinv0 = inverse(H)
+    W = jnp.linalg.inv(losses.residual_covariances(X0, noise, n, dtype, compact=True))
+    H = jnp.einsum("kia,kij,kjb->ab", J, jnp.broadcast_to(W, (n, 6, 6)), J)
     # The first-order information depends on the motions only: a (near) null direction means
     # the data do not determine the unknowns (planar motion, pure translation), whatever the
     # solver reports, the same rank test as ``hecal.crlb``.
     lam = jnp.linalg.eigvalsh(0.5 * (H + H.T))
     identifiable = lam[0] > _default_rtol(dtype, p) * lam[-1]
+
+    if hessian == "first_order":
+        Hinv_first_order = inverse(H)
 
     def value_and_grad(X, Z):
         def cost(d):
@@ -342,7 +340,7 @@ def refine_fast(
 
         f, g = jax.value_and_grad(cost)(jnp.zeros(p, dtype))
         if hessian == "first_order":
-            Hinv = Hinv0
+            Hinv = Hinv_first_order
         else:
             J = jax.jacfwd(residuals)(jnp.zeros(p, dtype), X, Z)
             Hinv = inverse(J.T @ J)
