@@ -67,6 +67,8 @@ __all__ = [
     "retract",
     "is_shared",
     "first_order_jacobian",
+    "absolute_cost_and_gradient",
+    "first_order_information",
 ]
 
 
@@ -234,6 +236,33 @@ def first_order_jacobian(B: Float[Array, "N 4 4"], absolute: bool) -> Float[Arra
     return jnp.concatenate([eye, -Ad], -1) if absolute else Ad - eye
 
 
+def first_order_information(
+    X: Float[Array, "4 4"], B: Float[Array, "N 4 4"], noise: NoiseModel, absolute: bool
+) -> Float[Array, "p p"]:
+    """``H = sum_k J_k^T S_k(X)^-1 J_k`` of :func:`first_order_jacobian` (``p`` = 12 or 6).
+
+    The information matrix of the whitened residuals to first order (``hecal.crlb``'s, at the
+    measured poses), the fixed Hessian of ``hecal.refine.refine_fast``, written to stay cheap
+    under ``jax.vmap`` (unrolled 6x6 inverse, elementwise products).
+    """
+    n = B.shape[0]
+    S = residual_covariances(X, noise, n, B.dtype, compact=True)
+    eye = jnp.broadcast_to(jnp.eye(6, dtype=B.dtype), S.shape)
+    W = _solve_spd(eye, S[..., None, :, :])[1]  # S^-1 (symmetric): rows S^-1 e_j
+    # J_k = [I, -Ad_k] (absolute) or Ad_k - I (motions), Ad_k = Ad_{B_k^-1}: H is made of
+    # sum W, sum W Ad_k and sum Ad_k^T W Ad_k. W Ad_k is materialised once (a fused product
+    # would recompute it for every entry of Ad_k^T W Ad_k; batched small GEMMs are slower still).
+    Ad = _adjoint(_inv(B))
+    WAd = jax.lax.optimization_barrier(_mm(W, Ad))
+    s_W = jnp.sum(jnp.broadcast_to(W, (n, 6, 6)), 0)
+    s_WAd = jnp.sum(WAd, 0)
+    s_AdWAd = jnp.sum(_mm(jnp.swapaxes(Ad, -1, -2), WAd), 0)
+    if not absolute:
+        return s_AdWAd - s_WAd - s_WAd.T + s_W
+    top = jnp.concatenate([s_W, -s_WAd], 1)
+    return jnp.concatenate([top, jnp.concatenate([-s_WAd.T, s_AdWAd], 1)], 0)
+
+
 def retract(T: Float[Array, "4 4"], delta: Float[Array, "6"]) -> Float[Array, "4 4"]:
     """``T @ exp(delta)`` (right retraction, jaxlie tangent order)."""
     return _pose(*_compose(*_split(T), *_exp_rt(delta)))
@@ -278,13 +307,11 @@ def residual_covariances(
     return jnp.where(noise.is_unspecified, eye, S)
 
 
-def _whiten(e: Float[Array, "N 6"], S: Float[Array, "*N 6 6"]) -> Float[Array, "N 6"]:
-    """``L_k^-1 e_k`` with ``S_k = L_k L_k^T``; ``S`` of shape ``(N, 6, 6)``, or ``(1, 6, 6)``
-    / ``(6, 6)`` for one covariance shared by all k.
+def _cholesky(S):
+    """Unrolled Cholesky factor of ``S (..., n, n)``: ``L[i][j]`` arrays of shape ``(...)``.
 
-    Unrolled Cholesky and forward substitution (6x6 is tiny): elementwise over k and over any
-    vmapped batch, so they fuse; a LAPACK call per matrix and per evaluation otherwise dominates
-    the cost of the batched solvers.
+    6x6 is tiny: written elementwise over the leading (batch) axes so that it fuses under vmap;
+    a LAPACK call per matrix and per evaluation otherwise dominates the batched solvers' cost.
     """
     n = S.shape[-1]
     L = [[None] * n for _ in range(n)]
@@ -293,10 +320,147 @@ def _whiten(e: Float[Array, "N 6"], S: Float[Array, "*N 6 6"]) -> Float[Array, "
         L[j][j] = jnp.sqrt(d)
         for i in range(j + 1, n):
             L[i][j] = (S[..., i, j] - sum(L[i][k] * L[j][k] for k in range(j))) / L[j][j]
+    return L
+
+
+def _forward(L, e):
+    """``L^-1 e`` (forward substitution), ``e (..., n)``."""
     y = []
-    for i in range(n):
+    for i in range(len(L)):
         y.append((e[..., i] - sum(L[i][k] * y[k] for k in range(i))) / L[i][i])
-    return jnp.stack(y, -1)
+    return y
+
+
+def _whiten(e: Float[Array, "N 6"], S: Float[Array, "*N 6 6"]) -> Float[Array, "N 6"]:
+    """``L_k^-1 e_k`` with ``S_k = L_k L_k^T``; ``S`` of shape ``(N, 6, 6)``, or ``(1, 6, 6)``
+    / ``(6, 6)`` for one covariance shared by all k (unrolled, see :func:`_cholesky`)."""
+    return jnp.stack(_forward(_cholesky(S), e), -1)
+
+
+def _solve_spd(e, S):
+    """``(L^-1 e, S^-1 e)`` with ``S = L L^T``, both ``(..., n)``."""
+    L = _cholesky(S)
+    y = _forward(L, e)
+    n = len(L)
+    u = [None] * n
+    for i in reversed(range(n)):
+        u[i] = (y[i] - sum(L[k][i] * u[k] for k in range(i + 1, n))) / L[i][i]
+    return jnp.stack(y, -1), jnp.stack(u, -1)
+
+
+def _cross(a, b):
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return jnp.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], -1)
+
+
+def _vex(M):
+    """``v`` with ``<M, [w]x> = w . v`` (Frobenius product with a skew matrix)."""
+    return jnp.stack(
+        [M[..., 2, 1] - M[..., 1, 2], M[..., 0, 2] - M[..., 2, 0], M[..., 1, 0] - M[..., 0, 1]], -1
+    )
+
+
+def _dot(a, b):
+    return jnp.sum(a * b, -1)
+
+
+def _jinv(w, theta2, d, alpha, v):
+    """``(I + alpha [w]x + d [w]x^2) v`` with ``[w]x^2 v = w (w.v) - theta^2 v``."""
+    return (
+        v
+        + alpha * _cross(w, v)
+        + d[..., None] * (w * _dot(w, v)[..., None] - theta2[..., None] * v)
+    )
+
+
+def _log_coeffs(theta2):
+    """``d(s)`` of ``J_l^-1(w) = I - [w]x / 2 + d [w]x^2`` (``s = theta^2``) and ``d'(s)``.
+
+    ``d = 1 / s - cot(theta / 2) / (2 theta)``,
+    ``d' = -1 / s^2 + (1 + sin(theta) / theta) / (4 s (1 - cos theta))``; Taylor series
+    ``1/12 + s/720 + s^2/30240`` and ``1/720 + s/15120 + s^2/403200 + s^3/11975040`` near 0.
+    """
+    a, b, _ = _coeffs(theta2)
+    small = theta2 < 1e-3
+    s1 = jnp.where(small, 1.0, theta2)
+    d = jnp.where(small, 1 / 12 + theta2 / 720 + theta2**2 / 30240, (1 - a / (2 * b)) / s1)
+    small_p = theta2 < 0.1
+    s2 = jnp.where(small_p, 1.0, theta2)
+    t = jnp.sqrt(s2)
+    dp = jnp.where(
+        small_p,
+        1 / 720 + theta2 / 15120 + theta2**2 / 403200 + theta2**3 / 11975040,
+        -1 / s2**2 + (1 + jnp.sin(t) / t) / (4 * s2 * (1 - jnp.cos(t))),
+    )
+    return d, dp
+
+
+def absolute_cost_and_gradient(
+    X: Float[Array, "4 4"],
+    Z: Float[Array, "4 4"],
+    A: Float[Array, "N 4 4"],
+    B: Float[Array, "N 4 4"],
+    noise: NoiseModel,
+) -> tuple[Float[Array, ""], Float[Array, "12"]]:
+    r"""``f = 0.5 |r|^2`` of :func:`whitened_residuals` (absolute poses) and its exact gradient
+    w.r.t. ``delta = (delta_X, delta_Z)`` at 0, in closed form.
+
+    With ``E_k = (R, t) = B_k^-1 Z^-1 A_k X``, ``e_k = log E_k = (rho, w)``,
+    ``rho = J_l^-1(w) t``, ``u_k = S_k^-1 e_k`` and ``f = 0.5 sum_k e_k^T u_k``:
+
+    * ``E_k -> exp(-v) E_k exp(delta_X)``, ``v = Ad_{B_k^-1} delta_Z``, moves ``t`` by
+      ``R rho_X - w_v x t - rho_v`` and ``w`` by ``J_r^-1(w) w_X - J_l^-1(w) w_v`` (SO(3)
+      Jacobians: ``J_l^-1 = I - [w]x / 2 + d [w]x^2``, ``J_r^-1(w) = J_l^-1(-w)``). With the
+      cotangents ``tbar = J_l^-1(w)^T u_rho`` and ``wbar = u_w + d(J_l^-1(w) t)/dw^T u_rho``,
+      ``g_X += (R^T tbar, J_r^-1(w)^T wbar)``,
+      ``g_Z += Ad_{B_k^-1}^T (-tbar, -J_l^-1(w)^T wbar - t x tbar)``;
+    * the whitening: ``S_k(delta_X) = (I - ad_delta) P (I - ad_delta)^T + Sigma_B_k``,
+      ``P = Ad_{X^-1} Sigma_A_k Ad_{X^-1}^T``, so ``df = u_k^T ad_delta (P u_k)`` and, with
+      ``q = P u_k``, ``g_X += (q_w x u_rho, q_rho x u_rho + q_w x u_w)``.
+
+    The same numbers as ``jax.grad`` of :func:`negative_log_likelihood` (checked in the tests)
+    at a fraction of its cost under ``jax.vmap`` (no reverse pass: reverse mode through the
+    log and the compositions dominates a batched solver's step). It is the gradient of
+    ``hecal.refine.refine_fast``'s iteration.
+    """
+    n = A.shape[0]
+    RBi, tBi = _inv_rt(*_split(B))
+    RZi, tZi = _inv_rt(*_split(Z))
+    RX, tX = _split(X)
+    R, t = _compose(RBi, tBi, *_compose(*_compose(RZi, tZi, *_split(A)), RX, tX))
+    w = _so3_log(R)
+    theta2 = _dot(w, w)
+    d, dp = _log_coeffs(theta2)
+    e = jnp.concatenate([_jinv(w, theta2, d, -0.5, t), w], -1)
+    S = residual_covariances(X, noise, n, e.dtype, compact=True)
+    y, u = _solve_spd(e, S)
+    u_rho, u_w = u[..., :3], u[..., 3:]
+    tbar = _jinv(w, theta2, d, 0.5, u_rho)
+    # d/dw of u . (d(s) (w (w.t) - s t)) - u . (w x t) / 2, s = |w|^2
+    uw, wt, ut = _dot(u_rho, w), _dot(w, t), _dot(u_rho, t)
+    wbar = (
+        u_w
+        - 0.5 * _cross(t, u_rho)
+        + (2 * dp * (uw * wt - theta2 * ut))[..., None] * w
+        + d[..., None] * (u_rho * wt[..., None] + t * uw[..., None] - 2 * w * ut[..., None])
+    )
+    Rt = jnp.swapaxes(R, -1, -2)
+    g_x = jnp.concatenate([_mv(Rt, tbar), _jinv(w, theta2, d, -0.5, wbar)], -1)
+    g_rho_v = -tbar
+    g_w_v = -_jinv(w, theta2, d, 0.5, wbar) - _cross(t, tbar)
+    # Ad_{B^-1}^T (g_rho, g_w) = (R_Bi^T g_rho, R_Bi^T (g_w - t_Bi x g_rho))
+    RBit = jnp.swapaxes(RBi, -1, -2)
+    g_z = jnp.concatenate([_mv(RBit, g_rho_v), _mv(RBit, g_w_v - _cross(tBi, g_rho_v))], -1)
+    # dependence of the whitening on X (none for an unknown noise model: S = I)
+    SA, _ = noise.covariances(S.shape[0], e.dtype)
+    Ad = _adjoint_inv(X)
+    P = jnp.where(noise.is_unspecified, 0.0, _mm(_mm(Ad, SA), Ad.T))
+    q = _mv(P, u)
+    q_rho, q_w = q[..., :3], q[..., 3:]
+    g_s = jnp.concatenate([_cross(q_w, u_rho), _cross(q_rho, u_rho) + _cross(q_w, u_w)], -1)
+    g = jnp.concatenate([jnp.sum(g_x + g_s, 0), jnp.sum(g_z, 0)])
+    return 0.5 * jnp.sum(y**2), g
 
 
 def is_shared(noise: NoiseModel) -> bool:

@@ -285,7 +285,8 @@ def refine_fast(
 
         delta = -H^-1 grad f(X, Z),   X <- X exp(delta_X),   Z <- Z exp(delta_Z),
 
-    with the *exact* gradient (reverse mode, including the dependence of the whitening on X) and
+    with the *exact* gradient (including the dependence of the whitening on X; in closed form,
+    ``hecal.losses.absolute_cost_and_gradient``, for absolute poses, reverse mode otherwise) and
     ``H = sum_k J_k^T S_k^-1 J_k`` from the first-order Jacobian
     ``hecal.losses.first_order_jacobian`` and the residual covariances at the start, built and
     factorised once. Its fixed points are exactly the stationary points of ``f``, the same optimum
@@ -310,7 +311,6 @@ def refine_fast(
     """
     absolute = Z0 is not None
     dtype = A.dtype
-    n = A.shape[0]
     p = 12 if absolute else 6
     eye = jnp.eye(p, dtype=dtype)
 
@@ -322,9 +322,7 @@ def refine_fast(
 
     if hessian not in ("first_order", "gauss_newton"):
         raise ValueError(f"hessian={hessian!r}; use 'first_order' or 'gauss_newton'.")
-    J = losses.first_order_jacobian(B, absolute)  # (N, 6, p)
-    W = jnp.linalg.inv(losses.residual_covariances(X0, noise, n, dtype, compact=True))
-    H = jnp.einsum("kia,kij,kjb->ab", J, jnp.broadcast_to(W, (n, 6, 6)), J)
+    H = losses.first_order_information(X0, B, noise, absolute)
     # The first-order information depends on the motions only: a (near) null direction means
     # the data do not determine the unknowns (planar motion, pure translation), whatever the
     # solver reports, the same rank test as ``hecal.crlb``.
@@ -338,7 +336,10 @@ def refine_fast(
         def cost(d):
             return 0.5 * jnp.sum(residuals(d, X, Z) ** 2)
 
-        f, g = jax.value_and_grad(cost)(jnp.zeros(p, dtype))
+        if absolute:  # the same gradient in closed form, several times cheaper
+            f, g = losses.absolute_cost_and_gradient(X, Z, A, B, noise)
+        else:
+            f, g = jax.value_and_grad(cost)(jnp.zeros(p, dtype))
         if hessian == "first_order":
             Hinv = Hinv_first_order
         else:

@@ -136,3 +136,65 @@ def test_float32():
     assert bool(jnp.all(est.converged))
     X64, _, _, _ = _lm(A, B, X0, Z0, hecal.NoiseModel(**NOISE))
     _close(est.X.astype(jnp.float64), X64, 1e-4)
+
+
+def _perturbed_problem(rot_scale, n=9):
+    """Noisy data at an (X, Z) rotated off the truth by ``rot_scale`` rad, one gross outlier
+    near pi: residual angles around the closed form's series thresholds and near pi."""
+    p = synthetic.sample_problem(jax.random.PRNGKey(7), n, rot_range=0.8, **NOISE)
+    dx = jnp.array([0.01, -0.02, 0.005, rot_scale, -0.5 * rot_scale, 0.3 * rot_scale])
+    B = p.B.at[2].set(p.B[2] @ losses._se3_exp(jnp.array([0.0, 0.0, 0.0, 0.0, 0.1, 3.1])))
+    return p, losses.retract(p.X, dx), losses.retract(p.Z, -0.7 * dx), B
+
+
+@pytest.mark.parametrize("rot_scale", [1e-4, 0.025, 0.03, 0.25, 0.35])
+def test_closed_form_gradient_matches_reverse_mode(rot_scale):
+    # squared residual angles straddle the series switches (1e-3 for d, 0.1 for d')
+    p, X, Z, B = _perturbed_problem(rot_scale)
+    rng = np.random.default_rng(1)
+    M = rng.normal(size=(9, 6, 6))
+    noises = [
+        hecal.NoiseModel(**NOISE),
+        hecal.NoiseModel(rot_A=rng.uniform(1e-4, 1e-3, 9), trans_A=1e-3, rot_B=2e-3, trans_B=5e-3),
+        hecal.NoiseModel(),
+        hecal.NoiseModel(
+            cov_A=M @ M.transpose(0, 2, 1) * 1e-6 + 1e-7 * np.eye(6), cov_B=1e-6 * np.eye(6)
+        ),
+    ]
+    for noise in noises:
+        f_ad, g_ad = jax.value_and_grad(losses.negative_log_likelihood)(
+            jnp.zeros(12), X, Z, p.A, B, noise
+        )
+        f, g = jax.jit(losses.absolute_cost_and_gradient)(X, Z, p.A, B, noise)
+        assert abs(float(f - f_ad)) <= 1e-12 * float(f_ad)
+        assert float(jnp.max(jnp.abs(g - g_ad))) <= 1e-11 * float(jnp.max(jnp.abs(g_ad)))
+
+
+def test_closed_form_gradient_matches_finite_differences():
+    p, X, Z, B = _perturbed_problem(0.05)
+    noise = hecal.NoiseModel(**NOISE)
+    _, g = losses.absolute_cost_and_gradient(X, Z, p.A, B, noise)
+    h = 1e-6
+    fd = [
+        (losses.negative_log_likelihood(h * e, X, Z, p.A, B, noise)
+         - losses.negative_log_likelihood(-h * e, X, Z, p.A, B, noise)) / (2 * h)
+        for e in jnp.eye(12)
+    ]  # fmt: skip
+    np.testing.assert_allclose(
+        np.asarray(g), np.asarray(fd), rtol=1e-5, atol=1e-6 * float(jnp.max(jnp.abs(g)))
+    )
+
+
+@pytest.mark.parametrize("absolute", [True, False])
+def test_first_order_information_is_jacobian_gram(absolute):
+    p, X, _, B = _perturbed_problem(0.05)
+    M = np.random.default_rng(2).normal(size=(9, 6, 6))
+    for noise in (
+        hecal.NoiseModel(**NOISE),
+        hecal.NoiseModel(cov_A=M @ M.transpose(0, 2, 1) * 1e-6, cov_B=1e-6 * np.eye(6)),
+    ):
+        J = losses.first_order_jacobian(B, absolute)
+        W = jnp.linalg.inv(losses.residual_covariances(X, noise, 9))
+        H = jnp.einsum("kia,kij,kjb->ab", J, W, J)
+        H1 = losses.first_order_information(X, B, noise, absolute)
+        assert float(jnp.max(jnp.abs(H1 - H))) <= 1e-12 * float(jnp.max(jnp.abs(H)))
