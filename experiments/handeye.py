@@ -100,9 +100,9 @@ def _refine_chunk(A, B, X0, Z0, noise):
     ``hecal.refine.refine_fast`` with its fixed first-order Hessian for every start; where that
     has not converged in 12 steps (gross outliers make the first-order model poor), the same
     solver with the Gauss-Newton Hessian recomputed at every step, from the same start, replaces
-    it. The fallback is a branch at the chunk level (``lax.cond`` on "any member failed"), so
-    chunks of clean trials never pay for the Jacobians; every member's result depends on its
-    own data only (finished members are frozen), whatever else is in its chunk.
+    it. The fallback is a branch at the chunk level (``lax.cond`` on "any identifiable member
+    failed"), so chunks of clean trials never pay for the Jacobians; every member's result
+    depends on its own data only (finished members are frozen), whatever else is in its chunk.
     """
     from hecal.refine import refine_fast
 
@@ -112,18 +112,21 @@ def _refine_chunk(A, B, X0, Z0, noise):
     def solve(**kw):
         def one(A, B, X0, Z0, nz):
             e = refine_fast(A, B, X0, Z0, nz, **kw)
-            return e.X, e.Z, e.converged
+            return e.X, e.Z, e.converged, e.identifiable
 
         return jax.vmap(jax.vmap(one, per_start), per_trial)(A, B, X0, Z0, noise)
 
-    Xf, Zf, okf = solve()
+    Xf, Zf, okf, ident = solve()
+    # an unidentifiable member (degenerate motions) converges under no Hessian: it keeps its
+    # first-order iterate, reported not converged, and does not send its chunk to the fallback
+    keep = okf | ~ident
 
     def fallback(_):
-        Xg, Zg, okg = solve(hessian="gauss_newton", max_steps=50)
-        m = okf[..., None, None]
-        return jnp.where(m, Xf, Xg), jnp.where(m, Zf, Zg), okf | okg
+        Xg, Zg, okg, _ = solve(hessian="gauss_newton", max_steps=50)
+        m = keep[..., None, None]
+        return jnp.where(m, Xf, Xg), jnp.where(m, Zf, Zg), jnp.where(keep, okf, okg)
 
-    return jax.lax.cond(jnp.all(okf), lambda _: (Xf, Zf, okf), fallback, None)
+    return jax.lax.cond(jnp.all(keep), lambda _: (Xf, Zf, okf), fallback, None)
 
 
 def _bound(A_true, B_true, X, Z, noise):

@@ -198,3 +198,37 @@ def test_first_order_information_is_jacobian_gram(absolute):
         H = jnp.einsum("kia,kij,kjb->ab", J, W, J)
         H1 = losses.first_order_information(X, B, noise, absolute)
         assert float(jnp.max(jnp.abs(H1 - H))) <= 1e-12 * float(jnp.max(jnp.abs(H)))
+
+
+def test_sweep_refinement_of_a_member_does_not_depend_on_its_chunk():
+    """experiments' chunk-level solver: a clean trial, one with gross outliers (needs the
+    Gauss-Newton fallback) and a planar one (unidentifiable: never converges; it does not send
+    its chunk to the fallback) give the same answers together as each alone."""
+    from experiments.handeye import _refine_chunk
+
+    A, B, X0, Z0, probs = _batch(n=20, outliers=0.2, seed0=100)
+    Ac, Bc, Xc, Zc, _ = _batch(n=20)
+    n = 20
+    angles = jnp.linspace(-0.5, 0.5, n)
+    Ap = jax.vmap(lambda a: lie.exp(jnp.array([0.0, 0.0, 0.0, 0.0, 0.0, a])))(angles)
+    Ap = Ap.at[:, :3, 3].set(jax.random.normal(jax.random.PRNGKey(4), (n, 3)) * 0.1)
+    Bp = lie.inverse(probs[0].Z) @ Ap @ probs[0].X
+    fo = _fast()(A, B, X0, Z0, hecal.NoiseModel(**NOISE))
+    k = int(np.argmin(np.asarray(fo.converged)))  # a member the first-order model fails
+    assert not bool(fo.converged[k])
+    trio = [
+        (Ac[0], Bc[0], Xc[0], Zc[0]),
+        (A[k], B[k], X0[k], Z0[k]),
+        (Ap, Bp, probs[0].X, probs[0].Z),
+    ]
+    stack = lambda xs: jnp.stack(xs)[:, None] if xs[0].ndim == 2 else jnp.stack(xs)  # noqa: E731
+    nz = jax.vmap(lambda _: hecal.NoiseModel(**NOISE))(jnp.arange(3))
+    fn = jax.jit(_refine_chunk)
+    Xt, Zt, okt = fn(*(stack([m[i] for m in trio]) for i in range(4)), nz)
+    assert [bool(o) for o in okt[:, 0]] == [True, True, False]
+    one = jax.vmap(lambda _: hecal.NoiseModel(**NOISE))(jnp.arange(1))
+    for i, m in enumerate(trio):
+        Xi, Zi, oki = fn(*(stack([x]) for x in m), one)
+        assert bool(oki[0, 0]) == bool(okt[i, 0])
+        np.testing.assert_allclose(np.asarray(Xi[0]), np.asarray(Xt[i]), atol=1e-12)
+        np.testing.assert_allclose(np.asarray(Zi[0]), np.asarray(Zt[i]), atol=1e-12)
