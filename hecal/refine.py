@@ -305,7 +305,7 @@ def refine_fast(
     ``converged=False`` and ``identifiable=False``.
 
     ``hessian="gauss_newton"`` recomputes ``H = J^T J`` from the exact Jacobian (``jax.jacfwd``)
-    at every accepted step instead: a damped Gauss-Newton method, about four times the cost of
+    at every accepted step instead: a damped Gauss-Newton method, several times the cost of
     a step, for starts far from the optimum and data with gross outliers, where the first-order
     model is poor.
     """
