@@ -138,19 +138,28 @@ def test_float32():
     _close(est.X.astype(jnp.float64), X64, 1e-4)
 
 
+@functools.cache
+def _base_problem(n):
+    sample = jax.jit(synthetic.sample_problem, static_argnums=1)  # eager: several seconds
+    return sample(jax.random.PRNGKey(7), n, rot_range=0.8, **NOISE)
+
+
 def _perturbed_problem(rot_scale, n=9):
     """Noisy data at an (X, Z) rotated off the truth by ``rot_scale`` rad, one gross outlier
     near pi: residual angles around the closed form's series thresholds and near pi."""
-    p = synthetic.sample_problem(jax.random.PRNGKey(7), n, rot_range=0.8, **NOISE)
+    p = _base_problem(n)
     dx = jnp.array([0.01, -0.02, 0.005, rot_scale, -0.5 * rot_scale, 0.3 * rot_scale])
     B = p.B.at[2].set(p.B[2] @ losses._se3_exp(jnp.array([0.0, 0.0, 0.0, 0.0, 0.1, 3.1])))
     return p, losses.retract(p.X, dx), losses.retract(p.Z, -0.7 * dx), B
 
 
-@pytest.mark.parametrize("rot_scale", [1e-4, 0.025, 0.03, 0.25, 0.35])
-def test_closed_form_gradient_matches_reverse_mode(rot_scale):
-    # squared residual angles straddle the series switches (1e-3 for d, 0.1 for d')
-    p, X, Z, B = _perturbed_problem(rot_scale)
+_nll_value_and_grad = jax.jit(jax.value_and_grad(losses.negative_log_likelihood))
+_cost_and_gradient = jax.jit(losses.absolute_cost_and_gradient)
+
+
+def test_closed_form_gradient_matches_reverse_mode():
+    # squared residual angles straddle the series switches (1e-3 for d, 0.1 for d'); one test,
+    # not a parametrisation, so that one worker compiles the references
     rng = np.random.default_rng(1)
     M = rng.normal(size=(9, 6, 6))
     noises = [
@@ -161,23 +170,24 @@ def test_closed_form_gradient_matches_reverse_mode(rot_scale):
             cov_A=M @ M.transpose(0, 2, 1) * 1e-6 + 1e-7 * np.eye(6), cov_B=1e-6 * np.eye(6)
         ),
     ]
-    for noise in noises:
-        f_ad, g_ad = jax.value_and_grad(losses.negative_log_likelihood)(
-            jnp.zeros(12), X, Z, p.A, B, noise
-        )
-        f, g = jax.jit(losses.absolute_cost_and_gradient)(X, Z, p.A, B, noise)
-        assert abs(float(f - f_ad)) <= 1e-12 * float(f_ad)
-        assert float(jnp.max(jnp.abs(g - g_ad))) <= 1e-11 * float(jnp.max(jnp.abs(g_ad)))
+    for rot_scale in (1e-4, 0.025, 0.03, 0.25, 0.35):
+        p, X, Z, B = _perturbed_problem(rot_scale)
+        for noise in noises:
+            f_ad, g_ad = _nll_value_and_grad(jnp.zeros(12), X, Z, p.A, B, noise)
+            f, g = _cost_and_gradient(X, Z, p.A, B, noise)
+            assert abs(float(f - f_ad)) <= 1e-12 * float(f_ad)
+            assert float(jnp.max(jnp.abs(g - g_ad))) <= 1e-11 * float(jnp.max(jnp.abs(g_ad)))
 
 
 def test_closed_form_gradient_matches_finite_differences():
     p, X, Z, B = _perturbed_problem(0.05)
     noise = hecal.NoiseModel(**NOISE)
-    _, g = losses.absolute_cost_and_gradient(X, Z, p.A, B, noise)
+    _, g = _cost_and_gradient(X, Z, p.A, B, noise)
     h = 1e-6
+    nll = jax.jit(losses.negative_log_likelihood)
     fd = [
-        (losses.negative_log_likelihood(h * e, X, Z, p.A, B, noise)
-         - losses.negative_log_likelihood(-h * e, X, Z, p.A, B, noise)) / (2 * h)
+        (nll(h * e, X, Z, p.A, B, noise)
+         - nll(-h * e, X, Z, p.A, B, noise)) / (2 * h)
         for e in jnp.eye(12)
     ]  # fmt: skip
     np.testing.assert_allclose(
@@ -226,9 +236,8 @@ def test_sweep_refinement_of_a_member_does_not_depend_on_its_chunk():
     fn = jax.jit(_refine_chunk)
     Xt, Zt, okt = fn(*(stack([m[i] for m in trio]) for i in range(4)), nz)
     assert [bool(o) for o in okt[:, 0]] == [True, True, False]
-    one = jax.vmap(lambda _: hecal.NoiseModel(**NOISE))(jnp.arange(1))
-    for i, m in enumerate(trio):
-        Xi, Zi, oki = fn(*(stack([x]) for x in m), one)
+    for i, m in enumerate(trio):  # a chunk holding only this member (same shape: one compile)
+        Xi, Zi, oki = fn(*(stack([x] * 3) for x in m), nz)
         assert bool(oki[0, 0]) == bool(okt[i, 0])
         np.testing.assert_allclose(np.asarray(Xi[0]), np.asarray(Xt[i]), atol=1e-12)
         np.testing.assert_allclose(np.asarray(Zi[0]), np.asarray(Zt[i]), atol=1e-12)
