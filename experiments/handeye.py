@@ -29,8 +29,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from hecal.lie import inverse, rotation_error, translation_error
-from hecal.losses import _mm
+from hecal.lie import rotation_error, translation_error
+from hecal.losses import _compose, _inv_rt, _mm, _split
 from hecal.synthetic import random_pose, sample_problem
 
 from .engine import chunk_arguments
@@ -69,12 +69,13 @@ def draw(key, v, n: int, outliers: bool = True):
 
 def z_from_x(A, B, X):
     """Least-squares ``Z`` given ``X`` from ``Z = A_i X B_i^-1``: chordal mean rotation, mean t."""
-    Zi = A @ X @ inverse(B)
-    M = Zi[:, :3, :3].sum(0)
+    # (R, t) products as broadcast sums: batched 4x4 matmuls are slow under vmap on CPU
+    R_i, t_i = _compose(*_compose(*_split(A), *_split(X)), *_inv_rt(*_split(B)))
+    M = R_i.sum(0)
     U, _, Vt = jnp.linalg.svd(M)
     d = jnp.sign(jnp.linalg.det(U @ Vt))
     R = U @ jnp.diag(jnp.array([1.0, 1.0, 1.0], dtype=M.dtype).at[2].set(d)) @ Vt
-    return jnp.eye(4, dtype=A.dtype).at[:3, :3].set(R).at[:3, 3].set(Zi[:, :3, 3].mean(0))
+    return jnp.eye(4, dtype=A.dtype).at[:3, :3].set(R).at[:3, 3].set(t_i.mean(0))
 
 
 def _closed_forms(A, B, axxb: tuple[str, ...], axzb: tuple[str, ...]):

@@ -138,7 +138,15 @@ def relative_motions(
         i, j = slice(0, 1), slice(1, None)
     else:
         i, j = _pair_indices(A.shape[-3], pairs)
-    return _inv(A[..., i, :, :]) @ A[..., j, :, :], _inv(B[..., i, :, :]) @ B[..., j, :, :]
+    if xp is np:
+        return _inv(A[..., i, :, :]) @ A[..., j, :, :], _inv(B[..., i, :, :]) @ B[..., j, :, :]
+    from .losses import _compose, _inv_rt, _pose, _split
+
+    # (R, t) products as broadcast sums: batched 4x4 matmuls are slow under vmap on CPU
+    def rel(T):
+        return _pose(*_compose(*_inv_rt(*_split(T[..., i, :, :])), *_split(T[..., j, :, :])))
+
+    return rel(A), rel(B)
 
 
 def eye_in_hand(
