@@ -302,3 +302,24 @@ def test_packaged_default_study_is_valid():
     assert ex.kind == "dynid" and len(ex.cells()) > 10
     exq = ex.quick()
     assert exq.trials <= 3 and exq.baseline_values["duration"] <= 1 / 0.075 + 1e-9
+
+
+def test_default_compilation_cache_is_per_machine(monkeypatch, tmp_path):
+    """The default cache folder is keyed by the CPU's feature set (executables compiled for
+    another instruction set load with a warning and can crash)."""
+    import jax
+
+    from experiments.engine import _machine_tag, use_compilation_cache
+
+    before = jax.config.jax_compilation_cache_dir
+    min_time = jax.config.jax_persistent_cache_min_compile_time_secs
+    monkeypatch.delenv("ROBOCAL_JAX_CACHE", raising=False)
+    monkeypatch.setenv("HOME", str(tmp_path))
+    try:
+        path = use_compilation_cache()
+        assert path == str(tmp_path / ".cache" / "robocal" / "jax" / _machine_tag())
+        assert len(_machine_tag()) == 12 and _machine_tag() == _machine_tag()
+        assert use_compilation_cache(tmp_path / "mine") == str(tmp_path / "mine")
+    finally:
+        jax.config.update("jax_compilation_cache_dir", before)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", min_time)
