@@ -348,19 +348,6 @@ def _solve_spd(e, S):
     return jnp.stack(y, -1), jnp.stack(u, -1)
 
 
-def _cross(a, b):
-    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
-    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
-    return jnp.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], -1)
-
-
-def _vex(M):
-    """``v`` with ``<M, [w]x> = w . v`` (Frobenius product with a skew matrix)."""
-    return jnp.stack(
-        [M[..., 2, 1] - M[..., 1, 2], M[..., 0, 2] - M[..., 2, 0], M[..., 1, 0] - M[..., 0, 1]], -1
-    )
-
-
 def _dot(a, b):
     return jnp.sum(a * b, -1)
 
@@ -369,7 +356,7 @@ def _jinv(w, theta2, d, alpha, v):
     """``(I + alpha [w]x + d [w]x^2) v`` with ``[w]x^2 v = w (w.v) - theta^2 v``."""
     return (
         v
-        + alpha * _cross(w, v)
+        + alpha * jnp.cross(w, v)
         + d[..., None] * (w * _dot(w, v)[..., None] - theta2[..., None] * v)
     )
 
@@ -441,24 +428,26 @@ def absolute_cost_and_gradient(
     uw, wt, ut = _dot(u_rho, w), _dot(w, t), _dot(u_rho, t)
     wbar = (
         u_w
-        - 0.5 * _cross(t, u_rho)
+        - 0.5 * jnp.cross(t, u_rho)
         + (2 * dp * (uw * wt - theta2 * ut))[..., None] * w
         + d[..., None] * (u_rho * wt[..., None] + t * uw[..., None] - 2 * w * ut[..., None])
     )
     Rt = jnp.swapaxes(R, -1, -2)
     g_x = jnp.concatenate([_mv(Rt, tbar), _jinv(w, theta2, d, -0.5, wbar)], -1)
     g_rho_v = -tbar
-    g_w_v = -_jinv(w, theta2, d, 0.5, wbar) - _cross(t, tbar)
+    g_w_v = -_jinv(w, theta2, d, 0.5, wbar) - jnp.cross(t, tbar)
     # Ad_{B^-1}^T (g_rho, g_w) = (R_Bi^T g_rho, R_Bi^T (g_w - t_Bi x g_rho))
     RBit = jnp.swapaxes(RBi, -1, -2)
-    g_z = jnp.concatenate([_mv(RBit, g_rho_v), _mv(RBit, g_w_v - _cross(tBi, g_rho_v))], -1)
+    g_z = jnp.concatenate([_mv(RBit, g_rho_v), _mv(RBit, g_w_v - jnp.cross(tBi, g_rho_v))], -1)
     # dependence of the whitening on X (none for an unknown noise model: S = I)
     SA, _ = noise.covariances(S.shape[0], e.dtype)
     Ad = _adjoint_inv(X)
     P = jnp.where(noise.is_unspecified, 0.0, _mm(_mm(Ad, SA), Ad.T))
     q = _mv(P, u)
     q_rho, q_w = q[..., :3], q[..., 3:]
-    g_s = jnp.concatenate([_cross(q_w, u_rho), _cross(q_rho, u_rho) + _cross(q_w, u_w)], -1)
+    g_s = jnp.concatenate(
+        [jnp.cross(q_w, u_rho), jnp.cross(q_rho, u_rho) + jnp.cross(q_w, u_w)], -1
+    )
     g = jnp.concatenate([jnp.sum(g_x + g_s, 0), jnp.sum(g_z, 0)])
     return 0.5 * jnp.sum(y**2), g
 

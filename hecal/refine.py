@@ -288,7 +288,8 @@ def refine_fast(
     with the *exact* gradient (including the dependence of the whitening on X; in closed form,
     ``hecal.losses.absolute_cost_and_gradient``, for absolute poses, reverse mode otherwise) and
     ``H = sum_k J_k^T S_k^-1 J_k`` from the first-order Jacobian
-    ``hecal.losses.first_order_jacobian`` and the residual covariances at the start, built and
+    ``hecal.losses.first_order_jacobian`` and the residual covariances at the start
+    (``hecal.losses.first_order_information``), built and
     factorised once. Its fixed points are exactly the stationary points of ``f``, the same optimum
     as Levenberg-Marquardt's. The model Hessian differs from the Gauss-Newton one by terms of
     the order of the residuals (small at the noise level), so the iteration converges linearly

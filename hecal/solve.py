@@ -45,6 +45,7 @@ from jaxtyping import Array, Float
 from . import axxb, axzb
 from .diagnostics import check_observability
 from .lie import check_pose_pairs, inverse
+from .losses import _compose, _inv_rt, _pose, _split
 
 __all__ = [
     "AXXB_METHODS",
@@ -140,7 +141,6 @@ def relative_motions(
         i, j = _pair_indices(A.shape[-3], pairs)
     if xp is np:
         return _inv(A[..., i, :, :]) @ A[..., j, :, :], _inv(B[..., i, :, :]) @ B[..., j, :, :]
-    from .losses import _compose, _inv_rt, _pose, _split
 
     # (R, t) products as broadcast sums: batched 4x4 matmuls are slow under vmap on CPU
     def rel(T):
