@@ -12,7 +12,7 @@ per-joint values) and the same prior. It is one ``jax.jit(jax.vmap(...))`` call 
 update. Walkers start from the Laplace approximation at the estimate. The sampling machinery
 (padding to a fixed batch, seeding, integrated autocorrelation time, acceptance, the
 chain-too-short warning when the kept chain is shorter than 50 autocorrelation times) is
-:func:`hecal.posterior.sample_ensemble`'s.
+:func:`hecal.mcmc.sample_ensemble`'s.
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from hecal.posterior import sample_ensemble
+from hecal.mcmc import sample_ensemble
 
 from .identify import (
     Identification,

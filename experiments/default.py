@@ -78,9 +78,9 @@ def _typical_draw(spec: SweepSpec):
 def posterior_case(spec: SweepSpec, path, quick: bool = False) -> xr.Dataset:
     """Refine and sample the posterior of the typical case; write it to ``path`` (zarr)."""
     import hecal
-    from hecal.crlb import crlb as crlb_fn
-    from hecal.posterior import posterior
-    from hecal.refine import refine
+    from hecal.bound import crlb as crlb_fn
+    from hecal.ml import refine
+    from hecal.sampling import posterior
 
     path = Path(path)
     key = spec.science_hash() + ("q" if quick else "")
@@ -225,9 +225,9 @@ def _pieces_missing() -> list[str]:
     need = {
         "hecal.solve_axzb": ("hecal", "solve_axzb"),
         "hecal.NoiseModel": ("hecal", "NoiseModel"),
-        "hecal.refine": ("hecal.refine", "refine_arrays"),
-        "hecal.crlb": ("hecal.crlb", "crlb_arrays"),
-        "hecal.posterior": ("hecal.posterior", "posterior"),
+        "hecal.refine": ("hecal.ml", "refine_arrays"),
+        "hecal.crlb": ("hecal.bound", "crlb_arrays"),
+        "hecal.posterior": ("hecal.sampling", "posterior"),
         "dynid.models.tx90": ("dynid.models", "tx90"),
         "dynid.optimize_excitation": ("dynid.excitation", "optimize_excitation"),
         "dynid.simulate_controller_log": ("dynid.log", "simulate_controller_log"),

@@ -9,7 +9,7 @@ One trial (pure JAX, vmapped over a chunk, jit-compiled once per ``n_poses``):
    ``B_i exp(xi)``, ``xi`` a uniformly random rotation and a 0.1 m random translation;
 3. every hecal closed form (``AX = XB`` methods on consecutive relative motions, ``AX = ZB``
    methods on the absolute poses), optionally followed by the maximum-likelihood refinement of
-   ``(X, Z)`` on the absolute poses (``hecal.refine.refine_fast``, the batched solver of the
+   ``(X, Z)`` on the absolute poses (``hecal.ml.refine_fast``, the batched solver of the
    same ML problem as ``hecal.refine``, started from that closed form; for an ``AX = XB``
    method ``Z`` is started from :func:`z_from_x`);
 4. errors against the truth: geodesic rotation error (rad) and translation error (m) of X and Z;
@@ -98,14 +98,14 @@ def _refine_chunk(A, B, X0, Z0, noise):
     """ML refinement of ``(X, Z)`` on the absolute poses for a chunk: ``(X, Z, converged)``.
 
     Shapes: ``A, B (C, N, 4, 4)``, starts ``X0, Z0 (C, M, 4, 4)`` (M closed forms per trial).
-    ``hecal.refine.refine_fast`` with its fixed first-order Hessian for every start; where that
+    ``hecal.ml.refine_fast`` with its fixed first-order Hessian for every start; where that
     has not converged in 12 steps (gross outliers make the first-order model poor), the same
     solver with the Gauss-Newton Hessian recomputed at every step, from the same start, replaces
     it. The fallback is a branch at the chunk level (``lax.cond`` on "any identifiable member
     failed"), so chunks of clean trials never pay for the Jacobians; every member's result
     depends on its own data only (finished members are frozen), whatever else is in its chunk.
     """
-    from hecal.refine import refine_fast
+    from hecal.ml import refine_fast
 
     per_start = (None, None, 0, 0, None)
     per_trial = (0, 0, 0, 0, 0)
@@ -132,7 +132,7 @@ def _refine_chunk(A, B, X0, Z0, noise):
 
 def _bound(A_true, B_true, X, Z, noise):
     """Traces of the rotation / translation blocks of the CRLB of X and of Z (jaxlie order)."""
-    from hecal.crlb import crlb_arrays
+    from hecal.bound import crlb_arrays
 
     d = jnp.diagonal(crlb_arrays(A_true, B_true, X, Z, noise).covariance)
     return d[3:6].sum(), d[0:3].sum(), d[9:12].sum(), d[6:9].sum()

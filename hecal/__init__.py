@@ -39,9 +39,11 @@ from .solve import (
 # --- refinement and uncertainty (issue 3) ----------------------------------------------------
 from . import losses, noise, robust
 from .noise import NoiseModel
-from .crlb import crlb, crlb_arrays
-from .refine import Estimate, FastEstimate, refine, refine_arrays, refine_fast
-from .posterior import Posterior, posterior
+from . import bound, mcmc, ml, sampling
+from .bound import crlb, crlb_arrays
+from .ml import Estimate, FastEstimate, refine, refine_arrays, refine_fast
+from .mcmc import ChainTooShortWarning
+from .sampling import Posterior, posterior
 
 __all__ = [
     "lie",
@@ -91,4 +93,9 @@ __all__ = [
     "FastEstimate",
     "posterior",
     "Posterior",
+    "bound",
+    "mcmc",
+    "ml",
+    "sampling",
+    "ChainTooShortWarning",
 ]

@@ -426,7 +426,7 @@ def calibrate(args: argparse.Namespace):
         )
     post = None
     if args.posterior:
-        from .posterior import posterior
+        from .sampling import posterior
 
         _log(q, f"emcee posterior, {args.posterior} samples")
         post = posterior(

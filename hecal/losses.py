@@ -229,7 +229,7 @@ def first_order_jacobian(B: Float[Array, "N 4 4"], absolute: bool) -> Float[Arra
     ``de_k = dx - Ad_{B_k^-1} dz + O(|e_k| |delta|)``: ``J_k = [I, -Ad_{B_k^-1}]`` (6 x 12).
     Motion pairs: ``(A_k X e^d)^-1 X e^d B_k = e^{-d} E_k e^{Ad_{B_k^-1} d}``, so
     ``J_k = Ad_{B_k^-1} - I`` (6 x 6). Exact when the residuals vanish; it depends on the data
-    only, which makes it the fixed Hessian model of ``hecal.refine.refine_fast``.
+    only, which makes it the fixed Hessian model of ``hecal.ml.refine_fast``.
     """
     Ad = _adjoint(_inv(B))
     eye = jnp.broadcast_to(jnp.eye(6, dtype=B.dtype), Ad.shape)
@@ -242,7 +242,7 @@ def first_order_information(
     """``H = sum_k J_k^T S_k(X)^-1 J_k`` of :func:`first_order_jacobian` (``p`` = 12 or 6).
 
     The information matrix of the whitened residuals to first order (``hecal.crlb``'s, at the
-    measured poses), the fixed Hessian of ``hecal.refine.refine_fast``, written to stay cheap
+    measured poses), the fixed Hessian of ``hecal.ml.refine_fast``, written to stay cheap
     under ``jax.vmap`` (unrolled 6x6 inverse, elementwise products).
     """
     n = B.shape[0]
@@ -409,7 +409,7 @@ def absolute_cost_and_gradient(
     The same numbers as ``jax.grad`` of :func:`negative_log_likelihood` (checked in the tests)
     at a fraction of its cost under ``jax.vmap`` (no reverse pass: reverse mode through the
     log and the compositions dominates a batched solver's step). It is the gradient of
-    ``hecal.refine.refine_fast``'s iteration.
+    ``hecal.ml.refine_fast``'s iteration.
     """
     n = A.shape[0]
     RBi, tBi = _inv_rt(*_split(B))

@@ -261,7 +261,7 @@ def test_bad_input_is_refused(tx90, noise_free):
 
 
 def test_posterior_samples_are_physical_and_centred_on_the_estimate(tx90, physical_fit):
-    from hecal.posterior import ChainTooShortWarning
+    from hecal.mcmc import ChainTooShortWarning
 
     robot, setup, p = tx90
     n = robot.n_joints

@@ -8,7 +8,7 @@ import pytest
 
 import hecal
 from hecal import lie, synthetic
-from hecal.refine import refine_arrays
+from hecal.ml import refine_arrays
 
 N = 8
 NOISE = dict(rot_A=1e-3, trans_A=1e-3, rot_B=2e-3, trans_B=5e-3)

@@ -7,7 +7,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from hecal.posterior import ChainTooShortWarning, sample_ensemble
+from hecal.mcmc import ChainTooShortWarning, sample_ensemble
 
 
 def _gaussian(d, seed=1, scale=1e-6):
@@ -90,9 +90,9 @@ import jax  # noqa: E402
 
 from hecal import synthetic  # noqa: E402
 from hecal.lie import exp  # noqa: E402
+from hecal.ml import refine  # noqa: E402
 from hecal.noise import NoiseModel  # noqa: E402
-from hecal.posterior import posterior  # noqa: E402
-from hecal.refine import refine  # noqa: E402
+from hecal.sampling import posterior  # noqa: E402
 
 NOISE = dict(rot_A=2e-4, trans_A=2e-4, rot_B=4e-4, trans_B=1e-4)
 

@@ -9,7 +9,7 @@ import pytest
 
 import hecal
 from hecal import lie, losses, synthetic
-from hecal.refine import refine_arrays, refine_fast
+from hecal.ml import refine_arrays, refine_fast
 
 NOISE = dict(rot_A=1e-3, trans_A=1e-3, rot_B=2e-3, trans_B=5e-3)
 SEEDS = np.arange(6)

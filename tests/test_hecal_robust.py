@@ -86,5 +86,5 @@ def test_consensus_with_20_percent_outliers(consensus_runs):
 def test_consensus_refinement_reports_converged(consensus_runs):
     """Every consensus refinement converges. Seed 3's LM stalls at the optimum (cost constant to
     1e-14) without meeting optimistix's step criterion; the first-order test of the result
-    (``hecal.refine._stationary``) recognises the optimum."""
+    (``hecal.ml._stationary``) recognises the optimum."""
     assert all(bool(est.converged) for *_, est, _ in consensus_runs)

@@ -6,7 +6,7 @@ protocol generator of ``experiments.validation.hecal_refine_evidence``: tracker 
 
 * ours: ``jit(vmap(closed form (Shah, A X = Z B) + Levenberg-Marquardt refinement with the
   Laplace covariance))`` over all problems at once (float64), with the generating per-pose
-  noise covariances; and the same with ``hecal.refine.refine_fast`` (the batched solver of the
+  noise covariances; and the same with ``hecal.ml.refine_fast`` (the batched solver of the
   same ML problem) and the Laplace covariance at its optimum;
 * OpenCV: a Python loop over ``cv2.calibrateHandEye`` (Park, closed form only, no covariance),
   timed on ``--loop-samples`` problems and scaled to ``--n`` (said in the output).
@@ -33,9 +33,9 @@ import numpy as np  # noqa: E402
 
 import hecal  # noqa: E402
 from hecal import axzb, lie, losses  # noqa: E402
-from hecal.crlb import laplace_covariance  # noqa: E402
+from hecal.bound import laplace_covariance  # noqa: E402
+from hecal.ml import refine_arrays, refine_fast  # noqa: E402
 from hecal.noise import NoiseModel, inverted  # noqa: E402
-from hecal.refine import refine_arrays, refine_fast  # noqa: E402
 
 from ..validation.hecal_refine_evidence import opencv_trial  # noqa: E402
 

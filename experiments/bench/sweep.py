@@ -1,7 +1,7 @@
 """Benchmark: 100,000 hand-eye trials at N = 20 through the sweep engine, against OpenCV.
 
 Ours: the full engine path (draw, Park-Martin closed form, maximum-likelihood refinement of (X, Z)
-by ``hecal.refine.refine_fast``, errors, chunked jit + vmap, zarr writes with completion records)
+by ``hecal.ml.refine_fast``, errors, chunked jit + vmap, zarr writes with completion records)
 on one cell of the default rig.
 Peer: ``cv2.calibrateHandEye`` (Park, closed form only) looped over the measured poses of the same
 trials, timed on a subset (``--subset``, default 2,000 trials) and scaled to the full count (printed

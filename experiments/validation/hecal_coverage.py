@@ -45,9 +45,10 @@ from scipy import stats  # noqa: E402
 
 from hecal import axzb, synthetic  # noqa: E402
 from hecal.lie import inverse, log  # noqa: E402
+from hecal.mcmc import ChainTooShortWarning  # noqa: E402
+from hecal.ml import refine  # noqa: E402
 from hecal.noise import NoiseModel  # noqa: E402
-from hecal.posterior import ChainTooShortWarning, Posterior, posterior  # noqa: E402
-from hecal.refine import refine  # noqa: E402
+from hecal.sampling import Posterior, posterior  # noqa: E402
 
 BASE = dict(rot_A=1e-4, trans_A=1e-4, rot_B=2e-3, trans_B=2.5e-4)
 RIG = dict(rot_range=np.deg2rad(10.0), trans_range=0.05)

@@ -39,8 +39,8 @@ from scipy.stats import chi2  # noqa: E402
 
 import hecal  # noqa: E402
 from hecal import axzb, lie, synthetic  # noqa: E402
+from hecal.ml import refine_arrays  # noqa: E402
 from hecal.noise import NoiseModel, inverted  # noqa: E402
-from hecal.refine import refine_arrays  # noqa: E402
 
 # ------------------------------------------------------------------------------------------
 # 1. OpenCV's protocol

@@ -18,7 +18,7 @@ Covariance. At the optimum the Jacobian ``J`` of the whitened residuals in the t
 coordinates of the *estimate* gives the Laplace covariance ``sigma^2 (J^T J)^-1`` of ``delta`` in
 ``T_true = T_estimate @ exp(delta)`` (6x6 or 12x12, X first, jaxlie order); ``sigma^2 = 1`` for a
 known noise model, ``2 cost / (M - p)`` for an unknown one (all-zero ``NoiseModel``). Unobservable
-directions get ``+inf`` variance (``hecal.crlb.covariance_from_information``).
+directions get ``+inf`` variance (``hecal.bound.covariance_from_information``).
 
 ``refine_arrays`` is the pure-array core (jit-compiled once per shape and static options,
 vmappable over problems, differentiable w.r.t. the measurements); ``refine`` is the validated
@@ -40,7 +40,7 @@ from jaxtyping import Array, Bool, Float, Int, PRNGKeyArray
 
 from . import losses
 from . import robust as robust_mod
-from .crlb import _default_rtol, laplace_covariance
+from .bound import _default_rtol, laplace_covariance
 from .lie import check_pose_pairs, check_poses
 from .noise import NoiseModel
 
@@ -301,7 +301,7 @@ def refine_fast(
     that fails the Armijo test is retried at a quarter of its length, so the cost never
     increases (``-H^-1 g`` is a descent direction: ``H`` is positive definite), which keeps far
     starts and outliers from diverging. Under ``jax.vmap`` the loop runs until the slowest
-    member stops, finished members frozen. No covariance (``hecal.crlb.crlb_arrays`` or
+    member stops, finished members frozen. No covariance (``hecal.bound.crlb_arrays`` or
     :func:`refine_arrays` give it). A degenerate motion set (rank-deficient ``H``) ends with
     ``converged=False`` and ``identifiable=False``.
 
@@ -467,7 +467,7 @@ def refine(
     if A.ndim != 3:
         raise ValueError(
             f"refine takes one problem, A of shape (N, 4, 4); got {A.shape}. For batches use "
-            "jax.vmap(hecal.refine.refine_arrays)."
+            "jax.vmap(hecal.ml.refine_arrays)."
         )
     n = A.shape[0]
     noise = NoiseModel() if noise is None else noise
