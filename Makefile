@@ -6,7 +6,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test lint bench clean
+.PHONY: demo test lint bench validate clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -24,15 +24,19 @@ demo: $(STAMP)
 test: export JAX_COMPILATION_CACHE_DIR ?= $(CURDIR)/.jax_cache
 test: export JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS ?= 0.5
 test: $(STAMP)
-	$(BIN)/ruff check hecal dynid experiments tests
+	$(BIN)/ruff check hecal dynid experiments benchmarks validation tests
 	$(BIN)/python -m pytest -q -n 2 --durations=20 tests --nbmake notebooks
 
 lint: $(STAMP)
-	$(BIN)/ruff check hecal dynid experiments tests
-	$(BIN)/ruff format --check hecal dynid experiments tests
+	$(BIN)/ruff check hecal dynid experiments benchmarks validation tests
+	$(BIN)/ruff format --check hecal dynid experiments benchmarks validation tests
 
 bench: $(STAMP)
-	$(BIN)/python -m experiments.bench all
+	$(BIN)/python -m benchmarks all
+
+# minutes each; the real-data ones need ../shared/data or the fetched cache
+validate: $(STAMP)
+	$(BIN)/python -m validation all
 
 clean:
 	rm -rf $(VENV)

@@ -166,7 +166,7 @@ cells = [
         leave residuals 20x larger). The two streams run at 50 and 30 Hz on different clocks:
         the hand stream is interpolated on SE(3) at the camera instants, after estimating the
         clock offset from the angular speeds. Eight poses spread over the recording are enough
-        for a quick look; `python -m experiments.validation.hecal_ethz` does the full analysis.
+        for a quick look; `python -m validation.hecal_ethz` does the full analysis.
         """
     ),
     code(

@@ -148,7 +148,7 @@ cells = [
         uncertainty measures agree at this noise level, so the Laplace covariance (free with
         the refinement) is the error bar to report, the posterior confirms it when the problem
         is less well conditioned (small rotations, large noise), and the bound says how far any
-        method could go. `experiments/validation/hecal_coverage.py` checks over 500 trials that
+        method could go. `validation/hecal_coverage.py` checks over 500 trials that
         the 95 % regions contain the truth 95 % of the time; `hecal calibrate` does all of this
         from two pose files and writes an HTML report with the corner plot.
         """

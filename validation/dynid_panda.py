@@ -10,7 +10,7 @@ rest of the log is predicted. Figures: per-joint RMSE (N m) and relative error
 torque. Rows: "plain LS" (dynid.preprocess defaults, OLS), ours (8 Hz, logged velocity) with
 OLS, WLS and physical, and Gaz (URDF inertials + their sigmoid friction).
 
-Run: ``.venv/bin/python -m experiments.validation.dynid_panda`` (a few minutes on 2 cores).
+Run: ``.venv/bin/python -m validation.dynid_panda`` (a few minutes on 2 cores).
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ import numpy as np
 import dynid
 from dynid.friction import gaz_friction
 
-DATA = Path(__file__).resolve().parents[2].parent / "shared" / "data"
+DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 # Gaz et al. RA-L 2019 friction (FrankaEmikaPandaDynModel, get_FrictionTorque.m)
 PHI1 = np.array([0.54615, 0.87224, 0.64068, 1.2794, 0.83904, 0.30301, 0.56489])
 PHI2 = np.array([5.1181, 9.0657, 10.136, 5.5903, 8.3469, 17.133, 10.336])

@@ -1,6 +1,6 @@
 """Evidence for issue 3 (refinement, CRLB, Laplace coverage, robustness), printed as tables.
 
-Run: ``.venv/bin/python -u -m experiments.validation.hecal_refine_evidence [--trials 500]``
+Run: ``.venv/bin/python -u -m validation.hecal_refine_evidence [--trials 500]``
 
 1. OpenCV's own test protocol (opencv modules/calib3d/test/test_calibration_hand_eye.cpp,
    ``simulateData``): 10 poses; X = cam2gripper with angle 10-50 deg (times the norm of an
@@ -24,23 +24,17 @@ Run: ``.venv/bin/python -u -m experiments.validation.hecal_refine_evidence [--tr
 from __future__ import annotations
 
 import argparse
-import os
 import time
 
-os.environ.setdefault("JAX_PLATFORMS", "cpu")
+import jax
+import jax.numpy as jnp
+import numpy as np
+from scipy.stats import chi2
 
-import jax  # noqa: E402
-
-jax.config.update("jax_enable_x64", True)
-
-import jax.numpy as jnp  # noqa: E402
-import numpy as np  # noqa: E402
-from scipy.stats import chi2  # noqa: E402
-
-import hecal  # noqa: E402
-from hecal import axzb, lie, synthetic  # noqa: E402
-from hecal.ml import refine_arrays  # noqa: E402
-from hecal.noise import NoiseModel, inverted  # noqa: E402
+import hecal
+from hecal import axzb, lie, synthetic
+from hecal.ml import refine_arrays
+from hecal.noise import NoiseModel, inverted
 
 # ------------------------------------------------------------------------------------------
 # 1. OpenCV's protocol
@@ -286,6 +280,8 @@ def outlier_section(trials: int, n=20, seed=2):
 
 
 def main(argv=None):
+    # JAX options here, not at import; the platform comes from JAX_PLATFORMS
+    jax.config.update("jax_enable_x64", True)
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--trials", type=int, default=500)
     ap.add_argument("--outlier-trials", type=int, default=40)

@@ -22,33 +22,27 @@ covariance against the Laplace covariance, per diagonal entry (target: within 10
 
 Run (9 minutes on 2 cores shared with other jobs: 500 x 2 refinements, 500 posteriors of
 32 walkers x 160 steps at 0.64 s each, 3 long chains):
-    .venv/bin/python -m experiments.validation.hecal_coverage --trials 500
+    .venv/bin/python -m validation.hecal_coverage --trials 500
 """
 
 from __future__ import annotations
 
 import argparse
-import os
 import time
 import warnings
 from functools import partial
 
-os.environ.setdefault("JAX_PLATFORMS", "cpu")
+import jax
+import jax.numpy as jnp
+import numpy as np
+from scipy import stats
 
-import jax  # noqa: E402
-
-jax.config.update("jax_enable_x64", True)
-
-import jax.numpy as jnp  # noqa: E402
-import numpy as np  # noqa: E402
-from scipy import stats  # noqa: E402
-
-from hecal import axzb, synthetic  # noqa: E402
-from hecal.lie import inverse, log  # noqa: E402
-from hecal.mcmc import ChainTooShortWarning  # noqa: E402
-from hecal.ml import refine  # noqa: E402
-from hecal.noise import NoiseModel  # noqa: E402
-from hecal.sampling import Posterior, posterior  # noqa: E402
+from hecal import axzb, synthetic
+from hecal.lie import inverse, log
+from hecal.mcmc import ChainTooShortWarning
+from hecal.ml import refine
+from hecal.noise import NoiseModel
+from hecal.sampling import Posterior, posterior
 
 BASE = dict(rot_A=1e-4, trans_A=1e-4, rot_B=2e-3, trans_B=2.5e-4)
 RIG = dict(rot_range=np.deg2rad(10.0), trans_range=0.05)
@@ -176,6 +170,8 @@ def agreement(noise, prob, est, n: int, steps: int, seed: int):
 
 
 def main(argv=None):
+    # JAX options here, not at import; the platform comes from JAX_PLATFORMS
+    jax.config.update("jax_enable_x64", True)
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--trials", type=int, default=500)
     ap.add_argument("--n-poses", type=int, default=20)

@@ -12,7 +12,7 @@ Compile time (first call minus a warm call) is printed separately and not includ
 ratios. Same process, same data, float64, CPU. The machine may be shared: the timings are the
 best of ``--repeat`` runs.
 
-    python -m experiments.bench.hecal_closed_form [--problems 10000] [--cv-calls 500]
+    python -m benchmarks.hecal_closed_form [--problems 10000] [--cv-calls 500]
 """
 
 from __future__ import annotations

@@ -24,26 +24,20 @@ identification and cannot be seen in the data, so it is taken out):
 * ``pred``: a least-squares fit of the 36 base parameters on these samples, predicting the
   noise-free torques of the true trajectory (``W_base p_hat`` vs ``tau_true``).
 
-Run: ``.venv/bin/python -m experiments.validation.dynid_sampling [--trials 8] [--quick]``
+Run: ``.venv/bin/python -m validation.dynid_sampling [--trials 8] [--quick]``
 """
 
 from __future__ import annotations
 
 import argparse
-import os
 import time
 
-os.environ.setdefault("JAX_PLATFORMS", "cpu")
+import jax
+import jax.numpy as jnp
+import numpy as np
 
-import jax  # noqa: E402
-
-jax.config.update("jax_enable_x64", True)
-
-import jax.numpy as jnp  # noqa: E402
-import numpy as np  # noqa: E402
-
-import dynid  # noqa: E402
-from dynid.log import JointLog, SamplingModel, simulate_controller_arrays  # noqa: E402
+import dynid
+from dynid.log import JointLog, SamplingModel, simulate_controller_arrays
 
 RATE = 250.0  # Hz, the controller's query loop
 DURATION = 20.0  # s, two periods
@@ -140,6 +134,8 @@ def raw_samples(log):
 
 
 def main(argv=None):
+    # JAX options here, not at import; the platform comes from JAX_PLATFORMS
+    jax.config.update("jax_enable_x64", True)
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--trials", type=int, default=8, help="Monte Carlo logs per setting")
     ap.add_argument("--quick", action="store_true", help="fewer trials and design steps")

@@ -15,28 +15,22 @@ clock offset two ways, then calibrates with every method and reports:
 * consistency across poses: ``X`` from disjoint time blocks, and the scatter of the per-pose
   ``Z_i = A_i X B_i^-1`` (constant if the data and ``X`` were perfect).
 
-Run: ``.venv/bin/python -m experiments.validation.hecal_ethz [--poses 60]``
+Run: ``.venv/bin/python -m validation.hecal_ethz [--poses 60]``
 """
 
 from __future__ import annotations
 
 import argparse
-import os
 import time
 from pathlib import Path
 
-os.environ.setdefault("JAX_PLATFORMS", "cpu")
+import jax
+import numpy as np
 
-import jax  # noqa: E402
+import hecal
+from hecal.diagnostics import rotation_vectors
 
-jax.config.update("jax_enable_x64", True)
-
-import numpy as np  # noqa: E402
-
-import hecal  # noqa: E402
-from hecal.diagnostics import rotation_vectors  # noqa: E402
-
-DATA = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "handeye"
+DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "handeye"
 SETS = {
     "real": ("ethz_robot_arm_real", "hand_base_link_sr300_hinge.csv", "eye_target_ir.csv"),
     "sim": ("ethz_robot_arm_sim", "hand.csv", "eye.csv"),
@@ -208,6 +202,8 @@ def consistency(A, B, X, blocks=4):
 
 
 def main(argv=None):
+    # JAX options here, not at import; the platform comes from JAX_PLATFORMS
+    jax.config.update("jax_enable_x64", True)
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--poses", type=int, default=60, help="poses subsampled for calibration")
     args = ap.parse_args(argv)

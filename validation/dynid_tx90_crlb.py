@@ -14,7 +14,7 @@ impairment), and the median over parameters of ``RMS error / sqrt(C_crlb_ii)``, 
 ``dynid.preprocess(log)`` and for "raw": finite differences of the logged rows as they come
 (np.gradient over the irregular, repeated time stamps, no filtering).
 
-Run: ``.venv/bin/python -m experiments.validation.dynid_tx90_crlb [n_trials]``.
+Run: ``.venv/bin/python -m validation.dynid_tx90_crlb [n_trials]``.
 """
 
 from __future__ import annotations

@@ -16,7 +16,7 @@ torques), same 100,000 random states, float64:
 The Python loops are timed on a subset (``--loop-samples``) and scaled to N (said in the output).
 Compile time is reported apart from run time (best of ``--repeat`` runs after compiling).
 
-Run: ``.venv/bin/python -m experiments.bench.dynid_regressor [--n 100000]``.
+Run: ``.venv/bin/python -m benchmarks.dynid_regressor [--n 100000]``.
 """
 
 from __future__ import annotations
@@ -25,18 +25,13 @@ import argparse
 import os
 import time
 
-os.environ.setdefault("JAX_PLATFORMS", "cpu")
+import jax
+import jax.numpy as jnp
+import numpy as np
 
-import jax  # noqa: E402
-
-jax.config.update("jax_enable_x64", True)
-
-import jax.numpy as jnp  # noqa: E402
-import numpy as np  # noqa: E402
-
-import dynid  # noqa: E402
-from dynid import robot as R  # noqa: E402
-from dynid.urdf import robot_to_urdf  # noqa: E402
+import dynid
+from dynid import robot as R
+from dynid.urdf import robot_to_urdf
 
 
 def _best(f, repeat):
@@ -56,6 +51,8 @@ def _compile_time(jitted, *args, **kw):
 
 
 def main(argv=None) -> dict:
+    # JAX options here, not at import; the platform comes from JAX_PLATFORMS
+    jax.config.update("jax_enable_x64", True)
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=100_000, help="number of samples")
     ap.add_argument("--loop-samples", type=int, default=5_000, help="subset for Python loops")

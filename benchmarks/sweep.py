@@ -7,7 +7,7 @@ Peer: ``cv2.calibrateHandEye`` (Park, closed form only) looped over the measured
 trials, timed on a subset (``--subset``, default 2,000 trials) and scaled to the full count (printed
 as such). Compile time of the chunk function is reported apart.
 
-    python -m experiments.bench.sweep [--trials 100000] [--subset 2000] [--chunk 2000]
+    python -m benchmarks.sweep [--trials 100000] [--subset 2000] [--chunk 2000]
 """
 
 from __future__ import annotations

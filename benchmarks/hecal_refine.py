@@ -1,7 +1,7 @@
 """Benchmark: closed form + ML refinement, batched, against OpenCV's closed-form loop.
 
 Same process, same poses: ``--n`` eye-in-hand problems of ``--poses`` poses (OpenCV's test
-protocol generator of ``experiments.validation.hecal_refine_evidence``: tracker noise 2 mrad /
+protocol generator of ``validation.hecal_refine_evidence``: tracker noise 2 mrad /
 5 mm, robot noise 1 mrad / 1 mm).
 
 * ours: ``jit(vmap(closed form (Shah, A X = Z B) + Levenberg-Marquardt refinement with the
@@ -13,31 +13,24 @@ protocol generator of ``experiments.validation.hecal_refine_evidence``: tracker 
 
 Compile time is reported apart from run time (best of ``--repeat`` after compiling).
 
-Run: ``.venv/bin/python -m experiments.bench.hecal_refine [--n 10000]``
+Run: ``.venv/bin/python -m benchmarks.hecal_refine [--n 10000]``
 """
 
 from __future__ import annotations
 
 import argparse
-import os
 import time
 
-os.environ.setdefault("JAX_PLATFORMS", "cpu")
+import jax
+import jax.numpy as jnp
+import numpy as np
 
-import jax  # noqa: E402
-
-jax.config.update("jax_enable_x64", True)
-
-import jax.numpy as jnp  # noqa: E402
-import numpy as np  # noqa: E402
-
-import hecal  # noqa: E402
-from hecal import axzb, lie, losses  # noqa: E402
-from hecal.bound import laplace_covariance  # noqa: E402
-from hecal.ml import refine_arrays, refine_fast  # noqa: E402
-from hecal.noise import NoiseModel, inverted  # noqa: E402
-
-from ..validation.hecal_refine_evidence import opencv_trial  # noqa: E402
+import hecal
+from hecal import axzb, lie, losses
+from hecal.bound import laplace_covariance
+from hecal.ml import refine_arrays, refine_fast
+from hecal.noise import NoiseModel, inverted
+from validation.hecal_refine_evidence import opencv_trial
 
 
 def _pipeline(A, B, cov_A, cov_B):
@@ -62,6 +55,8 @@ batched_fast = jax.jit(jax.vmap(_pipeline_fast))
 
 
 def main(argv=None) -> dict:
+    # JAX options here, not at import; the platform comes from JAX_PLATFORMS
+    jax.config.update("jax_enable_x64", True)
     import cv2
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])

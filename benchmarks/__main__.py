@@ -1,0 +1,15 @@
+"""``python -m benchmarks all`` runs every benchmark; ``python -m benchmarks NAME [ARGS]`` one."""
+
+import sys
+
+from benchmarks.runner import run_scripts
+
+SCRIPTS = {
+    "hecal_closed_form": "closed forms vs cv2.calibrateHandEye",
+    "hecal_refine": "closed form + ML vs the OpenCV loop",
+    "dynid_regressor": "regressor / RNEA / normal equations vs Pinocchio",
+    "sweep": "the sweep engine vs the OpenCV loop",
+}
+
+if __name__ == "__main__":
+    sys.exit(run_scripts("benchmarks", SCRIPTS))

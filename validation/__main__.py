@@ -1,0 +1,18 @@
+"""``python -m validation all`` runs every validation script; ``python -m validation NAME [ARGS]``
+one (each prints the evidence quoted in the issues; minutes each)."""
+
+import sys
+
+from benchmarks.runner import run_scripts
+
+SCRIPTS = {
+    "hecal_ethz": "real ethz data, every method",
+    "hecal_refine_evidence": "OpenCV protocol, CRLB efficiency",
+    "hecal_coverage": "Laplace / posterior coverage",
+    "dynid_panda": "real Panda log, held-out torques",
+    "dynid_tx90_crlb": "simulated TX90 vs the bound",
+    "dynid_sampling": "effect of each sampling impairment",
+}
+
+if __name__ == "__main__":
+    sys.exit(run_scripts("validation", SCRIPTS))
