@@ -1,14 +1,20 @@
 """hecal: hand-eye (AX = XB) and robot-world (AX = ZB) calibration in JAX.
 
-Frames (see ``shared/DESIGN.md``): ``{r}`` robot base, ``{h}`` hand / flange, ``{c}`` tracker
+Frames (``docs/conventions.md``): ``{r}`` robot base, ``{h}`` hand / flange, ``{c}`` tracker
 (camera), ``{e}`` marker cluster. ``A_i = T_r_h(i)``, ``B_i = T_c_e(i)``, ``X = T_h_e``,
 ``Z = T_r_c``, and ``A_i X = Z B_i``; relative motions satisfy ``A_ij X = X B_ij``.
+
+The path: ``problem = hecal.eye_to_hand(T_base_gripper, T_cam_target, noise=...)`` (or
+``eye_in_hand``, ``robot_world``, ``from_motions``, ``from_streams``), then
+``est = hecal.calibrate(problem)``, an ``hecal.Estimate``; ``hecal.crlb(problem, X, Z)``,
+``hecal.posterior(est, problem)``. The array layer under it (``solve_axxb``, ``solve_axzb``,
+``hecal.ml``) is for ``jit`` / ``vmap``.
 """
 
 from . import lie, synthetic
 from .lie import check_pose_pairs, check_poses
 
-# --- closed form (issue 2) -------------------------------------------------------------------
+# --- closed form ------------------------------------------------------------------------------
 from . import diagnostics
 from .diagnostics import MotionDiagnostics, check_observability, motion_diagnostics
 from . import io, pairing
@@ -28,20 +34,25 @@ from .solve import (
     AXXB_METHODS,
     AXZB_METHODS,
     calibrate_hand_eye,
-    eye_in_hand,
-    eye_to_hand,
     relative_motions,
-    robot_world,
     solve_axxb,
     solve_axzb,
 )
 
-# --- refinement and uncertainty (issue 3) ----------------------------------------------------
+# --- the problem path -----------------------------------------------------------------------
+from . import calibration, errors, estimate, guard, problem
+from .errors import DegenerateMotionError, InconsistentDataError, NotIdentifiableWarning
+from .problem import Problem, eye_in_hand, eye_to_hand, from_motions, from_streams, robot_world
+from .estimate import Estimate
+from .guard import Diagnosis, diagnose
+from .calibration import ModelMismatchWarning, calibrate
+
+# --- refinement and uncertainty --------------------------------------------------------------
 from . import losses, noise, robust
 from .noise import NoiseModel
 from . import bound, mcmc, ml, sampling
 from .bound import crlb, crlb_arrays
-from .ml import Estimate, FastEstimate, refine, refine_arrays, refine_fast
+from .ml import refine_arrays, refine_batch, refine_fast
 from .mcmc import ChainTooShortWarning
 from .sampling import Posterior, posterior
 
@@ -50,7 +61,7 @@ __all__ = [
     "synthetic",
     "check_poses",
     "check_pose_pairs",
-    # --- closed form (issue 2)
+    # --- closed form
     "diagnostics",
     "MotionDiagnostics",
     "motion_diagnostics",
@@ -76,21 +87,36 @@ __all__ = [
     "AXZB_METHODS",
     "calibrate_hand_eye",
     "relative_motions",
+    # --- the problem path
+    "calibration",
+    "errors",
+    "estimate",
+    "guard",
+    "problem",
+    "Problem",
     "eye_in_hand",
     "eye_to_hand",
     "robot_world",
-    # --- refinement and uncertainty (issue 3)
+    "from_motions",
+    "from_streams",
+    "calibrate",
+    "Estimate",
+    "diagnose",
+    "Diagnosis",
+    "DegenerateMotionError",
+    "InconsistentDataError",
+    "NotIdentifiableWarning",
+    "ModelMismatchWarning",
+    # --- refinement and uncertainty
     "losses",
     "noise",
     "robust",
     "NoiseModel",
     "crlb",
     "crlb_arrays",
-    "Estimate",
-    "refine",
     "refine_arrays",
     "refine_fast",
-    "FastEstimate",
+    "refine_batch",
     "posterior",
     "Posterior",
     "bound",

@@ -48,7 +48,7 @@ from ._quat import (
     spd_solve,
 )
 
-__all__ = ["METHODS", "solve", "solve_indexed", "translation_lstsq"]
+__all__ = ["METHODS", "solve", "solve_indexed", "translation_lstsq", "z_from_x"]
 
 METHODS: tuple[str, ...] = ("shah", "li", "dornaika")
 
@@ -172,3 +172,23 @@ def solve_indexed(
     }
     RX, tX, RZ, tZ = jax.lax.switch(index, [branches[m] for m in METHODS])
     return _pose(RX, tX), _pose(RZ, tZ)
+
+
+def z_from_x(
+    A: Float[Array, "N 4 4"], B: Float[Array, "N 4 4"], X: Float[Array, "4 4"]
+) -> Float[Array, "4 4"]:
+    """Least-squares ``Z`` of ``A_k X = Z B_k`` given ``X``: each pose gives
+    ``Z_k = A_k X B_k^-1``; the rotation is their chordal mean (the polar factor of
+    ``sum_k R_Zk``), the translation their mean. Pure JAX (what turns an ``A X = X B`` closed
+    form into a start for the absolute problem)."""
+    RA, tA = A[:, :3, :3], A[:, :3, 3]
+    RB, tB = B[:, :3, :3], B[:, :3, 3]
+    RX, tX = X[:3, :3], X[:3, 3]
+    RAX = jnp.einsum("kij,jl->kil", RA, RX)
+    tAX = jnp.einsum("kij,j->ki", RA, tX) + tA
+    RZk = jnp.einsum("kij,klj->kil", RAX, RB)  # R_A R_X R_B^T
+    tZk = tAX - jnp.einsum("kij,kj->ki", RZk, tB)
+    U, _, Vt = jnp.linalg.svd(RZk.sum(0))
+    d = jnp.sign(jnp.linalg.det(U @ Vt))
+    R = U @ jnp.diag(jnp.array([1.0, 1.0, 1.0], dtype=A.dtype).at[2].set(d)) @ Vt
+    return _pose(R, tZk.mean(0))

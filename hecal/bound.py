@@ -48,6 +48,7 @@ __all__ = [
     "crlb",
     "crlb_arrays",
     "laplace_covariance",
+    "default_rtol",
 ]
 
 
@@ -60,7 +61,7 @@ class Covariance(NamedTuple):
     identifiable: Bool[Array, ""]
 
 
-def _default_rtol(dtype, p: int) -> float:
+def default_rtol(dtype, p: int) -> float:
     return float(100 * p * jnp.finfo(dtype).eps)
 
 
@@ -68,7 +69,7 @@ def covariance_from_information(H: Float[Array, "p p"], rtol: float | None = Non
     """Invert an information matrix, with ``+inf`` variance along its null directions."""
     H = 0.5 * (H + H.T)
     p = H.shape[0]
-    rtol = _default_rtol(H.dtype, p) if rtol is None else rtol
+    rtol = default_rtol(H.dtype, p) if rtol is None else rtol
     lam, V = jnp.linalg.eigh(H)
     lam_max = jnp.maximum(jnp.max(lam), jnp.finfo(H.dtype).tiny)
     null = lam <= rtol * lam_max

@@ -30,6 +30,7 @@ from typing import NamedTuple
 import numpy as np
 from jaxtyping import Float
 
+from .errors import DegenerateMotionError
 from .lie import check_pose_pairs
 
 __all__ = ["MotionDiagnostics", "motion_diagnostics", "check_observability", "rotation_vectors"]
@@ -213,12 +214,13 @@ def _check_shapes(A, B, min_count: int):
 
 
 def check_observability(A, B, min_angle: float = 0.0, noise_factor: float = NOISE_FACTOR) -> None:
-    """Raise ``ValueError`` unless the motion pairs determine ``X`` in ``A_k X = X B_k``.
+    """Raise ``hecal.DegenerateMotionError`` unless the motions determine X in ``A_k X = X B_k``.
 
     ``A``, ``B``: relative motions of shape ``(..., N, 4, 4)``; every problem of a batch is
     checked and the first failing one is named. A motion is *informative* when its rotation angle
-    exceeds ``max(min_angle, sqrt(eps(dtype)), noise_factor * sigma)``, with ``sigma`` the RMS
-    mismatch between the angles of ``A_k`` and ``B_k`` (equal without noise). Raises when
+    exceeds ``max(min_angle, sqrt(eps(dtype)), noise_factor * sigma)``, with ``sigma`` the noise
+    scale of the mismatch between the angles of ``A_k`` and ``B_k`` (equal without noise), from
+    its median so that gross outliers do not inflate it (the message names them). Raises when
 
     * fewer than 2 motions are given, shapes differ, or a motion contains NaN / infinity;
     * the RMS rotation angle is below that threshold, or no motion is informative: pure
@@ -245,7 +247,12 @@ def check_observability(A, B, min_angle: float = 0.0, noise_factor: float = NOIS
     wA = rotation_vectors(A[..., :3, :3]).reshape((-1, n, 3))
     wB = rotation_vectors(B[..., :3, :3]).reshape((-1, n, 3))
     thA, thB = np.linalg.norm(wA, axis=-1), np.linalg.norm(wB, axis=-1)
-    sigma = np.sqrt(np.mean((thA - thB) ** 2, axis=-1))
+    # The noise scale from the median angle mismatch (for Gaussian noise the median of |d| is
+    # 0.6745 sigma): a few gross outliers would inflate an RMS and make every motion look too
+    # small for the noise, hiding the real cause behind a "pure translation" or "planar" verdict.
+    mismatch = np.abs(thA - thB)
+    sigma = np.median(mismatch, axis=-1) / 0.6745
+    gross = mismatch > 10.0 * np.maximum(sigma, _angle_floor(A.dtype))[:, None]
     floor = max(float(min_angle), _angle_floor(A.dtype))
     thr = np.maximum(floor, noise_factor * sigma)  # (P,)
     th = np.minimum(thA, thB)
@@ -267,37 +274,53 @@ def check_observability(A, B, min_angle: float = 0.0, noise_factor: float = NOIS
     idx = tuple(int(i) for i in np.unravel_index(p, batch))
     where = f" (problem {idx} of the batch)" if batch else ""
     noise_note = ""
-    if noise_factor * sigma[p] > floor:
+    if gross[p].any():
+        ks = np.flatnonzero(gross[p])
+        k = int(ks[np.argmax(mismatch[p, ks])])
+        noise_note = (
+            f"; note that {ks.size} of {n} motion pairs are inconsistent: their two sides rotate "
+            f"by different angles (pair {k}: the robot turned {np.rad2deg(thA[p, k]):.3g} deg, "
+            f"the sensor saw {np.rad2deg(thB[p, k]):.3g} deg), far beyond the others' "
+            f"{np.rad2deg(sigma[p]):.2g} deg; remove them or use robust estimation "
+            "(hecal.calibrate(problem, robust='ransac'))"
+        )
+    elif noise_factor * sigma[p] > floor:
         noise_note = (
             f"; the threshold is set by the noise: the angles of the A and B motions disagree "
             f"by {np.rad2deg(sigma[p]):.3g} deg RMS (they are equal without noise; if that "
             "is large, check the pairing of the two streams and their time offset)"
         )
     if pure[p]:
-        raise ValueError(
+        raise DegenerateMotionError(
             f"pure translation (or rotations too small for the noise){where}: the motions rotate "
             f"by {np.rad2deg(rms[p]):.3g} deg RMS (largest {np.rad2deg(th[p].max()):.3g} deg), "
             f"not more than the threshold {np.rad2deg(thr[p]):.3g} deg{noise_note}. Without "
             "rotation the translation of X is not observable at all and the rotation of X "
             "cannot be determined by the rotation-based solvers. Record poses that rotate the "
-            "hand about at least two different axes."
+            "hand about at least two different axes.",
+            kind="pure_translation",
+            direction="translation of X (all of it) and, for rotation-based solvers, its rotation",
         )
     if few[p]:
         k = int(np.flatnonzero(informative[p])[0])
-        raise ValueError(
+        raise DegenerateMotionError(
             f"too few informative motions{where}: only motion {k} rotates by more "
             f"than {np.rad2deg(thr[p]):.3g} deg{noise_note}. At least two motions with "
-            "rotations about non-parallel axes are needed to determine X."
+            "rotations about non-parallel axes are needed to determine X.",
+            kind="too_few",
+            direction="rotation of X about the one informative axis and translation along it",
         )
     side, w = ("A", wA) if sA[p, 1] <= sB[p, 1] else ("B", wB)
     n_axis = np.linalg.svd(w[p, informative[p]])[2][0]
     axis = n_axis * np.sign(n_axis[np.argmax(np.abs(n_axis))]) + 0.0  # + 0.0: no "-0." shown
     axis_txt = np.array2string(axis, precision=4, suppress_small=True, separator=", ")
-    raise ValueError(
+    raise DegenerateMotionError(
         f"planar motion{where}: all rotation axes of the motions are parallel to the "
         f"common axis n = {axis_txt} (in the frame of {side}; RMS rotation perpendicular to "
         f"it {np.rad2deg(perp[p]):.3g} deg, threshold {np.rad2deg(thr[p]):.3g} deg"
         f"{noise_note}). The translation of X along n is not observable, and rotations "
         "alone leave the rotation of X about n undetermined. Add motions that rotate "
-        "about a second, non-parallel axis (tilt the hand out of the plane)."
+        "about a second, non-parallel axis (tilt the hand out of the plane).",
+        kind="planar",
+        direction=f"translation of X along n = {axis_txt} ({side} frame) and rotation of X about n",
     )

@@ -20,70 +20,42 @@ coordinates of the *estimate* gives the Laplace covariance ``sigma^2 (J^T J)^-1`
 known noise model, ``2 cost / (M - p)`` for an unknown one (all-zero ``NoiseModel``). Unobservable
 directions get ``+inf`` variance (``hecal.bound.covariance_from_information``).
 
-``refine_arrays`` is the pure-array core (jit-compiled once per shape and static options,
-vmappable over problems, differentiable w.r.t. the measurements); ``refine`` is the validated
-user-facing wrapper.
+This is the array layer under ``hecal.calibrate`` (which validates a ``hecal.Problem`` and
+calls it): ``refine_arrays`` (Levenberg-Marquardt / Gauss-Newton with the Laplace covariance,
+jit-compiled once per shape and static options, vmappable, differentiable w.r.t. the
+measurements), ``refine_fast`` (a chord iteration to the same optimum for batches) and
+``refine_batch`` (``refine_fast`` over problems and starts, with its Gauss-Newton fallback).
+All return ``hecal.Estimate``.
 """
 
 from __future__ import annotations
 
-import warnings
 from functools import partial
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-import jaxopt
-import numpy as np
 import optimistix as optx
-from jaxtyping import Array, Bool, Float, Int, PRNGKeyArray
+from jaxtyping import Array, Float
 
 from . import losses
 from . import robust as robust_mod
-from .bound import _default_rtol, laplace_covariance
-from .lie import check_pose_pairs, check_poses
+from .bound import default_rtol, laplace_covariance
+from .estimate import Estimate
 from .noise import NoiseModel
 
 __all__ = [
-    "Estimate",
-    "FastEstimate",
-    "refine",
     "refine_arrays",
     "refine_fast",
+    "refine_batch",
+    "evaluate",
+    "first_order_stationary",
     "SOLVERS",
     "BACKENDS",
 ]
 
 SOLVERS = ("lm", "gn")
 BACKENDS = ("optimistix", "jaxopt")
-
-
-class Estimate(eqx.Module):
-    """Refined X (and Z) with the Laplace covariance and the solver's report (arrays only).
-
-    ``covariance``: of ``delta`` in ``T_true = T_est @ exp(delta)``, 6x6 (X) or 12x12 (X then Z),
-    jaxlie order; ``+inf`` along unobservable directions. ``converged``: the solver met its
-    tolerance within ``max_steps``, or its result passes the first-order test (Gauss-Newton
-    step ``J^+ r`` with predicted decrease below ``1e-12 cost``, or below 1e-10 rad / m; float32:
-    1e-5), which LM can miss when it stalls at the optimum. ``cost``: ``0.5 |r|^2`` at the
-    optimum (whitened).
-    ``residuals``: whitened residuals ``(6N,)``. ``sigma2``: variance factor applied to the
-    covariance (1 for a known noise model). ``rank`` / ``identifiable`` / ``null_space``: how well
-    the data determine the unknowns. ``inliers``: measurements used (all, unless robust).
-    """
-
-    X: Float[Array, "4 4"]
-    Z: Float[Array, "4 4"] | None
-    covariance: Float[Array, "p p"]
-    converged: Bool[Array, ""]
-    cost: Float[Array, ""]
-    num_steps: Int[Array, ""]
-    residuals: Float[Array, " M"]
-    sigma2: Float[Array, ""]
-    rank: Int[Array, ""]
-    identifiable: Bool[Array, ""]
-    null_space: Float[Array, "p p"]
-    inliers: Bool[Array, " N"]
 
 
 class _Residual(eqx.Module):
@@ -126,6 +98,8 @@ def _solve(res, y0, args, solver, backend, max_steps, rtol, atol):
         ok = sol.result == optx.RESULTS.successful
         return sol.value, ok, jnp.asarray(sol.stats["num_steps"])
     if backend == "jaxopt":
+        import jaxopt  # only when asked for: importing it warns that it is unmaintained
+
         fun = lambda y, a: res(y, a)  # noqa: E731 (jaxopt passes args positionally)
         if solver == "lm":
             opt = jaxopt.LevenbergMarquardt(
@@ -189,11 +163,11 @@ def _laplace(A, B, X, Z, noise, w, c2, robust):
     # the Gauss-Newton step delta = J^+ r and its predicted decrease 0.5 |J delta|^2.
     delta = jnp.linalg.lstsq(J, r)[0]
     dec = 0.5 * jnp.sum((J @ delta) ** 2)
-    stationary = _stationary(cost, delta, dec, A.dtype)
-    return r, cost, sigma2, laplace_covariance(J, sigma2), stationary
+    stationary = first_order_stationary(cost, delta, dec, A.dtype)
+    return r, cost, sigma2, laplace_covariance(J, sigma2), stationary, dof
 
 
-def _stationary(f, delta, dec, dtype, rtol=None):
+def first_order_stationary(f, delta, dec, dtype, rtol=None):
     """First-order stopping test: the predicted decrease ``dec`` of the step ``delta`` is below
     ``rtol f`` (the cost's scale is arbitrary for unknown noise), or, for (near) noise-free data
     where ``f -> 0``, the step is below ``xtol`` rad / m in every component."""
@@ -231,15 +205,16 @@ def refine_arrays(
     X, Z, ok, steps = _solve_chart(
         A, B, X0, Z0, noise, w, c2, solver, backend, max_steps, robust, rtol, atol
     )
-    r, cost, sigma2, cov, stationary = _laplace(A, B, X, Z, noise, w, c2, robust)
+    r, cost, sigma2, cov, stationary, dof = _laplace(A, B, X, Z, noise, w, c2, robust)
+    del ok  # LM's own step test can miss a stall at the optimum; one criterion for every solver
     return Estimate(
         X=X,
         Z=Z,
         covariance=cov.covariance,
-        # a solver that stalls at the optimum without meeting its step criterion still converged
-        converged=(ok | stationary) & jnp.isfinite(cost),
+        converged=stationary & jnp.isfinite(cost),
         cost=cost,
         num_steps=steps,
+        dof=dof.astype(jnp.int32),
         residuals=r,
         sigma2=sigma2,
         rank=cov.rank,
@@ -249,22 +224,36 @@ def refine_arrays(
     )
 
 
-class FastEstimate(eqx.Module):
-    """Result of :func:`refine_fast` (arrays only, so it crosses ``jax.vmap``).
-
-    ``converged``: the predicted decrease at the last accepted iterate met the tolerance within
-    ``max_steps``, every value is finite and the data determine every unknown; ``decrement``:
-    that predicted decrease ``0.5 g^T H^-1 g`` (cost units); ``cost``: ``0.5 |r|^2`` there;
-    ``identifiable``: the first-order information matrix has full rank (``hecal.crlb``'s test).
-    """
-
-    X: Float[Array, "4 4"]
-    Z: Float[Array, "4 4"] | None
-    converged: Bool[Array, ""]
-    cost: Float[Array, ""]
-    decrement: Float[Array, ""]
-    num_steps: Int[Array, ""]
-    identifiable: Bool[Array, ""]
+def evaluate(
+    A: Float[Array, "N 4 4"],
+    B: Float[Array, "N 4 4"],
+    X: Float[Array, "4 4"],
+    Z: Float[Array, "4 4"] | None,
+    noise: NoiseModel,
+    weights: Float[Array, " N"] | None = None,
+) -> Estimate:
+    """An :class:`~hecal.estimate.Estimate` at a given ``(X, Z)`` without iterating (a closed
+    form's): whitened residuals, cost, and the Laplace covariance at that point. ``converged``
+    is True and ``num_steps`` 0: there is no solver whose tolerance could be missed."""
+    n = A.shape[0]
+    w = jnp.ones(n, A.dtype) if weights is None else jnp.asarray(weights, A.dtype)
+    c2 = jnp.asarray(robust_mod.CHI2_6[0.95], A.dtype)
+    r, cost, sigma2, cov, _, dof = _laplace(A, B, X, Z, noise, w, c2, None)
+    return Estimate(
+        X=X,
+        Z=Z,
+        covariance=cov.covariance,
+        converged=jnp.isfinite(cost),
+        cost=cost,
+        num_steps=jnp.zeros((), jnp.int32),
+        dof=dof.astype(jnp.int32),
+        residuals=r,
+        sigma2=sigma2,
+        rank=cov.rank,
+        identifiable=cov.identifiable,
+        null_space=cov.null_space,
+        inliers=w > 0,
+    )
 
 
 def refine_fast(
@@ -277,7 +266,7 @@ def refine_fast(
     max_steps: int = 12,
     rtol: float | None = None,
     hessian: str = "first_order",
-) -> FastEstimate:
+) -> Estimate:
     r"""The same maximum-likelihood (X, Z) as :func:`refine_arrays`, for batched sweeps.
 
     A chord (fixed-Hessian quasi-Newton) iteration on the cost ``f = 0.5 |r|^2`` of
@@ -328,7 +317,8 @@ def refine_fast(
     # the data do not determine the unknowns (planar motion, pure translation), whatever the
     # solver reports, the same rank test as ``hecal.crlb``.
     lam = jnp.linalg.eigvalsh(0.5 * (H + H.T))
-    identifiable = lam[0] > _default_rtol(dtype, p) * lam[-1]
+    rank = jnp.sum(lam > default_rtol(dtype, p) * lam[-1]).astype(jnp.int32)
+    identifiable = rank == p
 
     if hessian == "first_order":
         Hinv_first_order = inverse(H)
@@ -355,7 +345,7 @@ def refine_fast(
     slack = 8 * jnp.finfo(dtype).eps
 
     def small(f, d, dec):
-        return _stationary(f, d, dec, dtype, rtol)
+        return first_order_stationary(f, d, dec, dtype, rtol)
 
     def body(c):
         i, X, Z, f, d, dec, alpha, _ = c
@@ -381,155 +371,55 @@ def refine_fast(
     finite = jnp.isfinite(dec) & jnp.all(jnp.isfinite(X))
     if absolute:
         finite = finite & jnp.all(jnp.isfinite(Z))
-    return FastEstimate(
+    dof = jnp.maximum(6 * A.shape[0] - p, 1)
+    sigma2 = jnp.where(noise.is_unspecified, 2 * f / dof, jnp.ones((), dtype))
+    return Estimate(
         X=X,
         Z=Z if absolute else None,
-        converged=finite & identifiable & small(f, d, dec),
-        cost=f,
-        decrement=dec,
-        num_steps=i,
+        converged=finite & small(f, d, dec),
         identifiable=identifiable,
+        rank=rank,
+        cost=f,
+        num_steps=i,
+        dof=jnp.asarray(dof, jnp.int32),
+        sigma2=sigma2,
     )
 
 
-def _closed_form(A, B, absolute: bool):
-    from . import solve_axxb, solve_axzb  # issue 2 (closed forms)
+def refine_batch(A, B, X0, Z0, noise: NoiseModel, noise_axis: int | None = 0) -> Estimate:
+    """ML ``(X, Z)`` of a batch of absolute-pose problems, several starts each (jit-friendly).
 
-    if absolute:
-        X, Z = solve_axzb(A, B)
-        return np.asarray(X), np.asarray(Z)
-    return np.asarray(solve_axxb(A, B)), None
+    Shapes: ``A, B (C, N, 4, 4)``, starts ``X0, Z0 (C, M, 4, 4)`` (``M`` starts per problem, e.g.
+    one per closed form); ``noise`` batched along its leading axis (``noise_axis=0``) or shared
+    (``None``). Returns an :class:`~hecal.estimate.Estimate` of shape ``(C, M)`` (no covariance).
 
-
-def _describe_null(null_space: np.ndarray, rank: int, p: int) -> str:
-    names = ["t_x", "t_y", "t_z", "r_x", "r_y", "r_z"]
-    blocks = ["X"] if p == 6 else ["X", "Z"]
-    labels = [f"{b}.{nm}" for b in blocks for nm in names]
-    out = []
-    for j in range(p - rank):
-        v = null_space[:, j]
-        comps = [f"{v[i]:+.2f} {labels[i]}" for i in np.argsort(-np.abs(v))[:3] if abs(v[i]) > 0.1]
-        out.append("(" + ", ".join(comps) + ")")
-    return "; ".join(out)
-
-
-def refine(
-    A,
-    B,
-    X0=None,
-    Z0=None,
-    noise: NoiseModel | None = None,
-    robust: str | None = None,
-    solver: str = "lm",
-    backend: str = "optimistix",
-    max_steps: int = 100,
-    absolute: bool | None = None,
-    key: PRNGKeyArray | None = None,
-    n_hypotheses: int = 128,
-) -> Estimate:
-    """Maximum-likelihood X (and Z) with a Laplace covariance.
-
-    Args:
-        A, B: ``(N, 4, 4)`` robot and tracker data: motion pairs for ``A_k X = X B_k`` or
-            absolute poses for ``A_k X = Z B_k`` (``A_k = T_r_h``, ``B_k = T_c_e``).
-        X0, Z0: initial guesses. ``Z0`` given (or ``absolute=True``) selects ``A_k X = Z B_k``.
-            ``None`` initialises from a closed form (``hecal.solve_axxb`` / ``solve_axzb``) or,
-            with ``robust="ransac"``, from consensus sampling.
-        noise: ``NoiseModel`` of the measurements; ``None`` / all zero = unknown noise (unit
-            weights, variance factor estimated from the residuals).
-        robust: ``None``, ``"huber"``, ``"cauchy"`` (robust losses on whitened residual blocks,
-            from the given / closed-form start) or ``"ransac"`` (consensus over minimal sets,
-            then Cauchy refinement on the consensus set, then plain ML on the chi-square
-            inliers).
-        solver: ``"lm"`` (Levenberg-Marquardt) or ``"gn"`` (Gauss-Newton).
-        backend: ``"optimistix"`` or ``"jaxopt"``.
-        max_steps: iteration limit; hitting it gives ``converged=False`` (and a warning).
-        key: PRNG key for ``robust="ransac"`` (default ``PRNGKey(0)``).
-
-    Returns:
-        ``Estimate`` with ``.X``, ``.Z`` (None for ``A X = X B``), ``.covariance`` (of ``delta`` in
-        ``T_true = T_est @ exp(delta)``; 6x6 or 12x12, X first, jaxlie order), ``.converged``.
-
-    Unidentifiable data (planar motion, pure translation) do not give a confident answer: the
-    covariance is ``+inf`` along the unobservable direction, ``identifiable`` is False, and a
-    warning names the direction. Use ``refine_arrays`` under ``jax.vmap`` for batches.
+    :func:`refine_fast` with its fixed first-order Hessian for every start; where that has not
+    converged in 12 steps (gross outliers make the first-order model poor), the same solver with
+    the Gauss-Newton Hessian recomputed at every step, from the same start, replaces it. The
+    fallback is a branch at the batch level (``lax.cond`` on "any identifiable member failed"), so
+    batches of clean problems never pay for the Jacobians; every member's result depends on its
+    own data only (finished members are frozen), whatever else is in its batch. An
+    unidentifiable member converges under no Hessian: it keeps its first-order iterate, is
+    reported not identifiable, and does not send its batch to the fallback.
     """
-    if solver not in SOLVERS:
-        raise ValueError(f"solver={solver!r}; use one of {SOLVERS}.")
-    if backend not in BACKENDS:
-        raise ValueError(f"backend={backend!r}; use one of {BACKENDS}.")
-    robust_mod._check_kind(robust)
-    if absolute is None:
-        absolute = Z0 is not None
-    if not absolute and Z0 is not None:
-        raise ValueError("Z0 was given with absolute=False; drop Z0 to solve A X = X B.")
-    A, B = check_pose_pairs(A, B, min_count=3 if absolute else 2)
-    if A.ndim != 3:
-        raise ValueError(
-            f"refine takes one problem, A of shape (N, 4, 4); got {A.shape}. For batches use "
-            "jax.vmap(hecal.ml.refine_arrays)."
-        )
-    n = A.shape[0]
-    noise = NoiseModel() if noise is None else noise
-    if not isinstance(noise, NoiseModel):
-        raise TypeError(f"noise must be a hecal.NoiseModel, got {type(noise).__name__}.")
-    noise.check(n)
-    if not isinstance(max_steps, int) or max_steps < 1:
-        raise ValueError(f"max_steps must be a positive int, got {max_steps!r}.")
+    per_start = (None, None, 0, 0, None)
+    per_problem = (0, 0, 0, 0, noise_axis)
 
-    dtype = A.dtype
-    weights = np.ones(n, dtype)
-    if robust == "ransac":
-        if noise.is_unspecified:
-            raise ValueError(
-                "robust='ransac' needs a noise model for its inlier threshold: pass "
-                "noise=hecal.NoiseModel(rot_A=..., trans_A=..., rot_B=..., trans_B=...)."
-            )
-        key = jax.random.PRNGKey(0) if key is None else key
-        cons = robust_mod.consensus(key, A, B, noise, absolute, n_hypotheses=n_hypotheses)
-        X0 = cons.X if X0 is None else X0
-        Z0 = (cons.Z if Z0 is None else Z0) if absolute else None
-        weights = np.asarray(cons.inliers, dtype)
-    elif X0 is None or (absolute and Z0 is None):
-        Xc, Zc = _closed_form(A, B, absolute)
-        X0 = Xc if X0 is None else X0
-        Z0 = Zc if (absolute and Z0 is None) else Z0
-    X0 = jnp.asarray(check_poses(X0, "X0"), dtype)
-    Z0 = None if Z0 is None else jnp.asarray(check_poses(Z0, "Z0"), dtype)
-    A = jnp.asarray(A)
-    B = jnp.asarray(B)
-    kw = dict(solver=solver, backend=backend, max_steps=max_steps)
+    def solve(**kw):
+        def one(A, B, X0, Z0, nz):
+            return refine_fast(A, B, X0, Z0, nz, **kw)
 
-    if robust == "ransac":
-        est = refine_arrays(A, B, X0, Z0, noise, weights, robust="cauchy", **kw)
-        # Final inliers: chi-square test at the robust estimate, then plain ML on them.
-        p = 6 if Z0 is None else 12
-        r = losses.whitened_residuals(jnp.zeros(p, dtype), est.X, est.Z, A, B, noise)
-        s = np.asarray(jnp.sum(r.reshape(n, 6) ** 2, axis=-1))
-        weights = (s <= robust_mod.CHI2_6[0.999]).astype(dtype)
-        if weights.sum() < (3 if absolute else 2):
-            raise ValueError(
-                f"robust='ransac': only {int(weights.sum())} of {n} measurements are consistent "
-                "with the noise model; check the noise model's units or the data."
-            )
-        est = refine_arrays(A, B, est.X, est.Z, noise, weights, **kw)
-    else:
-        est = refine_arrays(A, B, X0, Z0, noise, weights, robust=robust, **kw)
+        return jax.vmap(jax.vmap(one, per_start), per_problem)(A, B, X0, Z0, noise)
 
-    if not bool(est.converged):
-        warnings.warn(
-            f"hecal.refine: the {backend} {solver} solver did not converge in {max_steps} steps "
-            f"(cost {float(est.cost):.4g}); the estimate is the last iterate. Increase max_steps "
-            "or check the initial guess.",
-            stacklevel=2,
+    first = solve()
+    keep = first.converged | ~first.identifiable
+
+    def fallback(_):
+        second = solve(hessian="gauss_newton", max_steps=50)
+        return jax.tree.map(
+            lambda a, b: jnp.where(keep.reshape(keep.shape + (1,) * (a.ndim - keep.ndim)), a, b),
+            first,
+            second,
         )
-    if not bool(est.identifiable):
-        p = est.covariance.shape[0]
-        warnings.warn(
-            "hecal.refine: the data do not determine "
-            f"{p - int(est.rank)} direction(s) of the unknowns: "
-            f"{_describe_null(np.asarray(est.null_space), int(est.rank), p)}; their variance is "
-            "reported as infinite. Add poses with rotations about non-parallel axes.",
-            stacklevel=2,
-        )
-    return est
+
+    return jax.lax.cond(jnp.all(keep), lambda _: first, fallback, None)

@@ -28,7 +28,14 @@ import jaxlie
 import numpy as np
 from jaxtyping import Array, Float
 
-__all__ = ["NoiseModel", "inverted"]
+__all__ = ["NoiseModel", "inverted", "FRAMES"]
+
+#: frames a noise model can be stated in: ``"pose"``, the right perturbation
+#: ``T exp(xi)`` (in the frame of the measured object: the gripper for ``T_base_gripper``, the
+#: target for ``T_cam_target``); ``"reference"``, the left perturbation ``exp(eta) T`` (in the
+#: frame the pose is expressed in: the base, the camera). ``hecal.Problem``'s builders turn a
+#: ``"reference"`` model into the right perturbation, pose by pose.
+FRAMES = ("pose", "reference")
 
 # Standard deviations above these are almost certainly given in degrees / millimetres.
 _MAX_ROT_STD = 1.0  # rad
@@ -60,8 +67,20 @@ class NoiseModel(eqx.Module):
     trans_B: Float[Array, "*N"]
     cov_A: Float[Array, "*N 6 6"] | None = None
     cov_B: Float[Array, "*N 6 6"] | None = None
+    frame_A: str = eqx.field(static=True, default="pose")
+    frame_B: str = eqx.field(static=True, default="pose")
 
-    def __init__(self, rot_A=0.0, trans_A=0.0, rot_B=0.0, trans_B=0.0, cov_A=None, cov_B=None):
+    def __init__(
+        self,
+        rot_A=0.0,
+        trans_A=0.0,
+        rot_B=0.0,
+        trans_B=0.0,
+        cov_A=None,
+        cov_B=None,
+        frame_A: str = "pose",
+        frame_B: str = "pose",
+    ):
         # Keep the caller's floating dtype (float32 stays float32); ints become default floats.
         def as_float(v):
             v = jnp.asarray(v)
@@ -73,8 +92,17 @@ class NoiseModel(eqx.Module):
         self.trans_B = as_float(trans_B)
         self.cov_A = None if cov_A is None else as_float(cov_A)
         self.cov_B = None if cov_B is None else as_float(cov_B)
+        self.frame_A = frame_A
+        self.frame_B = frame_B
 
     def __check_init__(self):
+        for name in ("frame_A", "frame_B"):
+            if getattr(self, name) not in FRAMES:
+                raise ValueError(
+                    f"NoiseModel.{name} = {getattr(self, name)!r}; use 'pose' (the right "
+                    "perturbation, in the measured pose's own frame) or 'reference' (the frame "
+                    "the pose is expressed in, e.g. the camera's for T_cam_target)."
+                )
         for name in ("rot_A", "trans_A", "rot_B", "trans_B"):
             v = getattr(self, name)
             if not _is_concrete(v):
@@ -136,6 +164,52 @@ class NoiseModel(eqx.Module):
             cov_B=jnp.zeros((6, 6)) if cov_B is None else cov_B,
         )
 
+    @classmethod
+    def per_axis(
+        cls,
+        trans_A=(0.0, 0.0, 0.0),
+        rot_A=(0.0, 0.0, 0.0),
+        trans_B=(0.0, 0.0, 0.0),
+        rot_B=(0.0, 0.0, 0.0),
+        frame_A: str = "pose",
+        frame_B: str = "pose",
+    ) -> NoiseModel:
+        """Standard deviations per axis (m, rad; 3 values each, or a scalar), in ``frame_A`` /
+        ``frame_B`` (``FRAMES``): e.g. an RGB-D camera with 1 mm lateral and 3 mm depth noise,
+        ``per_axis(trans_B=(1e-3, 1e-3, 3e-3), rot_B=2e-3, frame_B="reference")``."""
+
+        def cov(trans, rot):
+            sd = np.concatenate([np.broadcast_to(trans, (3,)), np.broadcast_to(rot, (3,))])
+            return np.diag(np.asarray(sd, dtype=float) ** 2)
+
+        return cls(
+            cov_A=cov(trans_A, rot_A), cov_B=cov(trans_B, rot_B), frame_A=frame_A, frame_B=frame_B
+        )
+
+    def side_covariances(self, which: str, n: int, dtype=None) -> Float[Array, "n 6 6"]:
+        """The ``(n, 6, 6)`` covariances of side ``which`` (``"A"`` or ``"B"``) in its own
+        frame (``frame_A`` / ``frame_B``), whatever that frame is."""
+        dtype = dtype or jnp.result_type(self.rot_A, self.trans_A, self.rot_B, self.trans_B)
+        full = getattr(self, f"cov_{which}")
+        if full is not None:
+            return jnp.broadcast_to(jnp.asarray(full, dtype), (n, 6, 6))
+        rot = jnp.broadcast_to(jnp.asarray(getattr(self, f"rot_{which}"), dtype), (n,))
+        trans = jnp.broadcast_to(jnp.asarray(getattr(self, f"trans_{which}"), dtype), (n,))
+        var = jnp.concatenate(
+            [jnp.repeat(trans[:, None] ** 2, 3, axis=1), jnp.repeat(rot[:, None] ** 2, 3, axis=1)],
+            axis=1,
+        )
+        return jax.vmap(jnp.diag)(var)
+
+    def _require_pose_frames(self):
+        if self.frame_A != "pose" or self.frame_B != "pose":
+            raise ValueError(
+                "this NoiseModel is stated in the poses' reference frames (frame_A / frame_B = "
+                "'reference'); it needs the poses to become the right perturbation the "
+                "estimators use: build the problem with hecal.eye_in_hand / eye_to_hand / "
+                "robot_world(..., noise=...), which convert it."
+            )
+
     @property
     def is_unspecified(self) -> jax.Array:
         """True (as a traced bool) when every standard deviation is zero and no covariance given."""
@@ -153,27 +227,10 @@ class NoiseModel(eqx.Module):
     def covariances(
         self, n: int, dtype=None
     ) -> tuple[Float[Array, "n 6 6"], Float[Array, "n 6 6"]]:
-        """Per-measurement covariances ``(Sigma_A, Sigma_B)``, each of shape ``(n, 6, 6)``."""
-        dtype = dtype or jnp.result_type(self.rot_A, self.trans_A, self.rot_B, self.trans_B)
-
-        def diag(rot, trans, full):
-            if full is not None:
-                return jnp.broadcast_to(full.astype(dtype), (n, 6, 6))
-            rot = jnp.broadcast_to(jnp.asarray(rot, dtype), (n,))
-            trans = jnp.broadcast_to(jnp.asarray(trans, dtype), (n,))
-            var = jnp.concatenate(
-                [
-                    jnp.repeat(trans[:, None] ** 2, 3, axis=1),
-                    jnp.repeat(rot[:, None] ** 2, 3, axis=1),
-                ],
-                axis=1,
-            )
-            return jax.vmap(jnp.diag)(var)
-
-        return (
-            diag(self.rot_A, self.trans_A, self.cov_A),
-            diag(self.rot_B, self.trans_B, self.cov_B),
-        )
+        """Per-measurement covariances ``(Sigma_A, Sigma_B)`` of the right perturbations, each of
+        shape ``(n, 6, 6)``."""
+        self._require_pose_frames()
+        return self.side_covariances("A", n, dtype), self.side_covariances("B", n, dtype)
 
     def std_diagonals(self, n: int) -> tuple[Float[Array, "n 6"], Float[Array, "n 6"]]:
         """Per-measurement standard deviations along the 6 tangent axes, ``(std_A, std_B)``."""

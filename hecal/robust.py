@@ -152,7 +152,7 @@ def consensus(
     )
 
 
-def _check_kind(robust) -> None:
+def check_kind(robust) -> None:
     if robust is not None and robust not in (*ROBUST_LOSSES, "ransac"):
         raise ValueError(
             f"robust={robust!r} is not supported; use None, 'huber', 'cauchy' or 'ransac'."

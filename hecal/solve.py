@@ -1,32 +1,16 @@
-"""User-facing closed-form hand-eye calibration: builders, pair schemes, checked batched solvers.
+"""Checked, batched closed-form solvers and the pair schemes of relative motions.
 
-Conventions (``shared/DESIGN.md``): ``T_a_b`` maps frame ``b`` coordinates to frame ``a``,
+Conventions (``docs/conventions.md``): ``T_a_b`` maps frame ``b`` coordinates to frame ``a``,
 ``p_a = T_a_b p_b``. Two equations:
 
 * ``A_i X = Z B_i`` for *absolute* poses (robot-world / hand-eye, ``solve_axzb``);
 * ``A_ij X = X B_ij`` for *relative motions* ``A_ij = A_i^-1 A_j``, ``B_ij = B_i^-1 B_j``
   (hand-eye, ``solve_axxb``; ``relative_motions`` builds them).
 
-The builders turn what a robot and a camera / tracker report into the ``(A, B)`` stacks of
-``A_i X = Z B_i`` and say what ``X`` and ``Z`` then are. Their arguments use our ``T_a_b`` names;
-OpenCV's names for the same arrays are given beside (OpenCV's ``R_gripper2base`` maps gripper
-coordinates to base coordinates, which is our ``T_base_gripper``):
-
-================  ==============================  ======================  ======================
-builder           (A_i, B_i)                      X                       Z
-================  ==============================  ======================  ======================
-``eye_in_hand``   ``T_base_gripper``,             ``T_gripper_cam``       ``T_base_target``
-                  ``T_cam_target^-1``             (OpenCV cam2gripper)
-``eye_to_hand``   ``T_base_gripper``,             ``T_gripper_target``    ``T_base_cam``
-                  ``T_cam_target``                (DESIGN: ``T_h_e``)     (OpenCV cam2base;
-                                                                          DESIGN: ``T_r_c``)
-``robot_world``   ``T_cam_world``,                ``T_world_base``        ``T_cam_gripper``
-                  ``T_base_gripper^-1``           (OpenCV base2world)     (OpenCV gripper2cam)
-================  ==============================  ======================  ======================
-
-The seed's rig (DESIGN.md: a fixed tracker ``{c}`` observing markers ``{e}`` on the specimen held
-by the robot hand ``{h}``) is OpenCV's *eye-to-hand* geometry: ``eye_to_hand(T_r_h, T_c_e)``
-returns ``A = T_r_h``, ``B = T_c_e`` unchanged, with ``X = T_h_e`` and ``Z = T_r_c``.
+The ``(A, B)`` stacks come from a ``hecal.Problem`` (``hecal.eye_to_hand`` and the other
+builders of ``hecal.problem`` say which inverse each setup takes and what ``X`` and ``Z`` are).
+``calibrate_hand_eye`` is the OpenCV-compatible shortcut: the same inputs and outputs as
+``cv2.calibrateHandEye``, with the forward kinematics in both setups.
 
 The checked solvers validate concrete input once (``hecal.lie.check_pose_pairs``: shapes, NaN,
 orthonormality, counts; ``hecal.diagnostics.check_observability``: pure translation, parallel
@@ -55,9 +39,6 @@ __all__ = [
     "solve_axxb",
     "solve_axzb",
     "relative_motions",
-    "eye_in_hand",
-    "eye_to_hand",
-    "robot_world",
     "calibrate_hand_eye",
 ]
 
@@ -147,63 +128,6 @@ def relative_motions(
         return _pose(*_compose(*_inv_rt(*_split(T[..., i, :, :])), *_split(T[..., j, :, :])))
 
     return rel(A), rel(B)
-
-
-def eye_in_hand(
-    T_base_gripper: Float[Array, "... N 4 4"], T_cam_target: Float[Array, "... N 4 4"]
-) -> tuple[Float[Array, "... N 4 4"], Float[Array, "... N 4 4"]]:
-    """Camera on the gripper, target fixed in the world: ``(A, B)`` of ``A_i X = Z B_i``.
-
-    Args:
-        T_base_gripper: robot forward kinematics (OpenCV ``R_gripper2base, t_gripper2base``).
-        T_cam_target: target pose seen by the camera (OpenCV ``R_target2cam, t_target2cam``).
-
-    Returns ``A = T_base_gripper`` and ``B = T_cam_target^-1 = T_target_cam`` (the inverse this
-    setup takes), so that ``X = T_gripper_cam`` (what ``cv2.calibrateHandEye`` returns as
-    ``cam2gripper``) and ``Z = T_base_target``.
-    """
-    return _keep(T_base_gripper), _inv(_keep(T_cam_target))
-
-
-def eye_to_hand(
-    T_base_gripper: Float[Array, "... N 4 4"], T_cam_target: Float[Array, "... N 4 4"]
-) -> tuple[Float[Array, "... N 4 4"], Float[Array, "... N 4 4"]]:
-    """Camera fixed in the world, target on the gripper: ``(A, B)`` of ``A_i X = Z B_i``.
-
-    Args:
-        T_base_gripper: robot forward kinematics (DESIGN ``A_i = T_r_h``; OpenCV users pass the
-            *inverse* ``T_gripper_base`` as ``R_gripper2base`` for this setup).
-        T_cam_target: target (marker cluster) seen by the camera / tracker (DESIGN
-            ``B_i = T_c_e``; OpenCV ``R_target2cam``).
-
-    Returns them unchanged, ``A = T_base_gripper``, ``B = T_cam_target``: then
-    ``X = T_gripper_target`` (DESIGN ``T_h_e``) and ``Z = T_base_cam`` (DESIGN ``T_r_c``; what
-    ``cv2.calibrateHandEye`` returns, as ``cam2gripper``, when given ``T_gripper_base``). This is
-    the seed's rig. Solving ``A_ij X = X B_ij`` on these gives ``X``; ``Z`` is the ``X`` of the
-    inverted poses (``A_i^-1 Z = X B_i^-1``), which is how ``calibrate_hand_eye`` gets it.
-    """
-    return _keep(T_base_gripper), _keep(T_cam_target)
-
-
-def robot_world(
-    T_base_gripper: Float[Array, "... N 4 4"], T_cam_world: Float[Array, "... N 4 4"]
-) -> tuple[Float[Array, "... N 4 4"], Float[Array, "... N 4 4"]]:
-    """OpenCV's robot-world / hand-eye problem (``cv2.calibrateRobotWorldHandEye``).
-
-    Camera on the gripper observing a world target; both the camera mount and the world frame
-    are unknown. Args:
-
-        T_base_gripper: robot forward kinematics (OpenCV passes its inverse, ``R_base2gripper``).
-        T_cam_world: world target seen by the camera (OpenCV ``R_world2cam``).
-
-    Returns ``A = T_cam_world`` and ``B = T_base_gripper^-1 = T_gripper_base``, OpenCV's own
-    ``A`` and ``B``, so that ``solve_axzb`` returns OpenCV's outputs directly:
-    ``X = T_world_base`` (OpenCV ``base2world``) and ``Z = T_cam_gripper`` (OpenCV
-    ``gripper2cam``). (The same geometry as ``eye_in_hand`` with every pose inverted, which
-    swaps and inverts ``X`` and ``Z``: ``eye_in_hand`` gives ``X = T_gripper_cam``,
-    ``Z = T_base_world``.)
-    """
-    return _keep(T_cam_world), _inv(_keep(T_base_gripper))
 
 
 # --------------------------------------------------------------------------------------------
@@ -328,12 +252,11 @@ def calibrate_hand_eye(
     Tbg, Tct = check_pose_pairs(
         T_base_gripper, T_cam_target, min_count=3, names=("T_base_gripper", "T_cam_target")
     )
-    if setup == "eye_in_hand":
-        A, B = eye_in_hand(Tbg, Tct)
+    if setup == "eye_in_hand":  # A = T_base_gripper, B = T_cam_target^-1 (hecal.eye_in_hand)
+        A, B = Tbg, _inv(Tct)
     else:
         # Z = T_base_cam is the X of the inverted poses: A_i^-1 Z = X B_i^-1.
-        A, B = eye_to_hand(Tbg, Tct)
-        A, B = _inv(A), _inv(B)
+        A, B = _inv(Tbg), _inv(Tct)
     # OpenCV's pair (i < j) is the motion A_j^-1 A_i: the "i < j" pairs of the reversed sequence.
     A, B = A[..., ::-1, :, :], B[..., ::-1, :, :]
     Am, Bm = relative_motions(A, B, pairs)

@@ -1,0 +1,42 @@
+"""The exceptions and warnings of hecal that users catch or filter (re-exported by ``hecal``).
+
+Each one is a ``ValueError`` / ``UserWarning`` subclass, so code written against the plain types
+keeps working, and each carries the facts its message states as attributes.
+"""
+
+from __future__ import annotations
+
+__all__ = ["DegenerateMotionError", "InconsistentDataError", "NotIdentifiableWarning"]
+
+
+class DegenerateMotionError(ValueError):
+    """The motions do not determine the unknowns (pure translation, parallel rotation axes).
+
+    ``kind``: ``"pure_translation"``, ``"too_few"``, ``"planar"`` or ``"rank"``; ``direction``: the
+    unobservable direction in words (e.g. ``"translation of X along n = [0, 0, 1] and rotation of
+    X about n"``). Raised by every entry point unless it is given ``on_degenerate="warn"``.
+    """
+
+    def __init__(self, message: str, kind: str = "rank", direction: str = ""):
+        super().__init__(message)
+        self.kind = kind
+        self.direction = direction
+
+
+class InconsistentDataError(ValueError):
+    """The measurements do not fit the stated model within their noise.
+
+    ``reading``: the reading of the data that fits (``"robot poses inverted"``, ...), or ``None``
+    when no reading fits (outliers, a wrong noise model, mis-paired streams); ``table``: the
+    ``hecal.Diagnosis`` behind the decision.
+    """
+
+    def __init__(self, message: str, reading: str | None = None, table=None):
+        super().__init__(message)
+        self.reading = reading
+        self.table = table
+
+
+class NotIdentifiableWarning(UserWarning):
+    """An estimate is returned although the data leave some direction undetermined
+    (``on_degenerate="warn"``); its variance along that direction is infinite."""

@@ -1,0 +1,90 @@
+r"""The one result type of every hand-eye estimator: :class:`Estimate`.
+
+Single problems (``hecal.calibrate``, ``hecal.ml.refine_arrays``), batches under ``jax.vmap``
+(``hecal.ml.refine_fast``, ``hecal.ml.refine_batch``), the command line and the sweeps all return
+it. Fields a path does not compute are ``None`` (the batched path has no covariance); every other
+field means the same everywhere:
+
+* ``X``, ``Z`` (``None`` for ``A_k X = X B_k``): the estimate;
+* ``covariance``: of ``delta`` in ``T_true = T_est @ exp(delta)``, 6x6 (X) or 12x12 (X then Z),
+  each block in jaxlie order (translation m, rotation rad); ``+inf`` along unobservable
+  directions (``hecal.bound.covariance_from_information``);
+* ``converged``: the solver met its tolerance (the first-order test of
+  ``hecal.ml.first_order_stationary`` at its result), nothing else: identifiability is
+  ``identifiable``, goodness of fit is ``chi2``;
+* ``identifiable`` / ``rank`` / ``null_space``: how well the data determine the unknowns
+  (``hecal.bound``'s rank test on the information matrix);
+* ``cost`` ``= 0.5 |r|^2`` of the whitened residuals ``r`` (``residuals``, ``(6 N,)``);
+* ``sigma2``: the variance factor applied to the covariance (1 for a known noise model);
+* ``inliers``: the measurements used; ``num_steps``: solver iterations.
+
+``chi2`` (``= |r|^2``) against ``dof = 6 n_inliers - p`` degrees of freedom is the consistency
+of the data with the stated noise: under the model it is chi-square distributed, so
+``chi2_pvalue`` far below 1e-3 says the noise model, the conventions or the data are wrong
+(``hecal.diagnose`` tells which).
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import numpy as np
+from jaxtyping import Array, Bool, Float, Int
+
+__all__ = ["Estimate", "describe_directions"]
+
+_NAMES = ("t_x", "t_y", "t_z", "r_x", "r_y", "r_z")
+
+
+def describe_directions(null_space: np.ndarray, n_null: int, p: int) -> str:
+    """The first ``n_null`` columns of ``null_space`` in words (``"+1.00 X.t_z, ..."``)."""
+    blocks = ["X"] if p == 6 else ["X", "Z"]
+    labels = [f"{b}.{nm}" for b in blocks for nm in _NAMES]
+    out = []
+    for j in range(n_null):
+        v = np.asarray(null_space)[:, j]
+        comps = [f"{v[i]:+.2f} {labels[i]}" for i in np.argsort(-np.abs(v))[:3] if abs(v[i]) > 0.1]
+        out.append("(" + ", ".join(comps) + ")")
+    return "; ".join(out)
+
+
+class Estimate(eqx.Module):
+    """X (and Z) with their covariance and the solver's report; see the module docstring."""
+
+    X: Float[Array, "*batch 4 4"]
+    Z: Float[Array, "*batch 4 4"] | None
+    converged: Bool[Array, "*batch"]
+    identifiable: Bool[Array, "*batch"]
+    rank: Int[Array, "*batch"]
+    cost: Float[Array, "*batch"]
+    num_steps: Int[Array, "*batch"]
+    dof: Int[Array, "*batch"]
+    sigma2: Float[Array, "*batch"]
+    covariance: Float[Array, "*batch p p"] | None = None
+    null_space: Float[Array, "*batch p p"] | None = None
+    residuals: Float[Array, "*batch M"] | None = None
+    inliers: Bool[Array, "*batch N"] | None = None
+
+    @property
+    def chi2(self) -> Float[Array, "*batch"]:
+        """``|r|^2`` of the whitened residuals at the estimate."""
+        return 2.0 * self.cost
+
+    def chi2_pvalue(self) -> np.ndarray:
+        """Probability of a chi-square at least this large under the stated noise model."""
+        from scipy.stats import chi2
+
+        return chi2.sf(np.asarray(self.chi2), np.asarray(self.dof))
+
+    def unobservable(self) -> str:
+        """The directions the data leave undetermined, in words (``""`` when identifiable)."""
+        if self.null_space is None or np.ndim(self.rank) > 0:
+            raise ValueError("unobservable() describes one problem with its null space.")
+        p = int(np.shape(self.null_space)[-1])
+        return describe_directions(np.asarray(self.null_space), p - int(self.rank), p)
+
+    @property
+    def std(self) -> np.ndarray:
+        """Standard deviations of ``delta`` (m, rad), the covariance's diagonal square roots."""
+        if self.covariance is None:
+            raise ValueError("this estimate has no covariance (the batched path skips it).")
+        return np.sqrt(np.diagonal(np.asarray(self.covariance), axis1=-2, axis2=-1))

@@ -1,0 +1,417 @@
+r"""A calibration problem: the poses as measured, the setup, and the noise carried through it.
+
+Every estimator works on ``A_i X = Z B_i`` (absolute poses) or ``A_k X = X B_k`` (motions),
+with right-perturbation noise on ``A`` and ``B`` (``hecal.noise``). What a user measures is
+something else: robot poses ``T_base_gripper`` and sensor poses ``T_cam_target`` (or
+``T_cam_world``), whose noise was characterised on *those* poses. A :class:`Problem` keeps both:
+
+* ``T_robot``, ``T_sensor`` and ``stated_noise``: exactly what was passed (the A part of the
+  ``NoiseModel`` applies to the first argument, the robot, and the B part to the second, the
+  sensor, whatever the setup);
+* ``A``, ``B`` and ``noise``: what the estimators use, after the inversions the setup takes.
+
+Each inversion maps the noise exactly: ``(T exp(xi))^-1 = T^-1 exp(-Ad_T xi)``, so the covariance of
+the right perturbation of ``T^-1`` is ``Ad_T Sigma Ad_T^T`` (``hecal.noise.inverted``). For
+``eye_in_hand`` this matters: ``B = T_cam_target^-1`` and the inversion moves rotation noise into
+translation through the lever arm of the target (1-3 m for a camera), which an isotropic noise
+model on ``B`` would get wrong.
+
+================  ==========================  ===========================  ======================
+builder           (A_i, B_i)                  X                            Z
+================  ==========================  ===========================  ======================
+``eye_in_hand``   ``T_base_gripper``,         ``T_gripper_cam``            ``T_base_target``
+                  ``T_cam_target^-1``         (OpenCV ``cam2gripper``)
+``eye_to_hand``   ``T_base_gripper``,         ``T_gripper_target``         ``T_base_cam``
+                  ``T_cam_target``            (the knee rig: ``T_h_e``)    (``T_r_c``)
+``robot_world``   ``T_cam_world``,            ``T_world_base``             ``T_cam_gripper``
+                  ``T_base_gripper^-1``       (OpenCV ``base2world``)      (OpenCV ``gripper2cam``)
+``from_motions``  motions ``A_ij``, ``B_ij``  the X of ``A_ij X = X B_ij``  (none)
+================  ==========================  ===========================  ======================
+
+OpenCV's ``calibrateHandEye`` wants ``T_gripper_base`` in its robot slot for eye-to-hand; here the
+robot poses are always the forward kinematics ``T_base_gripper`` (``hecal.calibrate`` notices the
+other reading and says so: ``hecal.diagnose``).
+
+Noise stated in the frame the pose is expressed in (a camera's depth noise along its optical
+axis: ``NoiseModel.per_axis(..., frame_B="reference")``) is a left perturbation,
+``exp(eta) T = T exp(Ad_{T^-1} eta)``; the builders turn it into the right perturbation with
+``Ad_{T^-1}``, pose by pose.
+"""
+
+from __future__ import annotations
+
+from typing import final
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Float
+
+from . import lie
+from .noise import NoiseModel, inverted
+
+__all__ = [
+    "SETUPS",
+    "Problem",
+    "eye_in_hand",
+    "eye_to_hand",
+    "robot_world",
+    "from_motions",
+    "from_streams",
+    "FRAMES",
+]
+
+#: setups of a problem; ``"motions"`` is ``A_k X = X B_k`` on given motion pairs
+SETUPS: tuple[str, ...] = ("eye_in_hand", "eye_to_hand", "robot_world", "motions")
+
+#: names of the frames of (X, Z) per setup (Z is None for motions)
+FRAMES: dict[str, tuple[str, str | None]] = {
+    "eye_in_hand": ("T_gripper_cam", "T_base_target"),
+    "eye_to_hand": ("T_gripper_target", "T_base_cam"),
+    "robot_world": ("T_world_base", "T_cam_gripper"),
+    "motions": ("X", None),
+}
+
+#: the names of the two arguments of each builder, for messages
+ARGUMENTS: dict[str, tuple[str, str]] = {
+    "eye_in_hand": ("T_base_gripper", "T_cam_target"),
+    "eye_to_hand": ("T_base_gripper", "T_cam_target"),
+    "robot_world": ("T_base_gripper", "T_cam_world"),
+    "motions": ("A (robot motions)", "B (sensor motions)"),
+}
+
+
+def _concrete(x) -> bool:
+    return not isinstance(x, jax.core.Tracer)
+
+
+@final
+class Problem(eqx.Module):
+    """Measured poses, their setup and noise, and the ``(A, B, noise)`` the estimators use.
+
+    Build it with :func:`eye_in_hand`, :func:`eye_to_hand`, :func:`robot_world`,
+    :func:`from_motions` or :func:`from_streams`; see the module docstring for the conventions.
+
+    Attributes:
+        A, B: ``(N, 4, 4)`` poses of ``A_i X = Z B_i`` (or motions of ``A_k X = X B_k``).
+        noise: the noise on ``A`` and ``B`` (propagated through the setup's inversions).
+        T_robot, T_sensor: the poses as passed to the builder.
+        stated_noise: the noise as passed (A part: ``T_robot``, B part: ``T_sensor``).
+        setup: one of ``SETUPS`` (static).
+        t: ``(N,)`` robot-clock time of each pair (s) when built from streams, else ``None``.
+        time_offset: sensor clock minus robot clock (s) used to pair streams, else ``None``.
+    """
+
+    A: Float[Array, "N 4 4"]
+    B: Float[Array, "N 4 4"]
+    noise: NoiseModel
+    T_robot: Float[Array, "N 4 4"]
+    T_sensor: Float[Array, "N 4 4"]
+    stated_noise: NoiseModel
+    setup: str = eqx.field(static=True)
+    t: Float[Array, " N"] | None = None
+    time_offset: float | None = eqx.field(static=True, default=None)
+
+    def __check_init__(self):
+        if self.setup not in SETUPS:
+            raise ValueError(f"unknown setup {self.setup!r}; expected one of {', '.join(SETUPS)}.")
+        if not all(_concrete(a) for a in (self.A, self.B)):
+            return
+        names = ARGUMENTS[self.setup]
+        lie.check_pose_pairs(
+            self.A, self.B, min_count=2 if self.setup == "motions" else 3, names=names
+        )
+        if np.ndim(self.A) != 3:
+            raise ValueError(
+                f"a Problem holds one calibration, poses of shape (N, 4, 4); got "
+                f"{np.shape(self.A)}. For batches use the array layer (hecal.ml.refine_batch)."
+            )
+        n = np.shape(self.A)[0]
+        if all(_concrete(v) for v in jax.tree.leaves(self.noise)):
+            self.noise.check(n)
+
+    # ------------------------------------------------------------------------------ queries
+
+    @property
+    def n(self) -> int:
+        """Number of pose pairs (or motion pairs)."""
+        return int(self.A.shape[0])
+
+    @property
+    def absolute(self) -> bool:
+        """``A_i X = Z B_i`` on absolute poses (every setup but ``"motions"``)."""
+        return self.setup != "motions"
+
+    @property
+    def frames(self) -> tuple[str, str | None]:
+        """Names of the frames of ``X`` and ``Z``, e.g. ``("T_gripper_target", "T_base_cam")``."""
+        return FRAMES[self.setup]
+
+    def subset(self, keep) -> Problem:
+        """The problem restricted to the pose pairs where ``keep`` (bool ``(N,)`` or indices)."""
+        idx = np.arange(self.n)[np.asarray(keep)]
+        return build(
+            self.setup,
+            np.asarray(self.T_robot)[idx],
+            np.asarray(self.T_sensor)[idx],
+            _subset_noise(self.stated_noise, idx, self.n),
+            t=None if self.t is None else np.asarray(self.t)[idx],
+            time_offset=self.time_offset,
+        )
+
+    def with_noise(self, noise: NoiseModel | None) -> Problem:
+        """The same poses under another stated noise model."""
+        return build(
+            self.setup, self.T_robot, self.T_sensor, noise, t=self.t, time_offset=self.time_offset
+        )
+
+
+def _subset_noise(noise: NoiseModel, idx: np.ndarray, n: int) -> NoiseModel:
+    """The noise model of the measurements ``idx`` (per-measurement fields indexed)."""
+
+    def sub(v, per_ndim):
+        if v is None:
+            return None
+        v = np.asarray(v)
+        return v[idx] if v.ndim == per_ndim and v.shape[0] == n else v
+
+    return NoiseModel(
+        rot_A=sub(noise.rot_A, 1),
+        trans_A=sub(noise.trans_A, 1),
+        rot_B=sub(noise.rot_B, 1),
+        trans_B=sub(noise.trans_B, 1),
+        cov_A=sub(noise.cov_A, 3),
+        cov_B=sub(noise.cov_B, 3),
+        frame_A=noise.frame_A,
+        frame_B=noise.frame_B,
+    )
+
+
+# ---------------------------------------------------------------------------- noise propagation
+
+
+def _side(noise: NoiseModel, which: str, T: np.ndarray) -> NoiseModel | np.ndarray:
+    """One side's noise on the poses ``T`` as passed, as the right perturbation: either the
+    scalar form (``NoiseModel`` fields kept, cheap shared whitening) or ``(N, 6, 6)``."""
+    frame = getattr(noise, f"frame_{which}")
+    full = getattr(noise, f"cov_{which}")
+    if frame == "pose" and full is None:
+        return None  # the scalar form applies as it is
+    n = T.shape[0]
+    S = np.asarray(noise.side_covariances(which, n, np.float64))
+    if frame == "reference":  # exp(eta) T = T exp(Ad_{T^-1} eta)
+        S = np.asarray(inverted(S, lie.inverse(jnp.asarray(T, jnp.float64))))
+    return S
+
+
+def _sym(S):
+    S = np.asarray(S)
+    return 0.5 * (S + np.swapaxes(S, -1, -2))
+
+
+def _propagate(setup: str, T_robot: np.ndarray, T_sensor: np.ndarray, noise: NoiseModel):
+    """The noise on ``(A, B)`` of ``setup`` from the noise stated on ``(T_robot, T_sensor)``."""
+    if bool(noise.is_unspecified):
+        return NoiseModel()
+    dtype = T_robot.dtype
+    n = T_robot.shape[0]
+
+    def full(which, T):
+        S = _side(noise, which, T)
+        return np.asarray(noise.side_covariances(which, n, np.float64)) if S is None else S
+
+    if setup in ("eye_to_hand", "motions"):
+        SA, SB = _side(noise, "A", T_robot), _side(noise, "B", T_sensor)
+        if SA is None and SB is None:
+            return noise
+        return NoiseModel(
+            rot_A=noise.rot_A,
+            trans_A=noise.trans_A,
+            rot_B=noise.rot_B,
+            trans_B=noise.trans_B,
+            cov_A=None if SA is None else _sym(SA).astype(dtype),
+            cov_B=None if SB is None else _sym(SB).astype(dtype),
+        )
+    if setup == "eye_in_hand":  # A = T_robot, B = T_sensor^-1
+        SA = _side(noise, "A", T_robot)
+        SB = inverted(full("B", T_sensor), T_sensor.astype(np.float64))
+        return NoiseModel(
+            rot_A=noise.rot_A,
+            trans_A=noise.trans_A,
+            cov_A=None if SA is None else _sym(SA).astype(dtype),
+            cov_B=_sym(SB).astype(dtype),
+        )
+    # robot_world: A = T_sensor, B = T_robot^-1
+    SA = _side(noise, "B", T_sensor)
+    SB = inverted(full("A", T_robot), T_robot.astype(np.float64))
+    return NoiseModel(
+        rot_A=noise.rot_B,
+        trans_A=noise.trans_B,
+        cov_A=None if SA is None else _sym(SA).astype(dtype),
+        cov_B=_sym(SB).astype(dtype),
+    )
+
+
+# ------------------------------------------------------------------------------------ builders
+
+
+def _inv_np(T: np.ndarray) -> np.ndarray:
+    R = np.swapaxes(T[..., :3, :3], -1, -2)
+    out = np.zeros_like(T)
+    out[..., :3, :3] = R
+    out[..., :3, 3] = -(R @ T[..., :3, 3:])[..., 0]
+    out[..., 3, 3] = 1.0
+    return out
+
+
+def build(setup, T_robot, T_sensor, noise=None, t=None, time_offset=None) -> Problem:
+    """The :class:`Problem` of ``setup`` from the poses and noise as measured (validated)."""
+    if setup not in SETUPS:
+        raise ValueError(f"unknown setup {setup!r}; expected one of {', '.join(SETUPS)}.")
+    names = ARGUMENTS[setup]
+    T_robot, T_sensor = lie.check_pose_pairs(
+        T_robot, T_sensor, min_count=2 if setup == "motions" else 3, names=names
+    )
+    dtype = np.result_type(T_robot.dtype, T_sensor.dtype)
+    T_robot, T_sensor = T_robot.astype(dtype), T_sensor.astype(dtype)
+    noise = NoiseModel() if noise is None else noise
+    if not isinstance(noise, NoiseModel):
+        raise TypeError(
+            f"noise must be a hecal.NoiseModel, got {type(noise).__name__}: e.g. "
+            "hecal.NoiseModel(rot_A=1e-4, trans_A=1e-4, rot_B=2e-3, trans_B=5e-3) (rad, m; A = "
+            f"{names[0]}, B = {names[1]})."
+        )
+    if T_robot.ndim == 3:
+        noise.check(T_robot.shape[0], need_full_rank=False)
+    if setup in ("eye_to_hand", "motions"):
+        A, B = T_robot, T_sensor
+    elif setup == "eye_in_hand":
+        A, B = T_robot, _inv_np(T_sensor)
+    else:
+        A, B = T_sensor, _inv_np(T_robot)
+    prop = _propagate(setup, T_robot, T_sensor, noise) if T_robot.ndim == 3 else noise
+    return Problem(
+        A=jnp.asarray(A),
+        B=jnp.asarray(B),
+        noise=prop,
+        T_robot=jnp.asarray(T_robot),
+        T_sensor=jnp.asarray(T_sensor),
+        stated_noise=noise,
+        setup=setup,
+        t=None if t is None else jnp.asarray(t),
+        time_offset=time_offset,
+    )
+
+
+def eye_in_hand(
+    T_base_gripper: Float[Array, "N 4 4"],
+    T_cam_target: Float[Array, "N 4 4"],
+    noise: NoiseModel | None = None,
+) -> Problem:
+    """Camera on the gripper, target fixed in the world.
+
+    Args:
+        T_base_gripper: robot forward kinematics (OpenCV ``R_gripper2base, t_gripper2base``).
+        T_cam_target: the target seen by the camera (OpenCV ``R_target2cam, t_target2cam``).
+        noise: ``NoiseModel`` whose A part is the noise of ``T_base_gripper`` and B part that of
+            ``T_cam_target``, as measured (rad, m); ``None`` = unknown noise.
+
+    ``A = T_base_gripper``, ``B = T_cam_target^-1`` with the noise of ``B`` propagated through
+    the inversion; ``X = T_gripper_cam`` (OpenCV's ``cam2gripper``), ``Z = T_base_target``.
+    """
+    return build("eye_in_hand", T_base_gripper, T_cam_target, noise)
+
+
+def eye_to_hand(
+    T_base_gripper: Float[Array, "N 4 4"],
+    T_cam_target: Float[Array, "N 4 4"],
+    noise: NoiseModel | None = None,
+) -> Problem:
+    """Camera (tracker) fixed in the world, target (marker cluster) on the gripper: the knee rig.
+
+    Args:
+        T_base_gripper: robot forward kinematics ``T_r_h`` (not OpenCV's ``T_gripper_base``).
+        T_cam_target: the marker cluster seen by the tracker, ``T_c_e``.
+        noise: A part on ``T_base_gripper``, B part on ``T_cam_target`` (rad, m).
+
+    ``A = T_base_gripper``, ``B = T_cam_target`` unchanged: ``X = T_gripper_target``
+    (``T_h_e``), ``Z = T_base_cam`` (``T_r_c``).
+    """
+    return build("eye_to_hand", T_base_gripper, T_cam_target, noise)
+
+
+def robot_world(
+    T_base_gripper: Float[Array, "N 4 4"],
+    T_cam_world: Float[Array, "N 4 4"],
+    noise: NoiseModel | None = None,
+) -> Problem:
+    """OpenCV's robot-world / hand-eye problem (``cv2.calibrateRobotWorldHandEye``).
+
+    Args:
+        T_base_gripper: robot forward kinematics (OpenCV passes its inverse, ``R_base2gripper``).
+        T_cam_world: the world target seen by the camera (OpenCV ``R_world2cam``).
+        noise: A part on ``T_base_gripper``, B part on ``T_cam_world`` (rad, m).
+
+    ``A = T_cam_world``, ``B = T_base_gripper^-1`` (OpenCV's own A and B, the robot's noise
+    propagated through the inversion): ``X = T_world_base`` (``base2world``) and
+    ``Z = T_cam_gripper`` (``gripper2cam``).
+    """
+    return build("robot_world", T_base_gripper, T_cam_world, noise)
+
+
+def from_motions(
+    A: Float[Array, "K 4 4"], B: Float[Array, "K 4 4"], noise: NoiseModel | None = None
+) -> Problem:
+    """``A_k X = X B_k`` on given motion pairs (robot motions ``A_k``, sensor motions ``B_k``).
+
+    Each pair is treated as an independent measurement with the noise model's covariance. For
+    motions derived from absolute poses, build the absolute problem instead (the motions share
+    poses and are correlated; ``hecal.losses`` explains why the absolute form is exact ML).
+    """
+    return build("motions", A, B, noise)
+
+
+def from_streams(
+    t_robot,
+    T_base_gripper,
+    t_sensor,
+    T_sensor,
+    setup: str = "eye_to_hand",
+    noise: NoiseModel | None = None,
+    time_offset: float | str = 0.0,
+    max_gap: float | None = None,
+) -> Problem:
+    """Pair two timestamped pose streams and build the problem of ``setup``.
+
+    The robot stream (usually the faster) is interpolated on SE(3) at each sensor sample.
+
+    Args:
+        t_robot, T_base_gripper: robot times (s, robot clock) and forward kinematics.
+        t_sensor, T_sensor: sensor times (s, sensor clock) and poses (``T_cam_target`` or
+            ``T_cam_world``).
+        time_offset: sensor clock minus robot clock, in s: an event at robot time ``t`` is
+            stamped ``t + time_offset`` by the sensor, so sensor sample ``t_s`` is paired with
+            the robot at ``t_s - time_offset``. ``"auto"`` estimates it by cross-correlating
+            angular speeds (``hecal.pairing.estimate_time_offset``, whose own offset has the
+            opposite sign: it is what is added to sensor stamps).
+        max_gap: robot gaps longer than this (s) are not interpolated across.
+    """
+    from .pairing import estimate_time_offset, pair_streams
+
+    if isinstance(time_offset, str):
+        if time_offset != "auto":
+            raise ValueError(f"time_offset={time_offset!r}: give seconds or 'auto'.")
+        # estimate_time_offset's offset is added to the sensor stamps: minus ours
+        time_offset = -float(
+            estimate_time_offset(t_robot, T_base_gripper, t_sensor, T_sensor).offset
+        )
+    paired = pair_streams(
+        t_robot,
+        T_base_gripper,
+        t_sensor,
+        T_sensor,
+        time_offset=-float(time_offset),
+        max_gap=max_gap,
+    )
+    return build(setup, paired.A, paired.B, noise, t=paired.t, time_offset=float(time_offset))
