@@ -61,12 +61,10 @@ def _best(f, repeat: int) -> float:
 
 
 def _cv_call(cv2, Tbg, Tct, method):
-    return cv2.calibrateHandEye(
-        list(Tbg[:, :3, :3]),
-        list(Tbg[:, :3, 3:]),
-        list(Tct[:, :3, :3]),
-        list(Tct[:, :3, 3:]),
-        method=getattr(cv2, f"CALIB_HAND_EYE_{method.upper()}"),
+    from experiments.opencv import calibrate_hand_eye
+
+    return calibrate_hand_eye(
+        Tbg[:, :3, :3], Tbg[:, :3, 3:], Tct[:, :3, :3], Tct[:, :3, 3:], method
     )
 
 

@@ -57,7 +57,7 @@ batched_fast = jax.jit(jax.vmap(_pipeline_fast))
 def main(argv=None) -> dict:
     # JAX options here, not at import; the platform comes from JAX_PLATFORMS
     jax.config.update("jax_enable_x64", True)
-    import cv2
+    from experiments.opencv import calibrate_hand_eye
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=10_000)
@@ -100,12 +100,8 @@ def main(argv=None) -> dict:
     t = time.perf_counter()
     X_cv = []
     for i in range(m):
-        R, tt = cv2.calibrateHandEye(
-            list(G[i, :, :3, :3]),
-            list(G[i, :, :3, 3]),
-            list(C[i, :, :3, :3]),
-            list(C[i, :, :3, 3]),
-            method=cv2.CALIB_HAND_EYE_PARK,
+        R, tt = calibrate_hand_eye(
+            G[i, :, :3, :3], G[i, :, :3, 3], C[i, :, :3, :3], C[i, :, :3, 3], "park"
         )
         Xe = np.eye(4)
         Xe[:3, :3], Xe[:3, 3] = R, tt.ravel()

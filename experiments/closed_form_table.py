@@ -53,32 +53,20 @@ def _rms_errors(T, T_true):
 
 def _opencv_rows(p):
     try:
-        import cv2
+        import cv2  # noqa: F401
     except ImportError:  # optional peer
         return []
-    methods = {
-        "tsai": cv2.CALIB_HAND_EYE_TSAI,
-        "park": cv2.CALIB_HAND_EYE_PARK,
-        "horaud": cv2.CALIB_HAND_EYE_HORAUD,
-        "andreff": cv2.CALIB_HAND_EYE_ANDREFF,
-        "daniilidis": cv2.CALIB_HAND_EYE_DANIILIDIS,
-    }
+    from .opencv import OPENCV_AXXB, calibrate_hand_eye
 
     def call(g2b, t2c, m):
-        R, t = cv2.calibrateHandEye(
-            list(g2b[:, :3, :3]),
-            list(g2b[:, :3, 3:]),
-            list(t2c[:, :3, :3]),
-            list(t2c[:, :3, 3:]),
-            method=m,
-        )
+        R, t = calibrate_hand_eye(g2b[:, :3, :3], g2b[:, :3, 3:], t2c[:, :3, :3], t2c[:, :3, 3:], m)
         return np.asarray(lie.make_pose(R, t.ravel()))
 
     rows = []
-    for name, m in methods.items():
+    for name in OPENCV_AXXB:
         # X: eye-in-hand reading of A X = Z B (T_target2cam = B^-1); Z: eye-to-hand (inverse A).
-        X = np.stack([call(a, np.linalg.inv(b), m) for a, b in zip(p.A, p.B, strict=True)])
-        Z = np.stack([call(np.linalg.inv(a), b, m) for a, b in zip(p.A, p.B, strict=True)])
+        X = np.stack([call(a, np.linalg.inv(b), name) for a, b in zip(p.A, p.B, strict=True)])
+        Z = np.stack([call(np.linalg.inv(a), b, name) for a, b in zip(p.A, p.B, strict=True)])
         rows.append((f"opencv {name} (all pairs)", *_rms_errors(X, p.X), *_rms_errors(Z, p.Z)))
     return rows
 

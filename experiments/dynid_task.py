@@ -39,15 +39,49 @@ the host part treats trials one by one.
 from __future__ import annotations
 
 import functools
+from typing import TYPE_CHECKING, Any
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .engine import chunk_arguments
-from .spec import SweepSpec
+from .task import COMMON_KEYS, Factor, Task, check_sweep, check_value, chunk_arguments, register
 
-__all__ = ["DynidTask", "IMPAIRMENTS", "design", "true_base", "wls"]
+if TYPE_CHECKING:
+    from .spec import SweepSpec
+
+__all__ = [
+    "DynidTask",
+    "DYNID_FACTORS",
+    "EXCITATION_FACTORS",
+    "IMPAIRMENTS",
+    "design",
+    "true_base",
+    "wls",
+]
+
+# Impairments of the simulated controller log and the excitation: name -> (default, low, high,
+# kind); bounds inclusive.
+DYNID_FACTORS: dict[str, Factor] = {
+    "duration": (20.0, 1.0, 3600.0, "float"),  # s, log length
+    "rate": (250.0, 1.0, 10_000.0, "float"),  # Hz, mean query rate
+    "jitter": (0.0005, 0.0, 1.0, "float"),  # s, std of the intervals between queries
+    "latency": (0.002, 0.0, 1.0, "float"),  # s, age of the reported position
+    "torque_delay": (0.004, -1.0, 1.0, "float"),  # s, torque read after the position
+    "torque_jitter": (0.001, 0.0, 1.0, "float"),  # s, std of a further random torque offset
+    "repeat_prob": (0.05, 0.0, 0.9, "float"),  # probability that a row repeats the previous
+    "quantization_q": (1e-5, 0.0, 0.1, "float"),  # rad, position rounding step
+    "quantization_tau": (0.01, 0.0, 10.0, "float"),  # N m, torque rounding step
+    "noise_q": (1e-5, 0.0, 0.1, "float"),  # rad, std of the position noise
+    "noise_tau": (0.5, 0.0, 100.0, "float"),  # N m, std of the torque noise
+    "harmonics": (5, 1, 20, "int"),  # Fourier harmonics of the excitation
+    "base_frequency": (0.075, 0.01, 10.0, "float"),  # Hz, fundamental of the excitation
+    "optimize_steps": (100, 0, 10_000, "int"),  # gradient steps of the excitation design
+}
+# The excitation of a dynid sweep is designed once (not per cell): these are not swept.
+EXCITATION_FACTORS = ("harmonics", "base_frequency", "optimize_steps")
+PREPROCESS_CUTOFF = 10.0  # Hz, dynid.preprocess's default low-pass (needs rate > 2 cutoff)
+MAX_LOG_ROWS = 2_000_000  # rows of one simulated log (memory of a chunk)
 
 # dynid.log.SamplingModel's fields, all of them dynid factors of the spec
 IMPAIRMENTS = (
@@ -153,8 +187,97 @@ def wls(Phi: np.ndarray, tau: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return solve(1.0 / np.maximum(sd, np.finfo(float).tiny))
 
 
-class DynidTask:
-    """Dynid sweep task for the engine: output variables, coordinates, chunk computation."""
+@register
+class DynidTask(Task):
+    """Dynid sweep task: its factors (:data:`DYNID_FACTORS`); output variables, coordinates,
+    chunks. A dynid spec has no keys beyond the common ones."""
+
+    kind = "dynid"
+    factor_table = DYNID_FACTORS
+
+    @classmethod
+    def spec_fields(cls, d: dict[str, Any]) -> dict[str, Any]:
+        given = sorted(k for k in d if k not in COMMON_KEYS)
+        if given:
+            raise ValueError(
+                f'{", ".join(given)}: not used by a dynid sweep (kind = "dynid"); its factors '
+                "are the impairments of [baseline] / [sweep] (experiments.spec.DYNID_FACTORS)."
+            )
+        return {}
+
+    @classmethod
+    def spec_dict(cls, spec: SweepSpec, common: dict[str, Any]) -> dict[str, Any]:
+        return {
+            "kind": "dynid",
+            **common,
+            "baseline": dict(spec.baseline),
+            "sweep": {k: list(v) for k, v in spec.sweep},
+        }
+
+    @classmethod
+    def validate(cls, spec: SweepSpec) -> None:
+        """Impairment factors only, in range; the excitation fixed; usable logs."""
+        s = spec
+        for table, items in (("baseline", s.baseline), ("sweep", s.sweep)):
+            for k, _ in items:
+                if k not in DYNID_FACTORS:
+                    raise ValueError(
+                        f"{table}: unknown dynid factor {k!r}. Known factors: "
+                        f"{', '.join(DYNID_FACTORS)}."
+                    )
+        for k, v in s.baseline:
+            check_value("baseline", k, v, DYNID_FACTORS[k])
+        for k, values in s.sweep:
+            if k in EXCITATION_FACTORS:
+                raise ValueError(
+                    f"sweep.{k}: the excitation is designed once per dynid sweep; set {k} in "
+                    f"[baseline] (swept factors: the impairments, not "
+                    f"{', '.join(EXCITATION_FACTORS)})."
+                )
+            check_sweep(k, values, DYNID_FACTORS)
+        for cell in s.cells():
+            rate, duration = float(cell["rate"]), float(cell["duration"])
+            if rate <= 2 * PREPROCESS_CUTOFF:
+                raise ValueError(
+                    f"rate = {rate:g} Hz is too low: preprocessing low-passes at "
+                    f"{PREPROCESS_CUTOFF:g} Hz and needs a log rate above "
+                    f"{2 * PREPROCESS_CUTOFF:g} Hz."
+                )
+            rows = max(cls.shape(cell))
+            if rows > MAX_LOG_ROWS:
+                raise ValueError(
+                    f"duration = {duration:g} s at rate = {rate:g} Hz gives {rows} log rows per "
+                    f"trial, more than {MAX_LOG_ROWS}; shorten the log or lower the rate."
+                )
+
+    @classmethod
+    def shape(cls, cell: dict[str, Any]) -> tuple[int, int]:
+        """The rows of the identification log and of the held-out log,
+        ``(round(duration rate), round(min(duration, period) rate))``."""
+        rate, duration = float(cell["rate"]), float(cell["duration"])
+        period = 1.0 / float(cell["base_frequency"])
+        return (int(round(duration * rate)), int(round(min(duration, period) * rate)))
+
+    @classmethod
+    def quick(cls, spec: SweepSpec) -> SweepSpec:
+        """At most 3 trials, 2 values per factor, logs of at most one excitation period, at
+        most 5 design steps."""
+        sweep = {k: [v[0], v[-1]] if len(v) > 1 else list(v) for k, v in spec.sweep}
+        return spec.replace(
+            name=spec.name + "_quick",
+            trials=min(spec.trials, 3),
+            chunk_size=min(spec.chunk_size, 4),
+            sweep=sweep,
+            baseline=cls.quick_baseline(dict(spec.baseline), spec.baseline_values),
+        )
+
+    @staticmethod
+    def quick_baseline(d: dict[str, Any], values: dict[str, Any]) -> dict[str, Any]:
+        """``d`` (a dynid baseline, ``values`` its every factor) with the log at most one
+        excitation period long and at most 5 excitation design steps."""
+        d["duration"] = min(float(values["duration"]), 1.0 / float(values["base_frequency"]))
+        d["optimize_steps"] = min(int(values["optimize_steps"]), 5)
+        return d
 
     def __init__(self, spec: SweepSpec):
         from dynid.identify import identification_regressor

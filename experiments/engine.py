@@ -7,9 +7,11 @@
   ``chunk_size`` slots. A chunk is therefore one compiled call of fixed shape: the cell's factor
   values enter as traced arrays, only the shape and the method set are static, so a sweep
   compiles once per distinct shape.
-* Tasks. ``kind = "handeye"`` runs :class:`experiments.handeye.HandEyeTask`, ``kind = "dynid"``
-  :class:`experiments.dynid_task.DynidTask`; a task has ``coords``, ``variables()``,
+* Tasks. The spec's ``kind`` names its task (:mod:`experiments.task`'s registry: ``"handeye"``
+  :class:`experiments.handeye.HandEyeTask`, ``"dynid"`` :class:`experiments.dynid_task.DynidTask`),
+  an :class:`experiments.task.Task` with ``coords``, ``variables()``,
   ``launch(cells, trials, values, shape, device)`` (asynchronous) and ``finish(handle)`` (host).
+  The engine knows no kind.
 * Randomness. Trial ``t`` of cell ``c`` uses ``fold_in(fold_in(PRNGKey(seed), c), t)``: its draws
   depend on nothing else, so results are the same for any chunk size, device count or scheduler.
 * Devices. Chunks go round-robin to ``jax.devices()`` with one chunk in flight per device (JAX
@@ -34,6 +36,7 @@ import xarray as xr
 
 from .spec import SweepSpec, spec_from_dict
 from .store import Store, open_results
+from .task import chunk_arguments  # re-exported: every task builds its chunk call with it
 
 __all__ = [
     "Plan",
@@ -144,33 +147,9 @@ def make_plan(spec: SweepSpec) -> Plan:
     )
 
 
-def chunk_arguments(seed: int, cells, trials, values, device=None) -> tuple:
-    """``(seed key, cells, trials, values)`` of a chunk call, on ``device`` when given.
-
-    Values in the default float dtype (float64 under x64, float32 otherwise); every trial's key
-    is derived from the seed key inside the compiled call.
-    """
-    import jax
-    import jax.numpy as jnp
-
-    dtype = jnp.zeros(()).dtype
-    args = (
-        jax.random.PRNGKey(seed),
-        jnp.asarray(cells, jnp.int32),
-        jnp.asarray(trials, jnp.int32),
-        jnp.asarray(values, dtype),
-    )
-    return args if device is None else jax.device_put(args, device)
-
-
 def _make_task(spec: SweepSpec):
-    if spec.kind == "dynid":
-        from .dynid_task import DynidTask
-
-        return DynidTask(spec)
-    from .handeye import HandEyeTask
-
-    return HandEyeTask(spec)
+    """The task of ``spec.kind`` (the registry of :mod:`experiments.task`) for this spec."""
+    return spec.task(spec)
 
 
 def _template(spec: SweepSpec, plan: Plan, task) -> xr.Dataset:

@@ -24,6 +24,8 @@ loop on exactly the measured poses of the same trials, returned by the same comp
 from __future__ import annotations
 
 import functools
+import math
+from typing import TYPE_CHECKING, Any
 
 import jax
 import jax.numpy as jnp
@@ -33,10 +35,56 @@ from hecal.lie import rotation_error, translation_error
 from hecal.losses import _compose, _inv_rt, _mm, _split
 from hecal.synthetic import random_pose, sample_problem
 
-from .engine import chunk_arguments
-from .spec import FACTORS, OPENCV_AXXB, OPENCV_AXZB, SweepSpec, available_methods
+from .opencv import OPENCV_AXXB, OPENCV_AXZB
+from .opencv import estimate as opencv_estimate
+from .task import (
+    Factor,
+    Task,
+    check_sweep,
+    check_value,
+    chunk_arguments,
+    register,
+    table_items,
+    task_class,
+)
 
-__all__ = ["HandEyeTask", "draw", "z_from_x", "opencv_estimate"]
+if TYPE_CHECKING:
+    from .spec import SweepSpec
+
+__all__ = ["FACTORS", "HandEyeTask", "available_methods", "draw", "z_from_x", "opencv_estimate"]
+
+# The hand-eye factors: name -> (default, low, high, kind); bounds inclusive.
+FACTORS: dict[str, Factor] = {
+    "rot_A": (0.0, 0.0, 0.5, "float"),  # rad, robot rotation noise (std per axis)
+    "trans_A": (0.0, 0.0, 0.1, "float"),  # m, robot translation noise
+    "rot_B": (0.0, 0.0, 0.5, "float"),  # rad, tracker rotation noise
+    "trans_B": (0.0, 0.0, 0.1, "float"),  # m, tracker translation noise
+    "noise_scale": (1.0, 0.0, 1000.0, "float"),  # multiplies the four noise levels
+    "n_poses": (20, 3, 100_000, "int"),  # poses per problem
+    "rot_range": (0.5, 1e-4, math.pi, "float"),  # rad, max rotation of a pose about the nominal
+    "trans_range": (0.2, 0.0, 2.0, "float"),  # m, half side of the translation cube
+    "outlier_fraction": (0.0, 0.0, 0.5, "float"),  # fraction of tracker poses replaced
+}
+_DYNID_SWEEP_KEYS = {"trials", "chunk_size", "design", "sweep"}
+
+
+def available_methods() -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """``(hecal.AXXB_METHODS, hecal.AXZB_METHODS)``; empty tuples where hecal has none yet."""
+    import importlib
+
+    import hecal
+
+    out = []
+    for public, module in (("AXXB_METHODS", "hecal.axxb"), ("AXZB_METHODS", "hecal.axzb")):
+        names = getattr(hecal, public, None)
+        if names is None:  # before the closed forms are re-exported: the module's own list
+            try:
+                names = importlib.import_module(module).METHODS
+            except (ImportError, AttributeError):
+                names = ()
+        out.append(tuple(names))
+    return out[0], out[1]
+
 
 _F = {k: i for i, k in enumerate(FACTORS)}
 
@@ -214,41 +262,17 @@ def batched_trial(
     return jax.jit(chunk)
 
 
-def opencv_estimate(A: np.ndarray, B: np.ndarray, method: str):
-    """OpenCV's estimate of ``(X, Z)`` (``Z`` None for hand-eye methods) on our frames.
-
-    ``A_i X = Z B_i`` with ``A_i = T_r_h``, ``B_i = T_c_e``. ``calibrateHandEye`` (eye-in-hand
-    form ``T_b_g X T_c_t = const``): gripper2base = ``A_i``, target2cam = ``B_i^-1``, so its
-    cam2gripper is our ``X``. ``calibrateRobotWorldHandEye`` (``T_c_w T_w_b = T_c_g T_g_b``):
-    world2cam = ``A_i``, base2gripper = ``B_i``, so base2world is our ``X`` and gripper2cam our
-    ``Z``.
-    """
-    import cv2
-
-    def pose(R, t):
-        T = np.eye(4)
-        T[:3, :3] = R
-        T[:3, 3] = np.ravel(t)
-        return T
-
-    if method in OPENCV_AXXB:
-        Bi = np.linalg.inv(B)
-        R, t = cv2.calibrateHandEye(
-            list(A[:, :3, :3]),
-            list(A[:, :3, 3:]),
-            list(Bi[:, :3, :3]),
-            list(Bi[:, :3, 3:]),
-            method=getattr(cv2, OPENCV_AXXB[method]),
+def _dynid_sweep_items(d: dict | None):
+    """The ``[dynid_sweep]`` table as hashable items (its ``sweep`` a tuple of (factor, values))."""
+    if d is None:
+        return ()
+    if not isinstance(d, dict):
+        raise ValueError(
+            f"dynid_sweep must be a table (trials, design, [dynid_sweep.sweep]), got {d!r}."
         )
-        return pose(R, t), None
-    Rx, tx, Rz, tz = cv2.calibrateRobotWorldHandEye(
-        list(A[:, :3, :3]),
-        list(A[:, :3, 3:]),
-        list(B[:, :3, :3]),
-        list(B[:, :3, 3:]),
-        method=getattr(cv2, OPENCV_AXZB[method]),
-    )
-    return pose(Rx, tx), pose(Rz, tz)
+    items = [(k, v) for k, v in d.items() if k != "sweep"]
+    items.append(("sweep", table_items(d.get("sweep", {}), "dynid_sweep.sweep", sequence=True)))
+    return tuple(items)
 
 
 def _np_rot_err(T1, T2):
@@ -258,8 +282,174 @@ def _np_rot_err(T1, T2):
     return float(np.arctan2(s, c))
 
 
-class HandEyeTask:
-    """Hand-eye sweep task for the engine: output variables, coordinates, chunk computation."""
+@register
+class HandEyeTask(Task):
+    """Hand-eye sweep task: its factors and spec keys; output variables, coordinates, chunks.
+
+    A hand-eye spec may carry the dynid part of the same study: the ``[dynid]`` table (factors of
+    the dynid task) and a ``[dynid_sweep]`` (:meth:`experiments.spec.SweepSpec.dynid_sweep_spec`).
+    """
+
+    kind = "handeye"
+    factor_table = FACTORS
+    keys = ("methods", "opencv", "refine", "bound", "dynid", "dynid_sweep")
+
+    @classmethod
+    def spec_fields(cls, d: dict[str, Any]) -> dict[str, Any]:
+        methods = d.get("methods", ())
+        if methods == "all" or methods == ["all"]:
+            axxb, axzb = available_methods()
+            methods = (*axxb, *axzb)
+        opencv = d.get("opencv", ())
+        if opencv == "all" or opencv == ["all"]:
+            opencv = (*OPENCV_AXXB, *OPENCV_AXZB)
+        refine = d.get("refine", (False,))
+        if isinstance(refine, bool):
+            refine = (refine,)
+        for key, val in (("methods", methods), ("opencv", opencv), ("refine", refine)):
+            if isinstance(val, str) or not isinstance(val, list | tuple):
+                raise ValueError(f"{key} = {val!r}: expected a list.")
+        return dict(
+            methods=tuple(methods),
+            opencv=tuple(opencv),
+            refine=tuple(refine),
+            bound=d.get("bound", False),
+            dynid=table_items(d.get("dynid"), "dynid"),
+            dynid_sweep=_dynid_sweep_items(d.get("dynid_sweep")),
+        )
+
+    @classmethod
+    def spec_dict(cls, spec: SweepSpec, common: dict[str, Any]) -> dict[str, Any]:
+        d = {
+            **common,
+            "methods": list(spec.methods),
+            "opencv": list(spec.opencv),
+            "refine": list(spec.refine),
+            "bound": spec.bound,
+            "baseline": dict(spec.baseline),
+            "sweep": {k: list(v) for k, v in spec.sweep},
+        }
+        if spec.dynid:
+            d["dynid"] = dict(spec.dynid)
+        if spec.dynid_sweep:
+            ds = dict(spec.dynid_sweep)
+            d["dynid_sweep"] = {k: v for k, v in ds.items() if k != "sweep"}
+            d["dynid_sweep"]["sweep"] = {k: list(v) for k, v in ds.get("sweep", ())}
+        return d
+
+    @classmethod
+    def validate(cls, spec: SweepSpec) -> None:
+        s = spec
+        for k, v in s.baseline:
+            if k not in FACTORS:
+                raise ValueError(
+                    f"baseline: unknown factor {k!r}. Known factors: {', '.join(FACTORS)}."
+                )
+            check_value("baseline", k, v, FACTORS[k])
+        for k, values in s.sweep:
+            if k not in FACTORS:
+                raise ValueError(
+                    f"sweep: unknown factor {k!r}. Known factors: {', '.join(FACTORS)}."
+                )
+            check_sweep(k, values, FACTORS)
+        dynid_factors = task_class("dynid").factor_table
+        for k, v in s.dynid:
+            if k not in dynid_factors:
+                raise ValueError(
+                    f"dynid: unknown factor {k!r}. Known factors: {', '.join(dynid_factors)}."
+                )
+            check_value("dynid", k, v, dynid_factors[k])
+        if not s.refine or any(not isinstance(r, bool) for r in s.refine):
+            raise ValueError(f"refine = {list(s.refine)!r}: expected a list of true / false.")
+        if not isinstance(s.bound, bool):
+            raise ValueError(f"bound = {s.bound!r}: expected true or false.")
+        if s.methods:
+            axxb, axzb = available_methods()
+            known = set(axxb) | set(axzb)
+            if not known:
+                raise ValueError(
+                    "methods: hecal offers no closed-form solver yet (hecal.AXXB_METHODS is "
+                    "missing); use opencv peers only or update hecal."
+                )
+            for m in s.methods:
+                if m not in known:
+                    raise ValueError(
+                        f"methods: unknown method {m!r}. Known: {', '.join(sorted(known))}."
+                    )
+            if len(set(s.methods)) != len(s.methods):
+                raise ValueError(f"methods = {list(s.methods)}: a method is listed twice.")
+        for m in s.opencv:
+            if m not in OPENCV_AXXB and m not in OPENCV_AXZB:
+                raise ValueError(
+                    f"opencv: unknown OpenCV method {m!r}. Known: "
+                    f"{', '.join([*OPENCV_AXXB, *OPENCV_AXZB])}."
+                )
+        if len(set(s.opencv)) != len(s.opencv):
+            raise ValueError(f"opencv = {list(s.opencv)}: a method is listed twice.")
+        if not s.methods and not s.opencv:
+            raise ValueError("methods and opencv are both empty: name at least one method to run.")
+        if True in s.refine and not s.methods:
+            raise ValueError(
+                "refine = true needs at least one hecal method to start from (methods)."
+            )
+        if s.dynid_sweep:
+            unknown = set(dict(s.dynid_sweep)) - _DYNID_SWEEP_KEYS
+            if unknown:
+                raise ValueError(
+                    f"dynid_sweep: unknown key(s) {', '.join(sorted(unknown))}. Known keys: "
+                    f"{', '.join(sorted(_DYNID_SWEEP_KEYS))} (factor values go in "
+                    "[dynid_sweep.sweep])."
+                )
+            try:
+                s.dynid_sweep_spec()
+            except ValueError as e:
+                raise ValueError(f"dynid_sweep: {e}") from None
+
+    @classmethod
+    def shape(cls, cell: dict[str, Any]) -> int:
+        """``n_poses``, the only hand-eye factor that changes array shapes."""
+        return int(cell["n_poses"])
+
+    @classmethod
+    def quick(cls, spec: SweepSpec) -> SweepSpec:
+        """At most 6 trials, Park and Shah where listed, 2 values per factor, 12 poses; the
+        ``[dynid]`` table and ``[dynid_sweep]`` as the dynid task's quick version."""
+        dynid_task = task_class("dynid")
+        sweep = {}
+        for k, v in spec.sweep:
+            sweep[k] = [v[0], v[-1]] if len(v) > 1 else list(v)
+        base = dict(spec.baseline)
+        if "n_poses" in sweep:
+            sweep["n_poses"] = sorted({min(int(n), 12) for n in sweep["n_poses"]})
+        base["n_poses"] = min(int(spec.baseline_values["n_poses"]), 12)
+        if "n_poses" in sweep and base["n_poses"] not in sweep["n_poses"]:
+            sweep["n_poses"] = sorted({*sweep["n_poses"], base["n_poses"]})
+        dyn = dynid_task.quick_baseline(dict(spec.dynid), spec.dynid_values)
+        extra = {}
+        if spec.dynid_sweep:
+            ds = dict(spec.dynid_sweep)
+            extra["dynid_sweep"] = {
+                "trials": min(int(ds.get("trials", 4)), 2),
+                "chunk_size": min(int(ds.get("chunk_size", 4)), 4),
+                "design": ds.get("design", "one_at_a_time"),
+                "sweep": {
+                    k: [v[0], v[-1]] if len(v) > 1 else list(v) for k, v in ds.get("sweep", ())
+                },
+            }
+        # Few solvers (compile time dominates small runs): Park and Shah where listed.
+        ours = [m for m in ("park", "shah") if m in spec.methods] or list(spec.methods[:1])
+        peers = [m for m in ("park", "shah") if m in spec.opencv] or list(spec.opencv[:1])
+        return spec.replace(
+            methods=ours,
+            opencv=peers,
+            name=spec.name + "_quick",
+            trials=min(spec.trials, 6),
+            chunk_size=min(spec.chunk_size, 8),
+            sweep=sweep,
+            baseline=base,
+            dynid=dyn,
+            **extra,
+        )
 
     def __init__(self, spec: SweepSpec):
         axxb_all, _ = available_methods()

@@ -126,15 +126,16 @@ def offset_check(th, H, te, E, n):
 def calibrate_all(A, B):
     import cv2
 
+    from experiments.opencv import calibrate_hand_eye
+
     Tct = np.linalg.inv(B)  # OpenCV's target2cam
     Xs = {}
     for m in hecal.AXXB_METHODS:
         Xs[m] = np.asarray(hecal.calibrate_hand_eye(A, Tct, setup="eye_in_hand", method=m))
     cv = {}
     for m in CV_FLAGS:
-        flag = getattr(cv2, f"CALIB_HAND_EYE_{m.upper()}")
         try:
-            R, t = cv2.calibrateHandEye(*hecal.to_opencv(A), *hecal.to_opencv(Tct), method=flag)
+            R, t = calibrate_hand_eye(*hecal.to_opencv(A), *hecal.to_opencv(Tct), method=m)
             cv[m] = hecal.from_opencv([R], [t])[0]
         except cv2.error as e:
             cv[m] = str(e).split("error: ")[-1][:50]

@@ -105,15 +105,9 @@ def opencv_trial(rng, robot_noise: bool, n=10):
 
 
 def opencv_section(trials: int, robot_noise: bool, seed: int = 0):
-    import cv2
+    from experiments.opencv import calibrate_hand_eye
 
-    methods = {
-        "Tsai": cv2.CALIB_HAND_EYE_TSAI,
-        "Park": cv2.CALIB_HAND_EYE_PARK,
-        "Horaud": cv2.CALIB_HAND_EYE_HORAUD,
-        "Andreff": cv2.CALIB_HAND_EYE_ANDREFF,
-        "Daniilidis": cv2.CALIB_HAND_EYE_DANIILIDIS,
-    }
+    methods = {name: name.lower() for name in ("Tsai", "Park", "Horaud", "Andreff", "Daniilidis")}
     rng = np.random.default_rng(seed)
     data = [opencv_trial(rng, robot_noise) for _ in range(trials)]
     Xt = np.stack([d[0] for d in data])
@@ -123,12 +117,8 @@ def opencv_section(trials: int, robot_noise: bool, seed: int = 0):
     for name, m in methods.items():
         e = []
         for i in range(trials):
-            R, t = cv2.calibrateHandEye(
-                list(G[i, :, :3, :3]),
-                list(G[i, :, :3, 3]),
-                list(C[i, :, :3, :3]),
-                list(C[i, :, :3, 3]),
-                method=m,
+            R, t = calibrate_hand_eye(
+                G[i, :, :3, :3], G[i, :, :3, 3], C[i, :, :3, :3], C[i, :, :3, 3], m
             )
             Xe = np.eye(4)
             Xe[:3, :3], Xe[:3, 3] = R, t.ravel()
