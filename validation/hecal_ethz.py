@@ -22,15 +22,17 @@ from __future__ import annotations
 
 import argparse
 import time
-from pathlib import Path
 
 import jax
 import numpy as np
 
 import hecal
+from experiments.data import SHARED
+from experiments.data import root as data_root
 from hecal.diagnostics import rotation_vectors
 
-DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "handeye"
+# ../shared/data, else the cache of `python -m experiments.data fetch`
+DATA = (data_root() or SHARED) / "handeye"
 SETS = {
     "real": ("ethz_robot_arm_real", "hand_base_link_sr300_hinge.csv", "eye_target_ir.csv"),
     "sim": ("ethz_robot_arm_sim", "hand.csv", "eye.csv"),
