@@ -58,7 +58,7 @@ def _load(args):
     urdf = Path(args.urdf)
     if not urdf.is_file():
         raise ValueError(f"--urdf {urdf}: no such file")
-    robot = dynid.Robot.from_urdf(urdf)
+    robot = dynid.robot_from_urdf(urdf)
     path = Path(args.log)
     if path.is_dir():
         log = dynid.JointLog.from_gaz(path)

@@ -1,4 +1,5 @@
-"""Denavit-Hartenberg loader: ``Robot.from_dh(table, modified=False, inertials=None, ...)``.
+"""Denavit-Hartenberg loader: ``robot_from_dh(table, modified=False, inertials=None, ...)``
+builds a :class:`dynid.robot.Robot`.
 
 Table: one row per joint, columns ``(theta, d, a, alpha)`` (radians, metres); ``theta`` (or ``d``
 for a prismatic joint) is the constant offset added to the joint variable.
@@ -26,8 +27,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from dynid.robot import Robot, inertial_from_com, transform_inertial
-from dynid.urdf import check_inertia
+from dynid.inertia import check_inertia, inertial_from_com, transform_inertial
+from dynid.robot import Robot
 
 __all__ = ["robot_from_dh", "corke_inertia"]
 

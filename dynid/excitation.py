@@ -34,6 +34,8 @@ import numpy as np
 import optimistix as optx
 from jaxtyping import Array, Float
 
+from dynid.base import base_parameters
+
 __all__ = [
     "fourier_trajectory",
     "FourierTrajectory",
@@ -342,8 +344,6 @@ def optimize_excitation(
         limits = Limits(*(jnp.asarray(x, dtype) for x in limits))
     n = limits.lower.shape[0]
     if base is None:
-        from dynid import base_parameters  # issue 4 (the model half of the package)
-
         base = base_parameters(robot)
     shrunk = Limits(
         limits.lower + 0.5 * margin * (limits.upper - limits.lower),

@@ -17,7 +17,7 @@ import numpy as np
 
 from dynid.dh import robot_from_dh
 from dynid.robot import Robot
-from dynid.urdf import robot_from_tree
+from dynid.tree import robot_from_tree
 
 __all__ = ["tx90", "puma560", "load_json", "data_path", "reflect_motor"]
 
@@ -29,7 +29,7 @@ def data_path(name: str):
 
 def load_json(path) -> Robot:
     """Load a model file written in the ``dynid-robot-tree/1`` schema (see
-    :func:`dynid.urdf.robot_from_tree` for the fields)."""
+    :func:`dynid.tree.robot_from_tree` for the fields)."""
     with open(path) as f:
         doc = json.load(f)
     fmt = doc.get("format")

@@ -1,6 +1,6 @@
 """Posterior of the physically consistent parameters by ensemble MCMC (emcee).
 
-The sampler runs over the log-Cholesky coordinates ``theta`` of :mod:`dynid.identify` (every
+The sampler runs over the log-Cholesky coordinates ``theta`` of :mod:`dynid.physical_fit` (every
 sample is a physically consistent robot: PD pseudo-inertias, positive rotor inertia, viscous and
 Coulomb friction). The log-posterior is the one the ``"physical"`` estimate maximises,
 
@@ -8,7 +8,8 @@ Coulomb friction). The log-posterior is the one the ``"physical"`` estimate maxi
 
 with ``R^T R = Phi^T S^-1 Phi``, ``R^T z = Phi^T S^-1 tau`` the whitened normal equations of
 the identification samples (noise standard deviations ``S^1/2`` fixed at the estimate's
-per-joint values) and the same prior. It is one ``jax.jit(jax.vmap(...))`` call per ensemble
+per-joint values), which the identification keeps (``Identification.normal_equations``), and
+the same prior. It is one ``jax.jit(jax.vmap(...))`` call per ensemble
 update. Walkers start from the Laplace approximation at the estimate. The sampling machinery
 (padding to a fixed batch, seeding, integrated autocorrelation time, acceptance, the
 chain-too-short warning when the kept chain is shorter than 50 autocorrelation times) is
@@ -23,16 +24,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from dynid.identification import Identification
+from dynid.lsq import factor_normal_equations, normal_equations
+from dynid.physical_fit import full_from_theta, theta_from_full
+from dynid.problem import full_to_base, identification_regressor
 from hecal.mcmc import sample_ensemble
-
-from .identify import (
-    Identification,
-    _factor_normal_equations,
-    _full_to_base,
-    full_from_theta,
-    identification_regressor,
-    theta_from_full,
-)
 
 __all__ = ["IdentificationPosterior", "identification_posterior"]
 
@@ -63,7 +59,7 @@ class IdentificationPosterior(NamedTuple):
 
 def identification_posterior(
     identification: Identification,
-    samples,
+    samples=None,
     n_samples: int = 20_000,
     seed: int = 0,
     burn: int = 300,
@@ -71,24 +67,42 @@ def identification_posterior(
     prior_std: float = 1.0,
     progress: bool = False,
 ) -> IdentificationPosterior:
-    """emcee posterior around a ``method="physical"`` identification on its ``samples``."""
+    """emcee posterior around a ``method="physical"`` identification, on its samples.
+
+    The identification keeps the normal equations of its samples (``normal_equations``), so
+    ``samples`` is only needed for one that does not (read from a JSON file written without
+    them); given with normal equations kept, it must have the identification's sample count
+    (the kept ones are used).
+    """
     if identification.method != "physical":
         raise ValueError(
             "the posterior is over physically consistent parameters: identify with "
             f"method='physical' first (got {identification.method!r})"
         )
     setup = identification.setup
-    q, qd, qdd, tau = (jnp.asarray(x) for x in (samples.q, samples.qd, samples.qdd, samples.tau))
-    if q.shape[-1] != setup.robot.n_joints:
-        raise ValueError(
-            f"samples have {q.shape[-1]} joints, the identification {setup.robot.n_joints}"
+    ne = identification.normal_equations
+    if samples is not None:
+        q, qd, qdd, tau = (
+            jnp.asarray(x) for x in (samples.q, samples.qd, samples.qdd, samples.tau)
         )
-    T, n = tau.shape
-    w = identification.joint_weights
-    Phi = identification_regressor(setup, q, qd, qdd, full=True)
-    A = np.asarray((Phi * w[None, :, None]).reshape(T * n, -1), dtype=np.float64)
-    y = np.asarray((tau * w[None, :]).reshape(-1), dtype=np.float64)
-    R, z = _factor_normal_equations(A.T @ A, A.T @ y)
+        if q.shape[-1] != setup.robot.n_joints:
+            raise ValueError(
+                f"samples have {q.shape[-1]} joints, the identification {setup.robot.n_joints}"
+            )
+        if ne is None:
+            Phi = identification_regressor(setup, q, qd, qdd, full=True)
+            ne = normal_equations(Phi, tau, identification.joint_weights)
+        elif tau.shape[0] != identification.n_samples:
+            raise ValueError(
+                f"samples have {tau.shape[0]} rows, the identification was made on "
+                f"{identification.n_samples}: the posterior is on the identification samples"
+            )
+    if ne is None:
+        raise ValueError(
+            "this identification does not carry its normal equations: pass the samples it "
+            "was identified on"
+        )
+    R, z = factor_normal_equations(ne)
     theta_hat = theta_from_full(setup, np.asarray(identification.parameters))
     R, z = jnp.asarray(R), jnp.asarray(z)
     th0 = jnp.asarray(theta_hat)
@@ -115,7 +129,7 @@ def identification_posterior(
         progress=progress,
     )
     full = np.asarray(jax.vmap(lambda th: full_from_theta(setup, th))(jnp.asarray(run.samples)))
-    base = full @ _full_to_base(setup).T
+    base = full @ full_to_base(setup).T
     return IdentificationPosterior(
         theta=run.samples,
         parameters=full,

@@ -44,6 +44,7 @@ import scipy.interpolate
 import scipy.signal
 from jaxtyping import Array, Float
 
+from dynid.base import base_parameters
 from dynid.log import JointLog
 
 __all__ = [
@@ -343,8 +344,6 @@ def estimate_torque_delay(
     0.1 N m steps on the simulated TX90.
     """
     if hasattr(model, "parameter_kinds") and hasattr(model, "n_joints"):
-        from dynid.base import base_parameters
-
         model = base_parameters(model, include=("inertial", "armature", "offset"))
     regressor = model.regressor if hasattr(model, "regressor") else model
     if not callable(regressor):

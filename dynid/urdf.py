@@ -1,144 +1,173 @@
-"""URDF loader: ``Robot.from_urdf(path)``.
+"""URDF files: :func:`robot_from_urdf` reads one into a :class:`dynid.robot.Robot`,
+:func:`robot_to_urdf` writes one.
 
-The URDF is parsed with the parser bundled in pytorch-kinematics
-(``pytorch_kinematics.urdf_parser_py``), which keeps the ``<inertial>`` elements that
-pytorch-kinematics' own ``Chain`` drops. Conversion rules:
+Reading. URDF is a small XML format, and a fixed-base arm needs only a few of its elements:
+``<link name>`` with ``<inertial>`` (``<origin xyz rpy>``, ``<mass value>``, ``<inertia ixx ixy
+ixz iyy iyz izz>``) and ``<joint name type>`` with ``<origin xyz rpy>``, ``<parent link>``,
+``<child link>``, ``<axis xyz>``, ``<limit lower upper velocity effort>``, ``<dynamics damping
+friction>`` and ``<mimic>``. They are read with :mod:`xml.etree.ElementTree` from the standard
+library (:func:`parse_urdf`), so that the base install reads URDF without further dependencies.
+The alternatives were weighed: the parser bundled in pytorch-kinematics (used before) pulls in
+torch, gigabytes for an XML file; the maintained pure-Python URDF libraries of the package index
+(urdfpy, yourdfpy) bring mesh and scene stacks (trimesh, networkx, lxml) for geometry this package
+never reads; urdfdom's Python distribution is a compiled library. pytorch-kinematics stays as an
+independent kinematics reference in the tests.
 
-* Joint types: ``revolute`` and ``prismatic`` map to themselves, ``continuous`` is a revolute joint
-  without position limits, ``fixed`` joints are merged: the child link's inertia is moved into the
-  nearest moving ancestor (or dropped if that is the fixed base), and the child becomes a named
-  extra frame (``tool0``, ``flange``...). ``floating``, ``planar`` and mimic joints are refused.
-* Link frames are URDF link frames (= joint frames). Each ``<inertial>`` (mass, COM origin
-  ``xyz``/``rpy``, inertia about the COM in the rotated axes) becomes the 10 parameters about the
-  link origin (parallel-axis theorem after rotating the tensor into link axes).
-* ``<limit lower upper velocity effort>`` and ``<dynamics damping friction>`` (viscous and Coulomb
-  friction) are kept; the URDF has no armature, so it starts at zero.
-* Refused with a message naming the link or joint: closed loops (a link with two parent joints, or
-  a cycle), several roots, unsupported joint types, a moving link without any ``<inertial>``, and
-  non-physical inertials (negative mass, an inertia tensor about the COM that is not positive
-  semi-definite or violates the triangle inequality ``I_a + I_b >= I_c`` of its principal moments).
+The reader follows the URDF specification (and urdf_parser_py's required attributes): a joint
+needs ``name``, ``type``, ``<parent link>`` and ``<child link>``; an ``<inertial>`` needs
+``<mass value>``; an ``<inertia>`` all six entries; a ``<limit>`` its ``effort`` and ``velocity``
+(``lower``, ``upper`` default to 0); ``<origin>`` defaults to the identity and ``<axis>`` to
+``1 0 0``. Other elements (visual, collision, transmission, gazebo, safety controller...) are
+ignored. Refused with a ``ValueError``: malformed XML, a missing required attribute, a malformed
+number list, an element that may appear once given several times, and two links or joints of
+the same name. The conversion rules (fixed joints merged, continuous joints, the refusals of the
+model) are those of :func:`dynid.tree.robot_from_tree`; ``<dynamics damping friction>`` are the
+viscous and Coulomb friction, and the URDF has no armature, so it starts at zero.
 """
 
 from __future__ import annotations
 
 import os
+import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import numpy as np
 
-from dynid.robot import Robot, inertial_from_com, pose_np, rpy_matrix, transform_inertial
+from dynid.inertia import rpy_from_matrix
+from dynid.robot import Robot
+from dynid.tree import INERTIA_KEYS, robot_from_tree
 
-__all__ = ["robot_from_urdf", "robot_from_tree", "robot_to_urdf", "urdf_to_tree", "check_inertia"]
-
-_SUPPORTED = ("revolute", "continuous", "prismatic", "fixed")
+__all__ = ["robot_from_urdf", "robot_to_urdf", "parse_urdf"]
 
 
-def _import_parser():
+def _one(elem: ET.Element, tag: str, where: str) -> ET.Element | None:
+    """The child ``<tag>`` of ``elem`` (``None`` if absent); refused if given several times."""
+    found = elem.findall(tag)
+    if len(found) > 1:
+        raise ValueError(f"{where}: element <{tag}> given multiple times")
+    return found[0] if found else None
+
+
+def _attr(elem: ET.Element, key: str, where: str) -> str:
+    value = elem.get(key)
+    if value is None:
+        raise ValueError(f"{where}: <{elem.tag}> needs the attribute {key!r}")
+    return value
+
+
+def _float(elem: ET.Element, key: str, where: str, default: float | None = None) -> float | None:
+    value = elem.get(key)
+    if value is None:
+        if default is None:
+            _attr(elem, key, where)
+        return default
     try:
-        from pytorch_kinematics.urdf_parser_py.urdf import URDF
-    except ImportError as e:  # pragma: no cover - depends on the environment
-        raise ImportError(
-            "Robot.from_urdf needs pytorch-kinematics (its bundled URDF parser); install it with "
-            "`pip install 'robocal[urdf]'`"
-        ) from e
-    return URDF
+        return float(value)
+    except ValueError:
+        raise ValueError(f"{where}: <{elem.tag} {key}={value!r}> is not a number") from None
 
 
-def check_inertia(where: str, mass: float, inertia_com: np.ndarray, rtol: float = 1e-9) -> None:
-    """Refuse a non-physical inertial: negative mass, non-PSD tensor, triangle inequality.
-
-    ``where`` names the link in the message. A massless, inertia-free inertial (an empty
-    placeholder) is accepted; a massless link with a non-zero tensor is not.
-    """
-    I = np.asarray(inertia_com, dtype=float)
-    if not np.all(np.isfinite(I)) or not np.isfinite(mass):
-        raise ValueError(f"{where}: inertial has non-finite values")
-    if mass < 0:
-        raise ValueError(f"{where}: negative mass {mass}")
-    scale = max(float(np.max(np.abs(I))), 1e-300)
-    eig = np.linalg.eigvalsh(0.5 * (I + I.T))
-    if eig[0] < -rtol * scale:
-        raise ValueError(
-            f"{where}: inertia tensor about the COM is not positive semi-definite "
-            f"(principal moments {eig.tolist()})"
-        )
-    if mass == 0 and np.max(np.abs(I)) > 0:
-        raise ValueError(f"{where}: zero mass with a non-zero inertia tensor is non-physical")
-    a, b, c = eig
-    if a + b < c - rtol * scale - 1e-12 * scale:
-        raise ValueError(
-            f"{where}: principal moments {eig.tolist()} violate the triangle inequality "
-            "I_1 + I_2 >= I_3 (no rigid body has this inertia)"
-        )
-
-
-def _pose_of(origin) -> tuple[list[float], list[float]]:
-    if origin is None:
-        return [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]
-    xyz = list(origin.xyz) if origin.xyz is not None else [0.0, 0.0, 0.0]
-    rpy = list(origin.rpy) if origin.rpy is not None else [0.0, 0.0, 0.0]
-    return [float(v) for v in xyz], [float(v) for v in rpy]
-
-
-def urdf_to_tree(urdf) -> dict:
-    """A parsed URDF (``urdf_parser_py`` Robot) as the plain tree description of
-    :func:`robot_from_tree` (the same schema as the shipped JSON models)."""
-    links: dict[str, dict | None] = {}
-    for link in urdf.links:
-        inert = link.inertial
-        if inert is None:
-            links[link.name] = None
-            continue
-        xyz, rpy = _pose_of(inert.origin)
-        I = inert.inertia
-        links[link.name] = {
-            "mass": float(inert.mass) if inert.mass is not None else 0.0,
-            "com_xyz": xyz,
-            "com_rpy": rpy,
-            "inertia_com": {k: float(getattr(I, k)) if I is not None else 0.0 for k in _IKEYS},
-        }
-    joints = []
-    for j in urdf.joints:
-        xyz, rpy = _pose_of(j.origin)
-        d = {
-            "name": j.name,
-            "type": j.type,
-            "parent": j.parent,
-            "child": j.child,
-            "origin_xyz": xyz,
-            "origin_rpy": rpy,
-            "mimic": j.mimic is not None,
-        }
-        if j.axis is not None:
-            d["axis"] = [float(v) for v in j.axis]
-        if j.limit is not None:
-            d["limit"] = {
-                k: (None if getattr(j.limit, k) is None else float(getattr(j.limit, k)))
-                for k in ("lower", "upper", "velocity", "effort")
-            }
-        if j.dynamics is not None:
-            d["viscous"] = float(j.dynamics.damping or 0.0)
-            d["coulomb"] = float(j.dynamics.friction or 0.0)
-        joints.append(d)
-    return {"name": urdf.name or "robot", "links": links, "joints": joints}
-
-
-_IKEYS = ("ixx", "ixy", "ixz", "iyy", "iyz", "izz")
-
-
-def _inertial_params(name: str, rec: dict | None, check: bool = True) -> np.ndarray | None:
-    """10 parameters of one link about its own frame, or None when it has no inertial."""
-    if rec is None:
+def _vector3(elem: ET.Element | None, key: str, where: str) -> list[float] | None:
+    if elem is None or elem.get(key) is None:
         return None
-    I6 = rec.get("inertia_com", {})
-    ixx, ixy, ixz, iyy, iyz, izz = (float(I6.get(k, 0.0)) for k in _IKEYS)
-    I = np.array([[ixx, ixy, ixz], [ixy, iyy, iyz], [ixz, iyz, izz]])
-    mass = float(rec.get("mass", 0.0))
-    if check:
-        check_inertia(f"link {name!r}", mass, I)
-    return inertial_from_com(
-        mass, rec.get("com_xyz", (0, 0, 0)), I, rpy_matrix(rec.get("com_rpy", (0, 0, 0)))
-    )
+    text = elem.get(key)
+    try:
+        v = [float(x) for x in text.split()]
+    except ValueError:
+        v = []
+    if len(v) != 3:
+        raise ValueError(f"{where}: <{elem.tag} {key}={text!r}> needs three numbers")
+    return v
+
+
+def _pose(elem: ET.Element, where: str) -> tuple[list[float], list[float]]:
+    origin = _one(elem, "origin", where)
+    xyz = _vector3(origin, "xyz", where) or [0.0, 0.0, 0.0]
+    rpy = _vector3(origin, "rpy", where) or [0.0, 0.0, 0.0]
+    return xyz, rpy
+
+
+def _link_record(link: ET.Element, where: str) -> dict | None:
+    inert = _one(link, "inertial", where)
+    if inert is None:
+        return None
+    xyz, rpy = _pose(inert, where)
+    mass = _one(inert, "mass", where)
+    if mass is None:
+        raise ValueError(f"{where}: <inertial> needs a <mass value=...> element")
+    inertia = _one(inert, "inertia", where)
+    return {
+        "mass": _float(mass, "value", where),
+        "com_xyz": xyz,
+        "com_rpy": rpy,
+        "inertia_com": {
+            k: (_float(inertia, k, where) if inertia is not None else 0.0) for k in INERTIA_KEYS
+        },
+    }
+
+
+def _joint_record(joint: ET.Element, where: str) -> dict:
+    name = _attr(joint, "name", where)
+    where = f"{where} joint {name!r}"
+    links = {}
+    for tag in ("parent", "child"):
+        e = _one(joint, tag, where)
+        if e is None:
+            raise ValueError(f"{where}: needs a <{tag} link=...> element")
+        links[tag] = _attr(e, "link", where)
+    xyz, rpy = _pose(joint, where)
+    d = {
+        "name": name,
+        "type": _attr(joint, "type", where),
+        "parent": links["parent"],
+        "child": links["child"],
+        "origin_xyz": xyz,
+        "origin_rpy": rpy,
+        "mimic": _one(joint, "mimic", where) is not None,
+    }
+    axis = _vector3(_one(joint, "axis", where), "xyz", where)
+    if axis is not None:
+        d["axis"] = axis
+    limit = _one(joint, "limit", where)
+    if limit is not None:
+        d["limit"] = {
+            "lower": _float(limit, "lower", where, 0.0),
+            "upper": _float(limit, "upper", where, 0.0),
+            "velocity": _float(limit, "velocity", where),
+            "effort": _float(limit, "effort", where),
+        }
+    dyn = _one(joint, "dynamics", where)
+    if dyn is not None:
+        d["viscous"] = _float(dyn, "damping", where, 0.0)
+        d["coulomb"] = _float(dyn, "friction", where, 0.0)
+    return d
+
+
+def parse_urdf(text: str | bytes, where: str = "URDF") -> dict:
+    """The tree description (:func:`dynid.tree.robot_from_tree`'s schema) of a URDF document.
+
+    ``where`` prefixes the error messages (e.g. ``"URDF /path/robot.urdf"``).
+    """
+    try:
+        root = ET.fromstring(text)
+    except ET.ParseError as e:
+        raise ValueError(f"could not parse {where}: {e}") from None
+    if root.tag != "robot":
+        raise ValueError(f"{where}: the root element is <{root.tag}>, not <robot>")
+    links: dict[str, dict | None] = {}
+    for link in root.findall("link"):
+        name = _attr(link, "name", where)
+        if name in links:
+            raise ValueError(f"{where}: link {name!r} is defined multiple times")
+        links[name] = _link_record(link, f"{where} link {name!r}")
+    joints, seen = [], set()
+    for joint in root.findall("joint"):
+        j = _joint_record(joint, where)
+        if j["name"] in seen:
+            raise ValueError(f"{where}: joint {j['name']!r} is defined multiple times")
+        seen.add(j["name"])
+        joints.append(j)
+    return {"name": root.get("name") or "robot", "links": links, "joints": joints}
 
 
 def robot_from_urdf(
@@ -153,186 +182,20 @@ def robot_from_urdf(
     Joints are ordered depth-first from the root, children in file order (Pinocchio's order for
     the URDFs it reads). See the module docstring for the conversion and the refusals.
     """
-    URDF = _import_parser()
     text = str(path)
     if not text.lstrip().startswith("<"):
         p = Path(path)
         if not p.is_file():
             raise FileNotFoundError(f"URDF file {p} does not exist")
         text = p.read_text()
-    from pytorch_kinematics.urdf_parser_py.xml_reflection import core
-
-    where = f" {path}" if len(str(path)) < 200 else ""
-    messages: list[str] = []
-    saved, core.on_error = core.on_error, messages.append
-    try:
-        # bytes: lxml refuses str input that carries an encoding declaration
-        urdf = URDF.from_xml_string(text.encode())
-    except Exception as e:  # the parser raises bare exceptions / assertion errors
-        raise ValueError(f"could not parse URDF{where}: {e}") from e
-    finally:
-        core.on_error = saved
-    # unknown tags and attributes (gazebo, safety extras) are normal; duplicates are not
-    dup = [m for m in messages if "multiple times" in m]
-    if dup:
-        raise ValueError(f"URDF{where}: {dup[0]}")
+    where = f"URDF {path}" if len(str(path)) < 200 else "URDF"
+    # bytes: ElementTree refuses str input that carries an encoding declaration
     return robot_from_tree(
-        urdf_to_tree(urdf),
+        parse_urdf(text.encode(), where),
         gravity=gravity,
         friction_eps=friction_eps,
         check_inertials=check_inertials,
     )
-
-
-def robot_from_tree(
-    doc: dict, *, gravity=None, friction_eps: float | None = None, check_inertials: bool = True
-) -> Robot:
-    """Build a :class:`Robot` from a plain tree description (URDF semantics).
-
-    ``doc = {"name", "links": {name: None | {"mass", "com_xyz", "com_rpy", "inertia_com":
-    {"ixx", ...}}}, "joints": [{"name", "type", "parent", "child", "origin_xyz", "origin_rpy",
-    "axis", "limit": {"lower", "upper", "velocity", "effort", "acceleration"}, "viscous",
-    "coulomb", "armature", "offset"}], "gravity"}``. Joints are numbered depth-first from the
-    root, children in list order. ``check_inertials=False`` skips the physical-consistency
-    checks (for published models that are knowingly not physical, e.g. Corke's PUMA link 1).
-    """
-    links = doc["links"]
-    children: dict[str, list] = {}
-    parent_joint: dict[str, dict] = {}
-    for j in doc["joints"]:
-        jname, jtype = j["name"], j["type"]
-        if jtype not in _SUPPORTED:
-            raise ValueError(
-                f"joint {jname!r} has type {jtype!r}: only revolute, continuous, prismatic and "
-                "fixed joints are supported (a floating or planar joint is not a fixed-base arm)"
-            )
-        if j.get("mimic"):
-            raise ValueError(f"joint {jname!r} is a mimic joint, which is not supported")
-        for ln in (j["parent"], j["child"]):
-            if ln not in links:
-                raise ValueError(f"joint {jname!r} refers to link {ln!r}, which is not defined")
-        if j["child"] in parent_joint:
-            other = parent_joint[j["child"]]["name"]
-            raise ValueError(
-                f"link {j['child']!r} is the child of two joints ({other!r} and {jname!r}): "
-                "closed kinematic loops are not supported"
-            )
-        parent_joint[j["child"]] = j
-        children.setdefault(j["parent"], []).append(j)
-    roots = [name for name in links if name not in parent_joint]
-    if len(roots) != 1:
-        if not roots:
-            raise ValueError("the joints form a closed loop: no link is the root")
-        raise ValueError(f"several root links {roots}: the model must be one connected tree")
-    root = roots[0]
-    if doc.get("base") not in (None, root):
-        raise ValueError(f"base {doc['base']!r} is not the root link {root!r}")
-
-    parent_idx, types, T_pj, axes, jnames, lnames = [], [], [], [], [], []
-    lims: dict[str, list] = {
-        k: [] for k in ("lower", "upper", "velocity", "effort", "acceleration")
-    }
-    joint_terms: dict[str, list] = {k: [] for k in ("armature", "viscous", "coulomb", "offset")}
-    inertial: list[np.ndarray] = []
-    has_inertial: list[bool] = []
-    frame_names, frame_parent, T_frames = [], [], []
-    visited: set[str] = set()
-
-    def visit(name: str, body: int, T_bl: np.ndarray) -> None:
-        # depth-first pre-order, children in file order (Pinocchio's numbering)
-        if name in visited:
-            raise ValueError(f"link {name!r} is reached twice: closed loop")
-        visited.add(name)
-        for j in children.get(name, []):
-            T_origin = T_bl @ pose_np(
-                j.get("origin_xyz", (0, 0, 0)), j.get("origin_rpy", (0, 0, 0))
-            )
-            child_pi = _inertial_params(j["child"], links[j["child"]], check_inertials)
-            if j["type"] == "fixed":
-                if body >= 0 and child_pi is not None:
-                    inertial[body] = inertial[body] + transform_inertial(child_pi, T_origin)
-                    has_inertial[body] = True
-                frame_names.append(j["child"])
-                frame_parent.append(body)
-                T_frames.append(T_origin)
-                visit(j["child"], body, T_origin)
-                continue
-            idx = len(parent_idx)
-            parent_idx.append(body)
-            types.append("prismatic" if j["type"] == "prismatic" else "revolute")
-            T_pj.append(T_origin)
-            ax = np.array(j.get("axis", (1.0, 0.0, 0.0)), dtype=float)
-            if ax.shape != (3,) or np.linalg.norm(ax) < 1e-12:
-                raise ValueError(f"joint {j['name']!r} has a zero or malformed axis {ax}")
-            axes.append(ax / np.linalg.norm(ax))
-            jnames.append(j["name"])
-            lnames.append(j["child"])
-            lim = j.get("limit") or {}
-            if j["type"] == "continuous" or not lim:
-                lo, hi = -np.inf, np.inf
-            else:
-                lo, hi = float(lim.get("lower") or 0.0), float(lim.get("upper") or 0.0)
-                if lo > hi:
-                    raise ValueError(f"joint {j['name']!r}: lower limit {lo} > upper limit {hi}")
-            lims["lower"].append(lo)
-            lims["upper"].append(hi)
-            for k in ("velocity", "effort", "acceleration"):
-                lims[k].append(float(lim[k]) if lim.get(k) else np.inf)
-            for k in joint_terms:
-                joint_terms[k].append(float(j.get(k) or 0.0))
-            has_inertial.append(child_pi is not None)
-            inertial.append(np.zeros(10) if child_pi is None else child_pi)
-            visit(j["child"], idx, np.eye(4))
-
-    visit(root, -1, np.eye(4))
-    if len(visited) != len(links):
-        raise ValueError(f"links {sorted(set(links) - visited)} are not connected to {root!r}")
-    if not parent_idx:
-        raise ValueError("the model has no moving (revolute, continuous or prismatic) joint")
-    for i, ok in enumerate(has_inertial):
-        if not ok:
-            raise ValueError(
-                f"link {lnames[i]!r} (moved by joint {jnames[i]!r}) has no <inertial> element, "
-                "nor has any link fixed to it: add its mass, centre of mass and inertia"
-            )
-    if gravity is None:
-        gravity = doc.get("gravity", (0.0, 0.0, -9.81))
-    return Robot.create(
-        parent=parent_idx,
-        joint_types=types,
-        T_parent_joint=np.stack(T_pj),
-        axis=np.stack(axes),
-        inertial=np.stack(inertial),
-        joint_names=jnames,
-        link_names=lnames,
-        gravity=gravity,
-        lower=lims["lower"],
-        upper=lims["upper"],
-        velocity_limit=lims["velocity"],
-        effort_limit=lims["effort"],
-        acceleration_limit=lims["acceleration"],
-        frame_names=frame_names,
-        frame_parent=frame_parent,
-        T_link_frame=np.stack(T_frames) if T_frames else None,
-        base_name=root,
-        friction_eps=friction_eps,
-        name=doc.get("name") or "robot",
-        **joint_terms,
-    )
-
-
-def _rpy_from_matrix(R: np.ndarray) -> np.ndarray:
-    """Inverse of :func:`dynid.robot.rpy_matrix` (``R = Rz(y) Ry(p) Rx(r)``)."""
-    sp = -R[2, 0]
-    if abs(sp) < 1.0 - 1e-12:
-        p = np.arcsin(sp)
-        r = np.arctan2(R[2, 1], R[2, 2])
-        y = np.arctan2(R[1, 0], R[0, 0])
-    else:  # gimbal lock: only r - y (or r + y) is defined; put it all in r
-        p = np.pi / 2 * np.sign(sp)
-        y = 0.0
-        r = np.arctan2(R[0, 1] * np.sign(sp), R[1, 1])
-    return np.array([r, p, y])
 
 
 def robot_to_urdf(robot: Robot) -> str:
@@ -389,7 +252,7 @@ def robot_to_urdf(robot: Robot) -> str:
         )
         lines += [
             f'  <joint name="{robot.joint_names[i]}" type="{jtype}">',
-            f'    <origin xyz="{vec(T[:3, 3])}" rpy="{vec(_rpy_from_matrix(T[:3, :3]))}"/>',
+            f'    <origin xyz="{vec(T[:3, 3])}" rpy="{vec(rpy_from_matrix(T[:3, :3]))}"/>',
             f'    <parent link="{parent}"/>',
             f'    <child link="{robot.link_names[i]}"/>',
             f'    <axis xyz="{vec(np.asarray(robot.axis[i]))}"/>',
@@ -405,7 +268,7 @@ def robot_to_urdf(robot: Robot) -> str:
         lines += [
             f'  <link name="{fname}"/>',
             f'  <joint name="{fname}_fixed" type="fixed">',
-            f'    <origin xyz="{vec(T[:3, 3])}" rpy="{vec(_rpy_from_matrix(T[:3, :3]))}"/>',
+            f'    <origin xyz="{vec(T[:3, 3])}" rpy="{vec(rpy_from_matrix(T[:3, :3]))}"/>',
             f'    <parent link="{parent}"/>',
             f'    <child link="{fname}"/>',
             "  </joint>",

@@ -14,7 +14,7 @@ COUNTS = {
 
 @pytest.fixture(scope="module", params=sorted(COUNTS))
 def robot(request, shared_data):
-    return request.param, dynid.Robot.from_urdf(shared_data / "robots" / request.param)
+    return request.param, dynid.robot_from_urdf(shared_data / "robots" / request.param)
 
 
 def test_counts(robot):
@@ -49,7 +49,7 @@ def test_base_regressor_reproduces_full_regressor(robot):
 
 
 def test_report_names_unidentifiable_and_groups(shared_data):
-    r = dynid.Robot.from_urdf(shared_data / "robots" / "staubli_tx90.urdf")
+    r = dynid.robot_from_urdf(shared_data / "robots" / "staubli_tx90.urdf")
     bp = dynid.base_parameters(r)
     text = bp.report()
     assert "36 of 84" in text

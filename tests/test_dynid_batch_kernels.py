@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 import dynid
-from dynid import robot as R
+from dynid import kernels
+from dynid.inertia import inertial_from_com, pose_np
 
 N_STATES = 8
 TOL = 1e-10
@@ -16,14 +17,14 @@ TOL = 1e-10
 def _random_robot(parent, types, seed=0):
     rng = np.random.default_rng(seed)
     n = len(parent)
-    T = np.stack([R.pose_np(rng.normal(size=3) * 0.3, rng.normal(size=3)) for _ in range(n)])
+    T = np.stack([pose_np(rng.normal(size=3) * 0.3, rng.normal(size=3)) for _ in range(n)])
     inertial = []
     for _ in range(n):
         M = rng.normal(size=(3, 3))
         Ic = M @ M.T * 0.1 + 0.05 * np.eye(3)
-        inertial.append(R.inertial_from_com(rng.uniform(0.5, 3.0), rng.normal(size=3) * 0.1, Ic))
+        inertial.append(inertial_from_com(rng.uniform(0.5, 3.0), rng.normal(size=3) * 0.1, Ic))
     joint = rng.uniform(0.1, 1.0, size=(4, n))
-    return R.Robot.create(
+    return dynid.Robot.create(
         parent=parent,
         joint_types=types,
         T_parent_joint=T,
@@ -54,17 +55,17 @@ def case(request):
 
 
 def test_fast_path_taken_only_for_chains(case):
-    assert R._is_chain(case[0]) is case[-1]
+    assert case[0].is_chain is case[-1]
 
 
 def test_inverse_dynamics_and_regressor_match_single_sample_kernels(case):
     import jax
 
     robot, q, qd, qdd, _ = case
-    tau_ref = jax.vmap(R._rnea_single, in_axes=(None, 0, 0, 0, None))(
+    tau_ref = jax.vmap(kernels.rnea_single, in_axes=(None, 0, 0, 0, None))(
         robot, q, qd, qdd, robot.gravity_vector
     )
-    W_ref = jax.vmap(R._regressor_single, in_axes=(None, 0, 0, 0))(robot, q, qd, qdd)
+    W_ref = jax.vmap(kernels.regressor_single, in_axes=(None, 0, 0, 0))(robot, q, qd, qdd)
     tau = robot.inverse_dynamics(q, qd, qdd)
     W = robot.regressor(q, qd, qdd)
     np.testing.assert_allclose(tau, tau_ref, rtol=0, atol=TOL)

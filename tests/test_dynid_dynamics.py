@@ -11,7 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import dynid
-from dynid import robot as R
+from dynid import dynamics
 
 pin = pytest.importorskip("pinocchio")
 
@@ -35,7 +35,7 @@ def case(request, shared_data):
         / "robots"
         / ("staubli_tx90.urdf" if request.param == "tx90()" else request.param)
     )
-    robot = dynid.models.tx90() if request.param == "tx90()" else dynid.Robot.from_urdf(urdf)
+    robot = dynid.models.tx90() if request.param == "tx90()" else dynid.robot_from_urdf(urdf)
     return robot, pin.buildModelFromUrdf(str(urdf))
 
 
@@ -127,7 +127,7 @@ def test_coriolis_matrix_matches_pinocchio():
         }
         for k in range(3)
     ]
-    robot = dynid.Robot.from_dh(
+    robot = dynid.robot_from_dh(
         [[0, 0.3, 0.1, np.pi / 2], [0.2, 0, 0.4, 0], [0, 0.05, 0.3, -np.pi / 2]],
         inertials=inertials,
         joint_types="RRP",
@@ -203,10 +203,10 @@ def test_normal_equations_match_stacked_regressor(tx90):
 def test_jit_functions_take_the_robot_as_pytree(tx90):
     """New parameter values reuse the compiled function (no retrace)."""
     q, qd, qdd = _states(6)
-    R.inverse_dynamics(tx90, q, qd, qdd)
-    before = R.inverse_dynamics._cache_size()
-    R.inverse_dynamics(tx90.with_parameters(2 * tx90.parameters), q, qd, qdd)
-    assert R.inverse_dynamics._cache_size() == before
+    dynamics.inverse_dynamics(tx90, q, qd, qdd)
+    before = dynamics.inverse_dynamics._cache_size()
+    dynamics.inverse_dynamics(tx90.with_parameters(2 * tx90.parameters), q, qd, qdd)
+    assert dynamics.inverse_dynamics._cache_size() == before
 
 
 # SymPyBotics' golden PUMA 560 test (cdsousa/SymPyBotics, sympybotics/tests/test_results.py,

@@ -118,7 +118,7 @@ def test_gaz_trajectory_condition_number(shared_data):
     depends on which base set (which linear combinations) and on the column units, so we check
     the neighbourhood, and that column scaling changes it a lot (so no single figure is
     "the" condition number)."""
-    robot = dynid.Robot.from_urdf(shared_data / "robots" / "panda_gaz_nohand.urdf")
+    robot = dynid.robot_from_urdf(shared_data / "robots" / "panda_gaz_nohand.urdf")
     base = dynid.base_parameters(robot)
     assert base.count == 43
     traj = dynid.load_gaz_trajectory(shared_data / "dynid" / "panda_gaz_trajectory1")

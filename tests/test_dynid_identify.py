@@ -12,14 +12,10 @@ import pytest
 
 import dynid
 from dynid import physical
-from dynid.identify import (
-    Identification,
-    NotExcitedError,
-    identification_regressor,
-    identification_setup,
-    identify,
-    least_squares_core,
-)
+from dynid.estimate import identify
+from dynid.identification import Identification
+from dynid.lsq import least_squares
+from dynid.problem import NotExcitedError, identification_regressor, identification_setup
 
 EPS = 0.01  # Coulomb smoothing of the identification model (rad/s)
 T = 400  # samples: pads to one compiled chunk of 512
@@ -130,9 +126,9 @@ def test_reported_covariance_matches_the_spread_over_noise_trials(tx90, noise_fr
     noise = jax.vmap(lambda k: sigma * jax.random.normal(k, (T, n)))(keys)
     taus = jnp.asarray(s.tau) + noise
 
-    ols = jax.vmap(least_squares_core, in_axes=(None, 0))(Phi, taus)
+    ols = jax.vmap(least_squares, in_axes=(None, 0))(Phi, taus)
     w = 1.0 / sigma
-    wls = jax.vmap(least_squares_core, in_axes=(None, 0, None))(Phi, taus, w)
+    wls = jax.vmap(least_squares, in_axes=(None, 0, None))(Phi, taus, w)
     P = truth.size
     for res in (wls,):
         e = np.asarray(res.beta) - truth

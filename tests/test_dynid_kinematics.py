@@ -60,7 +60,7 @@ def _q(robot, seed=0):
 def test_forward_kinematics_matches_pytorch_kinematics(shared_data, pk64, fname, end):
     path = shared_data / "robots" / fname
     data = path.read_bytes()
-    robot = dynid.Robot.from_urdf(path)
+    robot = dynid.robot_from_urdf(path)
     chain = pk64.build_chain_from_urdf(data).to(dtype=torch.float64)
     assert chain.get_joint_parameter_names() == list(robot.joint_names)
     q = _q(robot)
@@ -81,7 +81,7 @@ def test_forward_kinematics_matches_pytorch_kinematics(shared_data, pk64, fname,
 @pytest.mark.parametrize("fname,end", CASES)
 def test_jacobian_matches_pytorch_kinematics(shared_data, pk64, fname, end):
     path = shared_data / "robots" / fname
-    robot = dynid.Robot.from_urdf(path)
+    robot = dynid.robot_from_urdf(path)
     q = _q(robot, seed=1)
     for target in (end, robot.link_names[-2]):
         serial = pk64.build_serial_chain_from_urdf(path.read_bytes(), target).to(

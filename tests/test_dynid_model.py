@@ -52,7 +52,7 @@ def _good_joints(**over):
 
 
 def test_small_urdf_loads_with_names_limits_and_layout(tmp_path):
-    robot = dynid.Robot.from_urdf(_write(tmp_path, _urdf(_good_links(), _good_joints())))
+    robot = dynid.robot_from_urdf(_write(tmp_path, _urdf(_good_links(), _good_joints())))
     assert robot.n_joints == 2
     assert robot.joint_names == ("j1", "j2")
     assert robot.link_names == ("l1", "l2")
@@ -92,7 +92,7 @@ def test_fixed_joint_is_merged_with_its_inertia_moved(tmp_path):
     <child link="tool"/>
   </joint>"""
     text = _urdf(_good_links() + [tool], _good_joints() + [fixed])
-    robot = dynid.Robot.from_urdf(_write(tmp_path, text))
+    robot = dynid.robot_from_urdf(_write(tmp_path, text))
     assert robot.n_joints == 2 and robot.frame_names == ("tool",)
     model = pin.buildModelFromXML(text)
     pin_params = np.concatenate([model.inertias[i].toDynamicParameters() for i in (1, 2)])
@@ -146,19 +146,19 @@ def test_fixed_joint_is_merged_with_its_inertia_moved(tmp_path):
 )
 def test_bad_urdf_refused_naming_link_or_joint(tmp_path, links, joints, match):
     with pytest.raises(ValueError, match=match):
-        dynid.Robot.from_urdf(_write(tmp_path, _urdf(links, joints)))
+        dynid.robot_from_urdf(_write(tmp_path, _urdf(links, joints)))
 
 
 def test_continuous_joint_is_revolute_without_limits(tmp_path):
     j2 = JOINT.format(name="j2", type="continuous", parent="l1", child="l2")
-    robot = dynid.Robot.from_urdf(_write(tmp_path, _urdf(_good_links(), _good_joints(j2=j2))))
+    robot = dynid.robot_from_urdf(_write(tmp_path, _urdf(_good_links(), _good_joints(j2=j2))))
     assert robot.joint_types == ("revolute", "revolute")
     assert np.isinf(robot.upper[1]) and np.isinf(robot.lower[1])
 
 
 def test_shared_urdfs_load(shared_data):
-    tx90 = dynid.Robot.from_urdf(shared_data / "robots" / "staubli_tx90.urdf")
-    panda = dynid.Robot.from_urdf(shared_data / "robots" / "panda_gaz_nohand.urdf")
+    tx90 = dynid.robot_from_urdf(shared_data / "robots" / "staubli_tx90.urdf")
+    panda = dynid.robot_from_urdf(shared_data / "robots" / "panda_gaz_nohand.urdf")
     assert tx90.n_joints == 6 and panda.n_joints == 7
     assert set(tx90.frame_names) == {"base", "flange", "tool0"}
     np.testing.assert_allclose(tx90.effort_limit, [318, 166, 76, 34, 29, 11])
@@ -167,7 +167,7 @@ def test_shared_urdfs_load(shared_data):
 
 def test_shipped_tx90_equals_the_shared_urdf(shared_data):
     ours = dynid.models.tx90()
-    ref = dynid.Robot.from_urdf(shared_data / "robots" / "staubli_tx90.urdf")
+    ref = dynid.robot_from_urdf(shared_data / "robots" / "staubli_tx90.urdf")
     la, ta = jax.tree_util.tree_flatten(ours)
     lb, tb = jax.tree_util.tree_flatten(ref)
     assert ta == tb  # names, tree, frames
@@ -185,18 +185,18 @@ def test_shipped_puma560_data_and_dh_round_trip():
     np.testing.assert_allclose(puma.armature[0], 200e-6 * 62.6111**2)
     np.testing.assert_allclose(puma.viscous[0], 1.48e-3 * 62.6111**2)
     # the exported URDF reloads to the same model (physical checks off: link 1 has no mass)
-    again = dynid.Robot.from_urdf(robot_to_urdf(puma), check_inertials=False)
+    again = dynid.robot_from_urdf(robot_to_urdf(puma), check_inertials=False)
     np.testing.assert_allclose(again.T_parent_joint, puma.T_parent_joint, atol=1e-12)
     np.testing.assert_allclose(again.parameters[:60], puma.parameters[:60], atol=1e-12)
     with pytest.raises(ValueError, match="link 'link_1'.*zero mass"):
-        dynid.Robot.from_urdf(robot_to_urdf(puma))
+        dynid.robot_from_urdf(robot_to_urdf(puma))
 
 
 def test_standard_and_modified_dh_on_a_planar_arm():
     """Planar 2R arm (links 0.5, 0.3): the standard table's frame 2 is the tip, the modified
     (Craig) table's frame 2 is the elbow on joint 2's axis; both against closed forms."""
-    std = dynid.Robot.from_dh([[0, 0, 0.5, 0], [0, 0, 0.3, 0]])
-    mod = dynid.Robot.from_dh([[0, 0, 0, 0], [0, 0, 0.5, 0]], modified=True)
+    std = dynid.robot_from_dh([[0, 0, 0.5, 0], [0, 0, 0.3, 0]])
+    mod = dynid.robot_from_dh([[0, 0, 0, 0], [0, 0, 0.5, 0]], modified=True)
     q = np.array([[0.3, -0.7], [1.2, 0.4]])
     T_std = np.asarray(std.frame_pose(q, "dh_2"))
     T_mod = np.asarray(mod.frame_pose(q, "dh_2"))

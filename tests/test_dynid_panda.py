@@ -25,7 +25,7 @@ OURS = dict(cutoff=8.0, velocity="logged")
 
 @pytest.fixture(scope="module")
 def panda(shared_data):
-    robot = dynid.Robot.from_urdf(shared_data / "robots" / "panda_gaz_nohand.urdf")
+    robot = dynid.robot_from_urdf(shared_data / "robots" / "panda_gaz_nohand.urdf")
     log = dynid.JointLog.from_gaz(shared_data / "dynid" / "panda_gaz_trajectory1")
     train, test = log.split(0.7)
     s_train = dynid.preprocess(train, **OURS)

@@ -11,7 +11,7 @@ import scipy.signal
 
 import dynid
 from dynid.log import JointLog, SamplingModel, simulate_controller_arrays
-from dynid.preprocess import find_repeated_rows, lowpass
+from dynid.samples import find_repeated_rows, lowpass
 
 RATE, N = 500.0, 5000  # 10 s of log
 _rng = np.random.default_rng(0)
@@ -161,7 +161,7 @@ def test_torque_delay_estimated_tx90():
     """The delay of the torque reads is found from the data by the least-squares residual of
     the base regressor: exactly on a clean 10 s TX90 log, within 1 ms on a noisy one (the
     spread over seeds is about 0.35 ms rms at 0.5 N m torque noise)."""
-    from dynid.preprocess import estimate_torque_delay
+    from dynid.samples import estimate_torque_delay
 
     robot = dynid.models.tx90()
     rng = np.random.default_rng(0)

@@ -1,0 +1,196 @@
+"""The result of an identification: :class:`Identification` (estimate, covariances, figures of
+merit, what the posterior needs), with its predictions, its physical robot and its JSON form."""
+
+from __future__ import annotations
+
+import json
+from typing import Any
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Float
+
+from dynid.friction import FrictionModel
+from dynid.lsq import NormalEquations
+from dynid.problem import (
+    IdentificationSetup,
+    check_sample_states,
+    full_layout,
+    identification_regressor,
+)
+from dynid.robot import Robot
+
+__all__ = ["Identification"]
+
+
+class Identification(eqx.Module):
+    """An identified model.
+
+    * ``parameters``, ``covariance``, ``names``: the estimate. For ``"ols"``/``"wls"`` the base
+      parameters; for ``"physical"`` the full physical vector (``setup.full_names``: 10 inertial
+      per link, rotor inertia per joint, friction per joint) with its Laplace covariance.
+    * ``base_parameters``, ``base_covariance``, ``base_names``: the base parameters for every
+      method (for ``"physical"``: ``K`` times the physical vector).
+    * ``relative_std`` (% per base parameter, ``100 sigma_i / |beta_i|``), ``residual_std``
+      (per joint, N m, on the identification samples), ``condition_number`` (of the base
+      regressor on those samples), ``joint_weights`` (``1 / sigma_j`` used by WLS/physical).
+    * ``converged``/``n_steps``: the Levenberg-Marquardt status (``None`` for least squares).
+    * ``normal_equations``: for ``"physical"``, the weighted normal equations of the full
+      regressor on the identification samples (``Phi^T S^-1 Phi``, ``Phi^T S^-1 tau``, float64),
+      from which the estimate was computed and on which :func:`dynid.identification_posterior`
+      samples; ``None`` for least squares.
+    """
+
+    setup: IdentificationSetup
+    method: str = eqx.field(static=True)
+    parameters: Array
+    covariance: Array
+    names: tuple[str, ...] = eqx.field(static=True)
+    base_parameters: Array
+    base_covariance: Array
+    residual_std: Array
+    joint_weights: Array
+    condition_number: float = eqx.field(static=True)
+    n_samples: int = eqx.field(static=True)
+    converged: bool | None = eqx.field(static=True, default=None)
+    n_steps: int | None = eqx.field(static=True, default=None)
+    normal_equations: NormalEquations | None = None
+
+    @property
+    def base_names(self) -> tuple[str, ...]:
+        return self.setup.names
+
+    @property
+    def relative_std(self) -> Array:
+        """Gautier's relative standard deviation of each base parameter, in %."""
+        sd = jnp.sqrt(jnp.clip(jnp.diag(self.base_covariance), 0.0))
+        return 100.0 * sd / jnp.abs(self.base_parameters)
+
+    @property
+    def friction(self) -> FrictionModel:
+        return self.setup.friction
+
+    def predict(self, q, qd, qdd) -> Float[Array, "T n"]:
+        """Joint torques ``Phi_base(q, qd, qdd) beta`` for states ``(T, n)`` (or ``(n,)``)."""
+        q, qd, qdd = check_sample_states(self.setup.robot, q=q, qd=qd, qdd=qdd)
+        single = q.shape[0] == 1 and np.ndim(qd) == 1
+        Phi = identification_regressor(self.setup, q, qd, qdd)
+        out = jnp.einsum("tnp,p->tn", Phi, self.base_parameters.astype(Phi.dtype))
+        return out[0] if single else out
+
+    def physical_robot(self) -> Robot:
+        """For ``"physical"``: the robot with the identified full parameters (Coulomb term
+        ``tanh(qd / eps)``; only the viscous, Coulomb and offset terms of the friction model are
+        representable in a :class:`Robot`)."""
+        if self.method != "physical":
+            raise ValueError(
+                "only a physical identification has full parameters; base parameters of "
+                f"{self.method!r} do not determine a robot (use method='physical')"
+            )
+        s = self.setup
+        n, m, _ = full_layout(s)
+        p = np.asarray(self.parameters)
+        fr = p[11 * n :].reshape(n, m)
+        cols = s.friction.columns
+        joint = np.zeros((n, 4))
+        joint[:, 0] = p[10 * n : 11 * n]
+        for k, name in enumerate(("viscous", "coulomb", "offset")):
+            if name in cols:
+                joint[:, 1 + k] = fr[:, cols.index(name)]
+        full = np.concatenate([p[: 10 * n], joint.reshape(-1)])
+        return s.robot.with_parameters(full).with_friction_eps(s.friction.eps)
+
+    def summary(self) -> str:
+        """A table of the base parameters with their relative standard deviation."""
+        rel = np.asarray(self.relative_std)
+        lines = [
+            f"{self.method} identification: {len(self.base_names)} base parameters, "
+            f"{self.n_samples} samples, condition number {self.condition_number:.4g}"
+        ]
+        for nm, v, r in zip(self.base_names, np.asarray(self.base_parameters), rel, strict=True):
+            lines.append(f"  {nm:40s} {v: .6g}  ({r:.3g} %)")
+        lines.append(
+            "  residual std per joint (N m): "
+            + " ".join(f"{x:.4g}" for x in np.asarray(self.residual_std))
+        )
+        return "\n".join(lines)
+
+    # ---------------------------------------------------------------- JSON
+    def to_json(self) -> str:
+        """Everything but the robot (store its URDF beside: :meth:`from_json` takes it)."""
+        f = lambda x: np.asarray(x, dtype=np.float64).tolist()  # noqa: E731
+        d: dict[str, Any] = {
+            "format": "dynid.Identification/1",
+            "method": self.method,
+            "robot": self.setup.robot.name,
+            "joint_names": list(self.setup.robot.joint_names),
+            "friction": self.setup.friction.to_dict(),
+            "base_names": list(self.base_names),
+            "rb_names": list(self.setup.rb_names),
+            "K_rb": f(self.setup.K_rb),
+            "base_columns": list(self.setup.base_columns),
+            "names": list(self.names),
+            "parameters": f(self.parameters),
+            "covariance": f(self.covariance),
+            "base_parameters": f(self.base_parameters),
+            "base_covariance": f(self.base_covariance),
+            "relative_std": f(self.relative_std),
+            "residual_std": f(self.residual_std),
+            "joint_weights": f(self.joint_weights),
+            "condition_number": self.condition_number,
+            "n_samples": self.n_samples,
+            "converged": self.converged,
+            "n_steps": self.n_steps,
+        }
+        if self.normal_equations is not None:
+            d["normal_equations"] = {k: f(v) for k, v in self.normal_equations._asdict().items()}
+        return json.dumps(d, indent=1)
+
+    @classmethod
+    def from_json(cls, text: str, robot: Robot) -> Identification:
+        """Rebuild from :meth:`to_json` output and the same robot (joint names are checked)."""
+        try:
+            d = json.loads(text)
+        except json.JSONDecodeError as e:
+            raise ValueError(f"not a dynid identification JSON: {e}") from None
+        if not isinstance(d, dict) or d.get("format") != "dynid.Identification/1":
+            raise ValueError("not a dynid identification JSON (missing format tag)")
+        if tuple(d["joint_names"]) != tuple(robot.joint_names):
+            raise ValueError(
+                f"the parameters were identified for joints {d['joint_names']}, but the robot "
+                f"has {list(robot.joint_names)}: pass the URDF they were identified with"
+            )
+        dtype = robot.T_parent_joint.dtype
+        K_rb = np.asarray(d["K_rb"], dtype=np.float64)
+        model = FrictionModel.from_dict(d["friction"])
+        setup = IdentificationSetup(
+            robot,
+            jnp.asarray(K_rb, dtype),
+            tuple(int(i) for i in d["base_columns"]),
+            model,
+            tuple(d["rb_names"]),
+        )
+        a = lambda k: jnp.asarray(np.asarray(d[k], dtype=np.float64), dtype)  # noqa: E731
+        return cls(
+            setup=setup,
+            method=d["method"],
+            parameters=a("parameters"),
+            covariance=a("covariance"),
+            names=tuple(d["names"]),
+            base_parameters=a("base_parameters"),
+            base_covariance=a("base_covariance"),
+            residual_std=a("residual_std"),
+            joint_weights=a("joint_weights"),
+            condition_number=float(d["condition_number"]),
+            n_samples=int(d["n_samples"]),
+            converged=d["converged"],
+            n_steps=d["n_steps"],
+            normal_equations=_normal_equations_from_json(d.get("normal_equations")),
+        )
+
+
+def _normal_equations_from_json(d: dict | None) -> NormalEquations | None:
+    if d is None:
+        return None
+    return NormalEquations(*(np.asarray(d[k], dtype=np.float64) for k in NormalEquations._fields))

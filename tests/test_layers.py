@@ -1,0 +1,227 @@
+"""Layers that point one way: the imports of every module of hecal/, dynid/ and experiments/.
+
+Read with :mod:`ast` (nothing is imported), every ``import``/``from ... import`` counts, at module
+level or inside a function (a lazy import is still a dependency, and a cycle through one is still
+a cycle). The test fails on
+
+(a) an import cycle between modules of the three packages;
+(b) an upward import: the packages are layered ``hecal < dynid < experiments`` (hecal imports
+    neither dynid nor experiments, dynid does not import experiments);
+(c) a private name imported across modules: ``from x import _name`` where ``x`` is one of the
+    packages' modules, or a private module ``pkg._mod`` imported from outside ``pkg``. Anything
+    used by another module is public, with a docstring. Tests may import private names only from
+    the tests' own helpers (``tests/_*.py``, ``conftest.py``), never from the packages.
+
+A dependency on ``from pkg import name`` is the submodule ``pkg.name`` when it is one, otherwise
+``pkg`` (its ``__init__``); importing ``pkg.sub`` is a dependency on ``pkg.sub`` only (the
+package ``__init__`` it runs first is not counted, or every package would be a cycle).
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+PACKAGES = ("hecal", "dynid", "experiments")  # bottom layer first
+LAYER = {p: k for k, p in enumerate(PACKAGES)}
+
+
+def _module_name(path: Path) -> str:
+    parts = list(path.relative_to(ROOT).with_suffix("").parts)
+    if parts[-1] == "__init__":
+        parts = parts[:-1]
+    return ".".join(parts)
+
+
+def _modules() -> dict[str, Path]:
+    out = {}
+    for pkg in PACKAGES:
+        for path in sorted((ROOT / pkg).rglob("*.py")):
+            out[_module_name(path)] = path
+    return out
+
+
+MODULES = _modules()
+
+
+class Import:
+    """One imported module (and the names taken from it) at a line of a file."""
+
+    def __init__(self, module: str, names: tuple[str, ...], line: int, where: str):
+        self.module, self.names, self.line, self.where = module, names, line, where
+
+    def __repr__(self) -> str:
+        names = f" import {', '.join(self.names)}" if self.names else ""
+        return f"{self.where}:{self.line}: {self.module}{names}"
+
+
+def _imports(path: Path, module: str) -> list[Import]:
+    tree = ast.parse(path.read_text(), filename=str(path))
+    is_package = path.name == "__init__.py"
+    package = module if is_package else module.rpartition(".")[0]
+    where = str(path.relative_to(ROOT))
+    out = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            for alias in node.names:
+                out.append(Import(alias.name, (), node.lineno, where))
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = package.split(".") if package else []
+                base = base[: len(base) - (node.level - 1)] if node.level > 1 else base
+                target = ".".join(base + ([node.module] if node.module else []))
+            else:
+                target = node.module or ""
+            names = tuple(alias.name for alias in node.names)
+            out.append(Import(target, names, node.lineno, where))
+    return out
+
+
+def _dependencies(imp: Import) -> list[str]:
+    """The modules of the three packages that an import depends on."""
+    deps = []
+    taken_from_init = False
+    for name in imp.names:
+        sub = f"{imp.module}.{name}"
+        if sub in MODULES:
+            deps.append(sub)
+        else:
+            taken_from_init = True
+    if (taken_from_init or not imp.names) and imp.module in MODULES:
+        deps.append(imp.module)
+    return deps
+
+
+def _package(module: str) -> str:
+    return module.split(".")[0]
+
+
+def _is_private(name: str) -> bool:
+    return name.startswith("_") and not (name.startswith("__") and name.endswith("__"))
+
+
+GRAPH: dict[str, set[str]] = {}
+IMPORTS: dict[str, list[Import]] = {}
+for _mod, _path in MODULES.items():
+    IMPORTS[_mod] = _imports(_path, _mod)
+    GRAPH[_mod] = {d for imp in IMPORTS[_mod] for d in _dependencies(imp) if d != _mod}
+
+
+def _cycles() -> list[list[str]]:
+    """Strongly connected components with more than one module (Tarjan), each sorted."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on_stack: set[str] = set()
+    out = []
+    counter = [0]
+
+    def visit(v: str) -> None:
+        index[v] = low[v] = counter[0]
+        counter[0] += 1
+        stack.append(v)
+        on_stack.add(v)
+        for w in sorted(GRAPH[v]):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on_stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = []
+            while True:
+                w = stack.pop()
+                on_stack.discard(w)
+                comp.append(w)
+                if w == v:
+                    break
+            if len(comp) > 1:
+                out.append(sorted(comp))
+
+    for v in sorted(GRAPH):
+        if v not in index:
+            visit(v)
+    return out
+
+
+def _cycle_edges(comp: list[str]) -> list[Import]:
+    members = set(comp)
+    return [
+        imp
+        for m in comp
+        for imp in IMPORTS[m]
+        if any(d in members and d != m for d in _dependencies(imp))
+    ]
+
+
+def test_the_walk_sees_the_packages():
+    # guards the test itself: a walk that found no modules or no imports would pass vacuously
+    assert {"hecal", "dynid", "experiments", "dynid.robot", "dynid.dynamics"} <= set(MODULES)
+    assert "dynid.dynamics" in GRAPH["dynid.robot"]
+    assert "dynid.kernels" in GRAPH["dynid.chain"]
+
+
+@pytest.mark.parametrize("package", PACKAGES)
+def test_no_import_cycles(package):
+    cycles = [c for c in _cycles() if any(_package(m) == package for m in c)]
+    report = "\n".join(
+        f"cycle {' <-> '.join(c)}:\n  " + "\n  ".join(map(repr, _cycle_edges(c))) for c in cycles
+    )
+    assert not cycles, f"import cycles involving {package}:\n{report}"
+
+
+@pytest.mark.parametrize("package", PACKAGES)
+def test_no_upward_imports(package):
+    bad = [
+        imp
+        for mod, imps in IMPORTS.items()
+        if _package(mod) == package
+        for imp in imps
+        if _package(imp.module) in LAYER and LAYER[_package(imp.module)] > LAYER[package]
+    ]
+    assert not bad, f"{package} imports a higher layer ({' > '.join(reversed(PACKAGES))}):\n" + (
+        "\n".join(map(repr, bad))
+    )
+
+
+def _private_imports(imps: list[Import], importer: str) -> list[Import]:
+    """The imports of module ``importer`` that take a private name of another module, or reach
+    into a private module (``pkg._mod``) from outside ``pkg`` (inside its package a private
+    module is an internal one, whose public names its siblings share)."""
+    bad = []
+    for imp in imps:
+        if _package(imp.module) not in LAYER or imp.module == importer:
+            continue
+        parts = imp.module.split(".")
+        for k, part in enumerate(parts):
+            inside = importer.startswith(".".join(parts[:k]) + ".") if k else False
+            if _is_private(part) and not inside:
+                bad.append(imp)
+                break
+        else:
+            if any(_is_private(n) for n in imp.names):
+                bad.append(imp)
+    return bad
+
+
+@pytest.mark.parametrize("package", PACKAGES)
+def test_no_private_names_across_modules(package):
+    bad = [
+        imp
+        for mod, imps in IMPORTS.items()
+        if _package(mod) == package
+        for imp in _private_imports(imps, mod)
+    ]
+    assert not bad, f"{package} imports private names of other modules:\n" + (
+        "\n".join(map(repr, bad))
+    )
+
+
+def test_tests_import_private_names_only_from_their_helpers():
+    bad = []
+    for path in sorted((ROOT / "tests").glob("*.py")):
+        bad += _private_imports(_imports(path, f"tests.{path.stem}"), f"tests.{path.stem}")
+    assert not bad, "tests import private names of the packages:\n" + "\n".join(map(repr, bad))
