@@ -151,15 +151,23 @@ def required() -> bool:
     return os.environ.get(REQUIRE_ENV, "") not in ("", "0")
 
 
-def require_data(what: str = "this check") -> Path | None:
-    """The data folder; where there is none, a message (``None`` returned) or, when the data is
-    required (:func:`required`), ``RuntimeError``. For scripts and notebooks."""
-    r = root()
-    if r is not None:
-        return r
+def require_data(what: str = "this check", *needed: str) -> Path | None:
+    """The data folder (:func:`root`; with ``needed``, the first of ``../shared/data`` and the
+    cache that holds each of those relative paths); where there is none, a message (``None``
+    returned) or, when the data is required (:func:`required`), ``RuntimeError``. For scripts
+    and notebooks."""
+    if not needed:
+        r = root()
+        if r is not None:
+            return r
+    else:
+        for r in (SHARED, cache_dir()):
+            if all((r / n).exists() for n in needed):
+                return r
     msg = (
-        f"{what} needs the recorded data: neither {SHARED} nor a complete cache in "
-        f"{cache_dir()} (fill it with `python -m experiments.data fetch`)"
+        f"{what} needs the recorded data ({', '.join(needed) or 'every file'}): neither "
+        f"{SHARED} nor the cache {cache_dir()} holds it (`python -m experiments.data fetch` "
+        "fills the cache; the robots/ URDFs exist only in ../shared/data)"
     )
     if required():
         raise RuntimeError(msg + f"; {REQUIRE_ENV} is set, so this is an error")

@@ -1,23 +1,11 @@
-"""Generate notebooks/01_hand_eye_closed_form.ipynb (outputs cleared).
+"""Generate notebooks/01_hand_eye_closed_form.ipynb with the shared builder, _build.py.
 
 Run: ``.venv/bin/python notebooks/_make_01_hand_eye_closed_form.py``
 """
 
-from pathlib import Path
-from textwrap import dedent
+from _build import code, main, md
 
-import nbformat as nbf
-
-
-def md(text):
-    return nbf.v4.new_markdown_cell(dedent(text).strip())
-
-
-def code(text):
-    return nbf.v4.new_code_cell(dedent(text).strip())
-
-
-cells = [
+CELLS = [
     md(
         """
         # 01 · Closed-form hand-eye calibration
@@ -129,10 +117,9 @@ cells = [
         except ValueError as e:
             print("hecal refuses:", e)
         try:
-            import cv2
-            R, t = cv2.calibrateHandEye(*hecal.to_opencv(T_base_gripper),
-                                        *hecal.to_opencv(T_cam_target),
-                                        method=cv2.CALIB_HAND_EYE_TSAI)
+            from experiments.opencv import calibrate_hand_eye  # the peer, its log silenced
+            R, t = calibrate_hand_eye(*hecal.to_opencv(T_base_gripper),
+                                      *hecal.to_opencv(T_cam_target), method="tsai")
             X_cv = hecal.from_opencv([R], [t])[0]
             print("OpenCV Tsai returns X off by %.1f deg, %.0f mm" % errors(X_cv, X_true))
         except ImportError:
@@ -171,10 +158,12 @@ cells = [
     ),
     code(
         """
-        root = Path("../../shared/data/handeye/ethz_robot_arm_real")
-        if not root.is_dir():
-            print(f"{root.resolve()} is absent (shared/ is not next to this clone): skipping")
-        else:
+        from experiments.data import require_data
+
+        # ../shared/data or the fetched cache; without either a message here, an error in CI
+        data = require_data("the ethz part of this notebook", "handeye/ethz_robot_arm_real")
+        if data is not None:
+            root = data / "handeye" / "ethz_robot_arm_real"
             th, H = hecal.read_pose_csv(root / "hand_base_link_sr300_hinge.csv", quat_order="xyzw")
             te, E = hecal.read_pose_csv(root / "eye_target_ir.csv", quat_order="xyzw")
             est = hecal.estimate_time_offset(th, H, te, E, search=0.5)
@@ -196,9 +185,6 @@ cells = [
     ),
 ]
 
-nb = nbf.v4.new_notebook()
-nb["cells"] = cells
-nb["metadata"]["kernelspec"] = {"name": "python3", "display_name": "Python 3", "language": "python"}
-out = Path(__file__).with_name("01_hand_eye_closed_form.ipynb")
-nbf.write(nb, out)
-print(f"wrote {out}")
+
+if __name__ == "__main__":
+    main(__file__, CELLS)

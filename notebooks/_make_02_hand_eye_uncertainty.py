@@ -1,23 +1,11 @@
-"""Generate notebooks/02_hand_eye_uncertainty.ipynb (outputs cleared).
+"""Generate notebooks/02_hand_eye_uncertainty.ipynb with the shared builder, _build.py.
 
 Run: ``.venv/bin/python notebooks/_make_02_hand_eye_uncertainty.py``
 """
 
-from pathlib import Path
-from textwrap import dedent
+from _build import code, main, md
 
-import nbformat as nbf
-
-
-def md(text):
-    return nbf.v4.new_markdown_cell(dedent(text).strip())
-
-
-def code(text):
-    return nbf.v4.new_code_cell(dedent(text).strip())
-
-
-cells = [
+CELLS = [
     md(
         """
         # 02 · Hand-eye uncertainty: refinement, robustness, covariance vs bound vs posterior
@@ -155,9 +143,6 @@ cells = [
     ),
 ]
 
-nb = nbf.v4.new_notebook()
-nb["cells"] = cells
-nb["metadata"]["kernelspec"] = {"name": "python3", "display_name": "Python 3", "language": "python"}
-out = Path(__file__).with_name("02_hand_eye_uncertainty.ipynb")
-nbf.write(nb, out)
-print(f"wrote {out}")
+
+if __name__ == "__main__":
+    main(__file__, CELLS)

@@ -1,12 +1,11 @@
-"""Writes notebooks/03_robot_models_and_regressor.ipynb (outputs cleared)."""
+"""Generate notebooks/03_robot_models_and_regressor.ipynb with the shared builder, _build.py.
 
-from pathlib import Path
+Run: ``.venv/bin/python notebooks/_make_03_robot_models_and_regressor.py``
+"""
 
-import nbformat as nbf
+from _build import code, main, md
 
-nb = nbf.v4.new_notebook()
-md, code = nbf.v4.new_markdown_cell, nbf.v4.new_code_cell
-nb.cells = [
+CELLS = [
     md(
         "# 03 - Robot models and the dynamic regressor\n\n"
         "The shipped Staubli TX90 and PUMA 560 models, forward kinematics, the regressor "
@@ -54,8 +53,9 @@ nb.cells = [
         "print('|W - pin W|    ', np.abs(W[..., :60] - W_pin).max())"
     ),
     md(
-        "## PUMA 560 against the published reference\nSymPyBotics' golden test state, with Corke's "
-        "toolbox torques (rigid body: no motor inertia, no friction)."
+        "## PUMA 560 against the published reference\nSymPyBotics' golden test state; "
+        "`tests/test_notebook_references.py` checks these torques against Corke's toolbox values "
+        "(rigid body: no motor inertia, no friction)."
     ),
     code(
         "q0 = [0.7504516826728697, 0.8395156106908136, 0.16851233582594916, 0.3849629637427072, "
@@ -64,9 +64,7 @@ nb.cells = [
         "0.273842245476577, 0.17182358900767503]\n"
         "qdd0 = [0.707405815485141, 0.25295715193420953, 0.9763909835998361, 0.8412822676113918, "
         "0.4867768296473465, 0.11480270540937143]\n"
-        "ref = [0.986185688341252, 16.1055550633721, -6.54839494827661, 0.00626452648190803, "
-        "-0.0208972707132494, 5.59805923645945e-5]\n"
-        "print(np.asarray(puma.without_friction().inverse_dynamics(q0, qd0, qdd0)) - ref)"
+        "print(np.asarray(puma.without_friction().inverse_dynamics(q0, qd0, qdd0)))"
     ),
     md(
         "## Base parameters\nOf the 84 parameters of the TX90 (60 inertial, 24 joint terms), 36 "
@@ -79,5 +77,7 @@ nb.cells = [
         "print('|W_base K p - W p|', np.abs(Wb @ np.asarray(bp_all.values) - W @ np.asarray(tx90.parameters)).max())"
     ),
 ]
-nb.metadata["kernelspec"] = {"name": "python3", "display_name": "Python 3", "language": "python"}
-nbf.write(nb, Path(__file__).with_name("03_robot_models_and_regressor.ipynb"))
+
+
+if __name__ == "__main__":
+    main(__file__, CELLS)

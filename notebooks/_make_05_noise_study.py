@@ -1,11 +1,12 @@
-"""Generate notebooks/05_noise_study.ipynb (outputs cleared): python notebooks/_make_05_noise_study.py"""
+"""Generate notebooks/05_noise_study.ipynb with the shared builder, _build.py.
 
-from pathlib import Path
+Run: ``.venv/bin/python notebooks/_make_05_noise_study.py``
+"""
 
-import nbformat as nbf
+from _build import code, main, md
 
-cells = [
-    nbf.v4.new_markdown_cell(
+CELLS = [
+    md(
         "# 05 · A small noise study with the sweep engine\n\n"
         "A sweep is a validated specification (`experiments.spec`); the engine "
         "(`experiments.engine.run`) draws every trial from `fold_in(fold_in(PRNGKey(seed), cell), "
@@ -15,7 +16,7 @@ cells = [
         "transform X grows as the rotation range of the poses shrinks, for hecal's Park-Martin "
         "and OpenCV's Park and Shah, at the seed rig's noise."
     ),
-    nbf.v4.new_code_cell(
+    code(
         "import tempfile\n"
         "import jax\n"
         "jax.config.update('jax_enable_x64', True)\n"
@@ -33,21 +34,21 @@ cells = [
         "))\n"
         "spec.cells()[:2]"
     ),
-    nbf.v4.new_code_cell(
+    code(
         "out = tempfile.mkdtemp() + '/nb05'\n"
         "ds = run(spec, out, progress=False)\n"
         "ds"
     ),
-    nbf.v4.new_markdown_cell(
+    md(
         "Run it again: every chunk has its completion record, so nothing is recomputed and the "
         "same numbers come back."
     ),
-    nbf.v4.new_code_cell(
+    code(
         "again = run(spec, out, progress=False)\n"
         "assert np.array_equal(again.rot_err_X.values, ds.rot_err_X.values, equal_nan=True)\n"
         "int(again.attrs['n_chunks_done'])"
     ),
-    nbf.v4.new_code_cell(
+    code(
         "x = np.rad2deg(ds.rot_range.values)\n"
         "fig, axes = plt.subplots(1, 2, figsize=(10, 4))\n"
         "for s in ds.solver.values:\n"
@@ -61,7 +62,7 @@ cells = [
         "    ax.grid(True, which='both', alpha=0.3)\n"
         "axes[0].legend();"
     ),
-    nbf.v4.new_markdown_cell(
+    md(
         "The error of X grows roughly as the inverse of the rotation range: small rotations "
         "between poses (the seed's small specimen workspace) make hand-eye calibration "
         "ill-conditioned. The full default study (`python -m experiments default`) adds every "
@@ -69,9 +70,7 @@ cells = [
         "dynamic identification, and writes the HTML report."
     ),
 ]
-nb = nbf.v4.new_notebook(cells=cells, metadata={"kernelspec": {"name": "python3",
-                                                               "display_name": "Python 3",
-                                                               "language": "python"}})
-path = Path(__file__).resolve().parent / "05_noise_study.ipynb"
-nbf.write(nb, path)
-print(path)
+
+
+if __name__ == "__main__":
+    main(__file__, CELLS)
