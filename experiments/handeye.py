@@ -11,7 +11,7 @@ One trial (pure JAX, vmapped over a chunk, jit-compiled once per ``n_poses``):
    methods on the absolute poses), optionally followed by the maximum-likelihood refinement of
    ``(X, Z)`` on the absolute poses (``hecal.ml.refine_fast``, the batched solver of the
    same ML problem as ``hecal.refine``, started from that closed form; for an ``AX = XB``
-   method ``Z`` is started from :func:`z_from_x`);
+   method ``Z`` is started from ``hecal.axzb.z_from_x``);
 4. errors against the truth: geodesic rotation error (rad) and translation error (m) of X and Z;
 5. the Cramer-Rao bound at the true X, Z and poses (``hecal.crlb``): the traces of its rotation
    and translation blocks (rad^2, m^2), the floor of the mean squared error of any unbiased
@@ -31,8 +31,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from hecal.axzb import z_from_x
 from hecal.lie import rotation_error, translation_error
-from hecal.losses import _compose, _inv_rt, _mm, _split
+from hecal.ml import refine_batch
+from hecal.se3 import mm
 from hecal.synthetic import random_pose, sample_problem
 
 from .opencv import OPENCV_AXXB, OPENCV_AXZB
@@ -51,7 +53,7 @@ from .task import (
 if TYPE_CHECKING:
     from .spec import SweepSpec
 
-__all__ = ["FACTORS", "HandEyeTask", "available_methods", "draw", "z_from_x", "opencv_estimate"]
+__all__ = ["FACTORS", "HandEyeTask", "available_methods", "draw", "opencv_estimate"]
 
 # The hand-eye factors: name -> (default, low, high, kind); bounds inclusive.
 FACTORS: dict[str, Factor] = {
@@ -110,20 +112,9 @@ def draw(key, v, n: int, outliers: bool = True):
     if not outliers:
         return prob, jnp.zeros((), jnp.int32)
     outlier = jax.random.uniform(ko, (n,)) < v[_F["outlier_fraction"]]
-    gross = _mm(prob.B, jax.vmap(lambda k: random_pose(k, jnp.pi, 0.1))(jax.random.split(kb, n)))
+    gross = mm(prob.B, jax.vmap(lambda k: random_pose(k, jnp.pi, 0.1))(jax.random.split(kb, n)))
     B = jnp.where(outlier[:, None, None], gross, prob.B)
     return prob._replace(B=B), outlier.sum()
-
-
-def z_from_x(A, B, X):
-    """Least-squares ``Z`` given ``X`` from ``Z = A_i X B_i^-1``: chordal mean rotation, mean t."""
-    # (R, t) products as broadcast sums: batched 4x4 matmuls are slow under vmap on CPU
-    R_i, t_i = _compose(*_compose(*_split(A), *_split(X)), *_inv_rt(*_split(B)))
-    M = R_i.sum(0)
-    U, _, Vt = jnp.linalg.svd(M)
-    d = jnp.sign(jnp.linalg.det(U @ Vt))
-    R = U @ jnp.diag(jnp.array([1.0, 1.0, 1.0], dtype=M.dtype).at[2].set(d)) @ Vt
-    return jnp.eye(4, dtype=A.dtype).at[:3, :3].set(R).at[:3, 3].set(t_i.mean(0))
 
 
 def _closed_forms(A, B, axxb: tuple[str, ...], axzb: tuple[str, ...]):
@@ -140,42 +131,6 @@ def _closed_forms(A, B, axxb: tuple[str, ...], axzb: tuple[str, ...]):
     for m in axzb:
         out.append(tuple(axzb_mod.solve(A, B, m)))
     return out
-
-
-def _refine_chunk(A, B, X0, Z0, noise):
-    """ML refinement of ``(X, Z)`` on the absolute poses for a chunk: ``(X, Z, converged)``.
-
-    Shapes: ``A, B (C, N, 4, 4)``, starts ``X0, Z0 (C, M, 4, 4)`` (M closed forms per trial).
-    ``hecal.ml.refine_fast`` with its fixed first-order Hessian for every start; where that
-    has not converged in 12 steps (gross outliers make the first-order model poor), the same
-    solver with the Gauss-Newton Hessian recomputed at every step, from the same start, replaces
-    it. The fallback is a branch at the chunk level (``lax.cond`` on "any identifiable member
-    failed"), so chunks of clean trials never pay for the Jacobians; every member's result
-    depends on its own data only (finished members are frozen), whatever else is in its chunk.
-    """
-    from hecal.ml import refine_fast
-
-    per_start = (None, None, 0, 0, None)
-    per_trial = (0, 0, 0, 0, 0)
-
-    def solve(**kw):
-        def one(A, B, X0, Z0, nz):
-            e = refine_fast(A, B, X0, Z0, nz, **kw)
-            return e.X, e.Z, e.converged, e.identifiable
-
-        return jax.vmap(jax.vmap(one, per_start), per_trial)(A, B, X0, Z0, noise)
-
-    Xf, Zf, okf, ident = solve()
-    # an unidentifiable member (degenerate motions) converges under no Hessian: it keeps its
-    # first-order iterate, reported not converged, and does not send its chunk to the fallback
-    keep = okf | ~ident
-
-    def fallback(_):
-        Xg, Zg, okg, _ = solve(hessian="gauss_newton", max_steps=50)
-        m = keep[..., None, None]
-        return jnp.where(m, Xf, Xg), jnp.where(m, Zf, Zg), jnp.where(keep, okf, okg)
-
-    return jax.lax.cond(jnp.all(keep), lambda _: (Xf, Zf, okf), fallback, None)
 
 
 def _bound(A_true, B_true, X, Z, noise):
@@ -205,7 +160,7 @@ def batched_trial(
     """The compiled chunk function ``(seed_key, cells, trials, values) -> dict of arrays``.
 
     Three stages: the draw and the closed forms (vmapped per trial), the refinement of every
-    start (a chunk-level function, see :func:`_refine_chunk`), the errors and the bound
+    start (``hecal.ml.refine_batch``, with its Gauss-Newton fallback), the errors and the bound
     (vmapped per trial).
     """
 
@@ -256,7 +211,8 @@ def batched_trial(
         ref = None
         if refine and M:
             # every start gets (X, Z) from the absolute-pose ML problem
-            ref = _refine_chunk(prob.A, prob.B, X0, Z0, jax.vmap(_noise)(values))
+            est = refine_batch(prob.A, prob.B, X0, Z0, jax.vmap(_noise)(values))
+            ref = (est.X, est.Z, est.converged)
         return jax.vmap(score)(prob, n_out, values, X0, Z0, ref)
 
     return jax.jit(chunk)

@@ -11,7 +11,7 @@ The path: ``problem = hecal.eye_to_hand(T_base_gripper, T_cam_target, noise=...)
 ``hecal.ml``) is for ``jit`` / ``vmap``.
 """
 
-from . import lie, synthetic
+from . import lie, se3, synthetic
 from .lie import check_pose_pairs, check_poses
 
 # --- closed form ------------------------------------------------------------------------------
@@ -58,6 +58,7 @@ from .sampling import Posterior, posterior
 
 __all__ = [
     "lie",
+    "se3",
     "synthetic",
     "check_poses",
     "check_pose_pairs",

@@ -136,8 +136,11 @@ def crlb_arrays(A, B, X, Z, noise, rtol=None) -> Covariance:
 _crlb_jit = jax.jit(crlb_arrays, static_argnames=("rtol",))
 
 
-def crlb(A, B, X, Z=None, noise: NoiseModel | None = None) -> Float[Array, "p p"]:
+def crlb(A, B, X=None, Z=None, noise: NoiseModel | None = None) -> Float[Array, "p p"]:
     """Cramer-Rao bound on the tangent perturbation of X (6x6) or (X, Z) (12x12).
+
+    ``crlb(problem, X, Z)`` takes a ``hecal.Problem`` (its ``A``, ``B`` and propagated noise:
+    build it from the true poses for the bound of a simulated design), or the arrays as below.
 
     ``A``, ``B``: the true (noise-free) poses, shape ``(N, 4, 4)``; motion pairs when ``Z`` is
     None (``A_k X = X B_k``), absolute poses otherwise (``A_k X = Z B_k``). ``noise``: the
@@ -146,6 +149,12 @@ def crlb(A, B, X, Z=None, noise: NoiseModel | None = None) -> Float[Array, "p p"
     Returns the bound in the layout of ``Estimate.covariance``, with ``+inf`` along directions the
     data do not determine (see the module docstring); use ``crlb_arrays`` for rank and null space.
     """
+    from .problem import Problem
+
+    if isinstance(A, Problem):  # crlb(problem, X, Z): its poses and propagated noise
+        problem, X, Z = A, B, X
+        A, B = problem.A, problem.B
+        noise = problem.noise if noise is None else noise
     if noise is None:
         raise ValueError("crlb needs the noise model: pass noise=hecal.NoiseModel(...).")
     A, B = check_pose_pairs(A, B, min_count=1)

@@ -59,6 +59,11 @@ _FRAMES = {
 }
 
 
+#: exit codes: bad input, degenerate motions (hecal.DegenerateMotionError), data that fit no
+#: reading of the stated conventions (hecal.InconsistentDataError)
+EXIT_BAD_INPUT, EXIT_DEGENERATE, EXIT_INCONSISTENT = 2, 3, 4
+
+
 class CLIError(ValueError):
     """A problem with the user's input, reported without a traceback (exit code 2)."""
 
@@ -113,6 +118,20 @@ def build_parser() -> argparse.ArgumentParser:
             default=0.0,
             help=f"translation noise std of {'robot' if side == 'A' else 'tracker'} (m)",
         )
+    c.add_argument(
+        "--robust",
+        choices=("huber", "cauchy", "ransac"),
+        default=None,
+        help="robust estimation (ransac needs the noise stds): gross outliers are found and "
+        "left out",
+    )
+    c.add_argument(
+        "--on-degenerate",
+        choices=("raise", "warn"),
+        default="raise",
+        help="motions that do not determine X and Z: refuse (exit code 3, the default) or "
+        "write the estimate with identifiable=false and infinite variance along the direction",
+    )
     c.add_argument(
         "--invert-robot", action="store_true", help="the robot file holds T_gripper_base"
     )
@@ -211,71 +230,30 @@ def _log(quiet: bool, msg: str) -> None:
 
 
 def _build_problem(setup, T_bg, T_ct, noise_args, file_robot=None, file_tracker=None):
-    """``A``, ``B`` of ``A_k X = Z B_k`` for a setup (``hecal.solve`` builders), and their noise.
+    """The ``hecal.Problem`` of the setup from the poses and the noise of the files.
 
     ``noise_args = (rot_robot, trans_robot, rot_tracker, trans_tracker)`` describe the poses as
     stored in the files; ``file_robot`` / ``file_tracker`` are those stored poses when the CLI
-    inverted them (else None). Each inversion ``T -> T^-1``, ours or a builder's, maps the
-    right-perturbation covariance by ``Ad_T`` (``hecal.noise.inverted``); ``robot_world`` swaps
-    the roles (A is the tracker there).
+    inverted them (else None): each such inversion maps the right-perturbation covariance by
+    ``Ad_T`` (``hecal.noise.inverted``) before the builder carries it through the setup.
     """
-    from . import solve
     from .noise import NoiseModel, inverted
+    from .problem import build
 
     rot_r, trans_r, rot_t, trans_t = noise_args
-    build = {
-        "eye_in_hand": solve.eye_in_hand,
-        "eye_to_hand": solve.eye_to_hand,
-        "robot_world": solve.robot_world,
-    }[setup]
-    A, B = (np.asarray(T) for T in build(T_bg, T_ct))
-    robot = NoiseModel(rot_r, trans_r, rot_r, trans_r)
-    tracker = NoiseModel(rot_t, trans_t, rot_t, trans_t)
-    if bool(robot.is_unspecified) and bool(tracker.is_unspecified):
-        return A, B, NoiseModel()
-    if setup == "eye_to_hand" and file_robot is None and file_tracker is None:
-        return A, B, NoiseModel(rot_r, trans_r, rot_t, trans_t)
-    n = A.shape[0]
-    S_r = np.asarray(robot.covariances(n)[0])
-    S_t = np.asarray(tracker.covariances(n)[0])
-    if file_robot is not None:
-        S_r = np.asarray(inverted(S_r, file_robot))
-    if file_tracker is not None:
-        S_t = np.asarray(inverted(S_t, file_tracker))
-    if setup == "eye_to_hand":
-        cov_A, cov_B = S_r, S_t
-    elif setup == "eye_in_hand":
-        cov_A, cov_B = S_r, inverted(S_t, T_ct)
-    else:
-        cov_A, cov_B = S_t, inverted(S_r, T_bg)
-    # Symmetrise: the products above are symmetric only to rounding.
-    cov_A = 0.5 * (np.asarray(cov_A) + np.swapaxes(cov_A, -1, -2))
-    cov_B = 0.5 * (np.asarray(cov_B) + np.swapaxes(cov_B, -1, -2))
-    return A, B, NoiseModel.from_covariances(cov_A=cov_A, cov_B=cov_B)
-
-
-def _initial_guess(A, B, method: str):
-    from .solve import relative_motions, solve_axxb, solve_axzb
-
-    axzb, axxb = _methods()
-    if method in axzb:
-        X0, Z0 = solve_axzb(A, B, method=method)
-        return np.asarray(X0), np.asarray(Z0)
-    if method in axxb:
-        Am, Bm = relative_motions(A, B, "consecutive")
-        X0 = np.asarray(solve_axxb(Am, Bm, method=method))
-        # Z from A_k X = Z B_k: chordal mean of the rotations, mean of the translations.
-        Zk = A @ X0 @ np.linalg.inv(B)
-        U, _, Vt = np.linalg.svd(Zk[:, :3, :3].sum(0))
-        R = U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt
-        Z0 = np.eye(4, dtype=A.dtype)
-        Z0[:3, :3] = R
-        Z0[:3, 3] = Zk[:, :3, 3].mean(0)
-        return X0, Z0
-    raise CLIError(
-        f"unknown --method {method!r}; AX=ZB methods: {', '.join(axzb)}; "
-        f"AX=XB methods: {', '.join(axxb)}."
-    )
+    noise = NoiseModel(rot_A=rot_r, trans_A=trans_r, rot_B=rot_t, trans_B=trans_t)
+    flipped = file_robot is not None or file_tracker is not None
+    if flipped and not bool(noise.is_unspecified):
+        n = len(T_bg)
+        S_r = np.asarray(noise.side_covariances("A", n, np.float64))
+        S_t = np.asarray(noise.side_covariances("B", n, np.float64))
+        if file_robot is not None:
+            S_r = np.asarray(inverted(S_r, file_robot))
+        if file_tracker is not None:
+            S_t = np.asarray(inverted(S_t, file_tracker))
+        sym = lambda S: 0.5 * (S + np.swapaxes(S, -1, -2))  # noqa: E731
+        noise = NoiseModel(cov_A=sym(S_r), cov_B=sym(S_t))
+    return build(setup, T_bg, T_ct, noise)
 
 
 def _transform_entry(T, cov6, frame: str) -> dict:
@@ -378,17 +356,18 @@ def calibrate(args: argparse.Namespace):
         T_a = np.linalg.inv(T_a)
     if args.invert_tracker:
         T_b = np.linalg.inv(T_b)
-    A, B, noise = _build_problem(args.setup, T_a, T_b, noise_args, file_a, file_b)
+    problem = _build_problem(args.setup, T_a, T_b, noise_args, file_a, file_b)
+    A, B, noise = np.asarray(problem.A), np.asarray(problem.B), problem.noise
     unknown_noise = bool(noise.is_unspecified)
     if unknown_noise and args.posterior:
         raise CLIError(
             "--posterior needs the sensor noise: pass --noise-rot-A/--noise-trans-A (robot) and "
             "--noise-rot-B/--noise-trans-B (tracker), in rad and m."
         )
-    _log(q, f"closed form ({args.method}) on {len(A)} pose pairs")
-    X0, Z0 = _initial_guess(A, B, args.method)
-    _log(q, "maximum-likelihood refinement")
-    est = hecal.refine(A, B, X0, Z0, noise=noise)
+    _log(q, f"calibrating {len(A)} pose pairs (closed form {args.method}, then ML)")
+    est = hecal.calibrate(
+        problem, method=args.method, robust=args.robust, on_degenerate=args.on_degenerate
+    )
     cov = np.asarray(est.covariance, dtype=np.float64)
     X, Z = np.asarray(est.X), np.asarray(est.Z)
     fX, fZ = _FRAMES[args.setup]
@@ -398,6 +377,13 @@ def calibrate(args: argparse.Namespace):
         "method": args.method,
         "n_pairs": int(len(A)),
         "converged": bool(np.asarray(est.converged)),
+        "identifiable": bool(np.asarray(est.identifiable)),
+        "rank": int(np.asarray(est.rank)),
+        "unobservable": "" if bool(np.asarray(est.identifiable)) else est.unobservable(),
+        "chi2": float(est.chi2),
+        "dof": int(est.dof),
+        "chi2_pvalue": float(est.chi2_pvalue()),
+        "robust": args.robust,
         "model": "A_k X = Z B_k on absolute poses, right-perturbation noise (hecal.losses)",
         "noise": {
             "rot_A_rad": args.noise_rot_A,
@@ -414,7 +400,6 @@ def calibrate(args: argparse.Namespace):
         "covariance_layout": "delta = (delta_X, delta_Z), each (translation m, rotation rad), "
         "T_true = T_est @ exp(delta)",
         "residuals": _residual_summary(X, Z, A, B),
-        "closed_form": {"X": X0.tolist(), "Z": Z0.tolist()},
     }
     if pairing is not None:
         result["pairing"] = pairing
@@ -463,6 +448,8 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     import jax
 
+    import hecal
+
     # An application, not a library call: calibrate in double precision (the library itself
     # follows the dtype of its inputs).
     jax.config.update("jax_enable_x64", True)
@@ -475,10 +462,16 @@ def main(argv: list[str] | None = None) -> int:
 
             write_report(args.report, result, None if post is None else post.tangent)
             _log(args.quiet, f"wrote {args.report}")
+    except hecal.DegenerateMotionError as e:
+        print(f"hecal: error: degenerate motion: {e}", file=sys.stderr)
+        return EXIT_DEGENERATE
+    except hecal.InconsistentDataError as e:
+        print(f"hecal: error: inconsistent data: {e}", file=sys.stderr)
+        return EXIT_INCONSISTENT
     except (ValueError, OSError) as e:
         # Bad input: a message that names the problem, no traceback.
         print(f"hecal: error: {e}", file=sys.stderr)
-        return 2
+        return EXIT_BAD_INPUT
     return 0
 
 

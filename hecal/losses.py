@@ -53,6 +53,19 @@ import jaxlie
 from jaxtyping import Array, Float
 
 from .noise import NoiseModel
+from .se3 import adjoint as _adjoint
+from .se3 import adjoint_inv as _adjoint_inv
+from .se3 import coeffs as _coeffs
+from .se3 import compose as _compose
+from .se3 import exp_rt as _exp_rt
+from .se3 import inverse as _inv
+from .se3 import inverse_rt as _inv_rt
+from .se3 import log_rt as _log_rt
+from .se3 import mm as _mm
+from .se3 import mv as _mv
+from .se3 import pose as _pose
+from .se3 import so3_log as _so3_log
+from .se3 import split as _split
 
 __all__ = [
     "motion_residuals",
@@ -74,152 +87,6 @@ __all__ = [
 
 def _se3(T):
     return jaxlie.SE3.from_matrix(T)
-
-
-# Lean matrix forms of exp / log / adjoint. They compute the same maps as jaxlie (checked in the
-# tests) but skip the quaternion round trip, which makes the residuals several times cheaper to
-# compile under the solvers' nested jacfwd / linearize. Poses travel as (R, t): products of 3x3
-# blocks are written as broadcast-and-sum (``_mm``, ``_mv``) and the log picks its axis without
-# a gather, so that under vmap XLA fuses the whole residual into a few loops over the batch
-# (batched dots of 3x3 / 4x4 blocks, and a gather's transpose, a scatter, run one tiny item at a
-# time on CPU: together 2-3x the cost of the residual gradient).
-
-
-def _mm(a, b):
-    return jnp.sum(a[..., :, :, None] * b[..., None, :, :], axis=-2)
-
-
-def _mv(a, x):
-    return jnp.sum(a * x[..., None, :], axis=-1)
-
-
-def _hat(w):
-    z = jnp.zeros_like(w[..., 0])
-    return jnp.stack(
-        [
-            jnp.stack([z, -w[..., 2], w[..., 1]], -1),
-            jnp.stack([w[..., 2], z, -w[..., 0]], -1),
-            jnp.stack([-w[..., 1], w[..., 0], z], -1),
-        ],
-        -2,
-    )
-
-
-def _coeffs(theta2):
-    """``sin t / t``, ``(1 - cos t) / t^2``, ``(t - sin t) / t^3`` with series near 0."""
-    small = theta2 < 1e-3
-    t2 = jnp.where(small, 1.0, theta2)
-    t = jnp.sqrt(t2)
-    a = jnp.where(small, 1 - theta2 / 6 + theta2**2 / 120, jnp.sin(t) / t)
-    b = jnp.where(small, 0.5 - theta2 / 24 + theta2**2 / 720, (1 - jnp.cos(t)) / t2)
-    c = jnp.where(small, 1 / 6 - theta2 / 120 + theta2**2 / 5040, (t - jnp.sin(t)) / (t2 * t))
-    return a, b, c
-
-
-def _split(T):
-    return T[..., :3, :3], T[..., :3, 3]
-
-
-def _pose(R, t):
-    top = jnp.concatenate([R, t[..., None]], -1)
-    bottom = jnp.broadcast_to(jnp.array([0, 0, 0, 1], R.dtype), top.shape[:-2] + (1, 4))
-    return jnp.concatenate([top, bottom], -2)
-
-
-def _exp_rt(xi):
-    """``exp(xi)`` as ``(R, t)``, xi = (rho, omega) (jaxlie order)."""
-    rho, w = xi[..., :3], xi[..., 3:]
-    W = _hat(w)
-    a, b, c = _coeffs(jnp.sum(w**2, -1))
-    eye = jnp.eye(3, dtype=xi.dtype)
-    W2 = _mm(W, W)
-    R = eye + a[..., None, None] * W + b[..., None, None] * W2
-    V = eye + b[..., None, None] * W + c[..., None, None] * W2
-    return R, _mv(V, rho)
-
-
-def _se3_exp(xi):
-    """``exp(xi)`` as a 4x4 matrix, xi = (rho, omega) (jaxlie order)."""
-    return _pose(*_exp_rt(xi))
-
-
-def _compose(R1, t1, R2, t2):
-    """``(R1, t1) (R2, t2)``."""
-    return _mm(R1, R2), _mv(R1, t2) + t1
-
-
-def _inv_rt(R, t):
-    Rt = jnp.swapaxes(R, -1, -2)
-    return Rt, -_mv(Rt, t)
-
-
-def _so3_log(R):
-    """Rotation vector of R (|w| <= pi), accurate near 0 and near pi."""
-    v = 0.5 * jnp.stack(
-        [R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]], -1
-    )
-    cos = 0.5 * (R[..., 0, 0] + R[..., 1, 1] + R[..., 2, 2] - 1.0)
-    sin = jnp.sqrt(jnp.sum(v**2, -1))
-    theta = jnp.arctan2(sin, cos)
-    # Generic and small angles: w = theta / sin * v (series 1 + t^2 / 6 near 0).
-    small = sin < 1e-6
-    factor = jnp.where(small, 1.0 + theta**2 / 6, theta / jnp.where(small, 1.0, sin))
-    w_generic = factor[..., None] * v
-    # Near pi, v loses the axis: read it from the symmetric part, a a^T = (S - cos I) / (1 - cos),
-    # the column of its largest diagonal entry (picked by masks, not a gather).
-    S = 0.5 * (R + jnp.swapaxes(R, -1, -2))
-    aaT = (S - cos[..., None, None] * jnp.eye(3, dtype=R.dtype)) / jnp.maximum(1.0 - cos, 1.0)[
-        ..., None, None
-    ]
-    d0, d1, d2 = aaT[..., 0, 0], aaT[..., 1, 1], aaT[..., 2, 2]
-    j0 = (d0 >= d1) & (d0 >= d2)
-    j1 = ~j0 & (d1 >= d2)
-    col = jnp.where(
-        j0[..., None], aaT[..., :, 0], jnp.where(j1[..., None], aaT[..., :, 1], aaT[..., :, 2])
-    )
-    dj = jnp.where(j0, d0, jnp.where(j1, d1, d2))
-    axis = col / jnp.sqrt(jnp.maximum(dj, 1e-30))[..., None]
-    sgn = jnp.where(jnp.sum(axis * v, -1) < 0, -1.0, 1.0)
-    w_pi = (sgn * theta)[..., None] * axis
-    return jnp.where((cos < -0.9)[..., None], w_pi, w_generic)
-
-
-def _log_rt(R, t):
-    """``log((R, t))`` = (rho, omega) in jaxlie order."""
-    w = _so3_log(R)
-    W = _hat(w)
-    theta2 = jnp.sum(w**2, -1)
-    a, b, _ = _coeffs(theta2)
-    small = theta2 < 1e-3
-    # V^-1 = I - W / 2 + d W^2, d = (1 - a / (2 b)) / theta^2 (series 1/12 + theta^2 / 720).
-    d = jnp.where(small, 1 / 12 + theta2 / 720, (1 - a / (2 * b)) / jnp.where(small, 1.0, theta2))
-    Vinv = jnp.eye(3, dtype=R.dtype) - 0.5 * W + d[..., None, None] * _mm(W, W)
-    return jnp.concatenate([_mv(Vinv, t), w], -1)
-
-
-def _se3_log(T):
-    """``log(T)`` = (rho, omega) in jaxlie order."""
-    return _log_rt(*_split(T))
-
-
-def _inv(T):
-    return _pose(*_inv_rt(*_split(T)))
-
-
-def _adjoint_inv(X):
-    """``Ad_{X^-1}`` in jaxlie order: ``[[R^T, -R^T [t]x], [0, R^T]]``."""
-    Rt = X[:3, :3].T
-    top = jnp.concatenate([Rt, -_mm(Rt, _hat(X[:3, 3]))], -1)
-    bottom = jnp.concatenate([jnp.zeros_like(Rt), Rt], -1)
-    return jnp.concatenate([top, bottom], -2)
-
-
-def _adjoint(T):
-    """``Ad_T`` in jaxlie order, batched: ``[[R, [t]x R], [0, R]]``."""
-    R, t = T[..., :3, :3], T[..., :3, 3]
-    top = jnp.concatenate([R, _mm(_hat(t), R)], -1)
-    bottom = jnp.concatenate([jnp.zeros_like(R), R], -1)
-    return jnp.concatenate([top, bottom], -2)
 
 
 def first_order_jacobian(B: Float[Array, "N 4 4"], absolute: bool) -> Float[Array, "N 6 p"]:

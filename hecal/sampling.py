@@ -168,8 +168,8 @@ def _log_prob_batch(thetas, X, Z, A, B, noise, ndelta: int, scale: bool):
 
 def posterior(
     estimate,
-    A: Float[Array, "N 4 4"],
-    B: Float[Array, "N 4 4"],
+    A,
+    B: Float[Array, "N 4 4"] | None = None,
     noise=None,
     n_samples: int = 100_000,
     seed: int | np.random.Generator | None = 0,
@@ -179,15 +179,18 @@ def posterior(
     progress: bool = False,
     moves: Any = None,
 ) -> Posterior:
-    """Sample the posterior of X (and Z) around ``estimate`` (the output of ``hecal.refine``).
+    """Sample the posterior of X (and Z) around ``estimate`` (the output of ``hecal.calibrate``).
 
-    ``A``, ``B`` and ``noise`` must be those the estimate was refined on (same conventions as
-    ``hecal.refine``: without ``estimate.Z`` the model is ``A_k X = X B_k`` on motion pairs, with
-    it ``A_k X = Z B_k`` on absolute poses). ``noise`` defaults to ``estimate.noise`` when the
-    estimate carries one. See the module docstring for the model, the prior and the sampler.
+    ``posterior(estimate, problem)`` with the ``hecal.Problem`` it was calibrated on, or
+    ``posterior(estimate, A, B, noise)`` with the arrays (without ``estimate.Z`` the model is
+    ``A_k X = X B_k`` on motion pairs, with it ``A_k X = Z B_k`` on absolute poses). See the
+    module docstring for the model, the prior and the sampler.
     """
     from .lie import check_pose_pairs
+    from .problem import Problem
 
+    if isinstance(A, Problem):  # posterior(estimate, problem): its poses and noise
+        A, B, noise = A.A, A.B, (A.noise if noise is None else noise)
     A, B = check_pose_pairs(A, B, min_count=2)
     if A.ndim != 3:
         raise ValueError(

@@ -29,7 +29,10 @@ from jaxtyping import Array, Float
 from . import axxb, axzb
 from .diagnostics import check_observability
 from .lie import check_pose_pairs, inverse
-from .losses import _compose, _inv_rt, _pose, _split
+from .se3 import compose as _compose
+from .se3 import inverse_rt as _inv_rt
+from .se3 import pose as _pose
+from .se3 import split as _split
 
 __all__ = [
     "AXXB_METHODS",

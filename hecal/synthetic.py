@@ -21,8 +21,8 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float, PRNGKeyArray
 
 from .lie import inverse
-from .losses import _mm
-from .losses import _se3_exp as exp  # the lean matrix form: fuses under vmap (same map as jaxlie)
+from .se3 import exp  # the lean matrix forms: fuse under vmap (same maps as jaxlie)
+from .se3 import mm as _mm
 
 __all__ = ["SyntheticProblem", "random_pose", "perturb", "sample_problem"]
 

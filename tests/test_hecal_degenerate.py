@@ -9,6 +9,7 @@ on the same poses while ours raises and names the unobservable axis.
 import cv2
 import numpy as np
 import pytest
+from _hecal import arrays
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
@@ -83,7 +84,7 @@ def test_planar_motion_is_refused_everywhere_and_names_the_axis():
     rng, X, Z = truth()
     Tbg = planar_robot(rng)
     Tct = eye_in_hand_data(Tbg, X, Z)
-    A, B = hecal.eye_in_hand(Tbg, Tct)
+    A, B = arrays(hecal.eye_in_hand(Tbg, Tct))
     Am, Bm = motions(A, B)
     # the motions of the hand turn about its z axis, the unobservable direction of t_X
     with pytest.raises(ValueError, match=r"planar motion.*n = \[ ?-?0\.?,? +-?0\.?,? +1\.?\]") as e:
@@ -166,7 +167,7 @@ def test_pure_translation_is_refused():
     rng, X, Z = truth(2)
     Tbg = np.stack([pose(np.eye(3), rng.uniform(-0.3, 0.3, 3)) for _ in range(N)])
     Tct = eye_in_hand_data(Tbg, X, Z)
-    A, B = hecal.eye_in_hand(Tbg, Tct)
+    A, B = arrays(hecal.eye_in_hand(Tbg, Tct))
     Am, Bm = motions(A, B)
     for fn in (
         lambda: hecal.solve_axxb(Am, Bm),
@@ -233,7 +234,7 @@ def test_malformed_input_is_refused_at_every_entry_point():
     rng, X, Z = truth(6)
     Tbg = general_robot(rng)
     Tct = eye_in_hand_data(Tbg, X, Z)
-    A, B = hecal.eye_in_hand(Tbg, Tct)
+    A, B = arrays(hecal.eye_in_hand(Tbg, Tct))
     A, B = np.asarray(A), np.asarray(B)
     Am, Bm = motions(A, B)
     nan = Tct.copy()
@@ -304,7 +305,7 @@ def test_small_real_rotations_with_tracker_noise_are_accepted(dtype):
 def test_min_angle_lets_the_user_demand_more_rotation():
     rng, X, Z = truth(9)
     Tbg = general_robot(rng, 10, max_angle=np.deg2rad(3.0))
-    Am, Bm = motions(*hecal.eye_in_hand(Tbg, eye_in_hand_data(Tbg, X, Z)))
+    Am, Bm = motions(*arrays(hecal.eye_in_hand(Tbg, eye_in_hand_data(Tbg, X, Z))))
     check_observability(Am, Bm)
     with pytest.raises(ValueError, match="pure translation"):
         check_observability(Am, Bm, min_angle=np.deg2rad(30.0))

@@ -22,6 +22,7 @@ counterpart.
 
 import numpy as np
 import pytest
+from _hecal import arrays
 from _rigid import pose as _pose
 from _rigid import rot as _rot
 
@@ -177,7 +178,9 @@ def test_solve_axzb_matches_calibrate_robot_world_hand_eye(method):
         method=CV_AXZB[method],
     )
     cv_base2world, cv_gripper2cam = _pose(out[0], out[1].ravel()), _pose(out[2], out[3].ravel())
-    Xe, Ze = hecal.solve_axzb(*hecal.robot_world(T_base_gripper, T_cam_world), method=method)
+    Xe, Ze = hecal.solve_axzb(
+        *arrays(hecal.robot_world(T_base_gripper, T_cam_world)), method=method
+    )
     np.testing.assert_allclose(Xe, cv_base2world, atol=SAME)
     np.testing.assert_allclose(Ze, cv_gripper2cam, atol=SAME)
     # and they are what the docstring says: X = T_world_base, Z = T_cam_gripper

@@ -87,10 +87,10 @@ def test_ensemble_refuses_bad_setup():
 
 import equinox as eqx  # noqa: E402
 import jax  # noqa: E402
+from _hecal import refine  # noqa: E402
 
 from hecal import synthetic  # noqa: E402
 from hecal.lie import exp  # noqa: E402
-from hecal.ml import refine  # noqa: E402
 from hecal.noise import NoiseModel  # noqa: E402
 from hecal.sampling import posterior  # noqa: E402
 

@@ -6,9 +6,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from _hecal import refine
 
 import hecal
-from hecal import lie, losses, synthetic
+from hecal import lie, se3, synthetic
 from hecal.ml import refine_arrays
 
 N = 6
@@ -39,13 +40,13 @@ def test_lean_exp_log_match_matrix_exponential():
     angles = np.array([0.0, 1e-9, 1e-5, 1e-2, 0.3, 1.0, 2.0, 3.0, np.pi - 1e-4, np.pi - 1e-7])
     xi = np.concatenate([rng.normal(size=(10, 3)), axes * angles[:, None]], axis=1)
     twist = np.zeros((10, 4, 4))
-    twist[:, :3, :3] = np.asarray(losses._hat(jnp.asarray(xi[:, 3:])))
+    twist[:, :3, :3] = np.asarray(se3.hat(jnp.asarray(xi[:, 3:])))
     twist[:, :3, 3] = xi[:, :3]
     T_ref = np.stack([expm(m) for m in twist])
-    np.testing.assert_allclose(losses._se3_exp(jnp.asarray(xi)), T_ref, atol=1e-12)
+    np.testing.assert_allclose(se3.exp(jnp.asarray(xi)), T_ref, atol=1e-12)
     # log inverts exp (|omega| < pi); near pi the rotation axis comes from the symmetric part.
-    np.testing.assert_allclose(losses._se3_log(jnp.asarray(T_ref)), xi, atol=1e-7)
-    np.testing.assert_allclose(losses._se3_log(jnp.asarray(T_ref))[:8], xi[:8], atol=1e-11)
+    np.testing.assert_allclose(se3.log(jnp.asarray(T_ref)), xi, atol=1e-7)
+    np.testing.assert_allclose(se3.log(jnp.asarray(T_ref))[:8], xi[:8], atol=1e-11)
 
 
 @pytest.mark.parametrize("backend", ["optimistix", "jaxopt"])
@@ -54,13 +55,13 @@ def test_lean_exp_log_match_matrix_exponential():
 def test_noise_free_recovery(absolute, solver, backend):
     p, X0, Z0 = _problem(0)
     if absolute:
-        est = hecal.refine(p.A, p.B, X0, Z0, solver=solver, backend=backend)
+        est = refine(p.A, p.B, X0, Z0, solver=solver, backend=backend)
         assert lie.rotation_error(est.Z, p.Z) < 1e-9
         assert lie.translation_error(est.Z, p.Z) < 1e-9
         assert est.covariance.shape == (12, 12)
     else:
         A, B = _motions(p)
-        est = hecal.refine(A, B, X0, solver=solver, backend=backend)
+        est = refine(A, B, X0, solver=solver, backend=backend)
         assert est.Z is None and est.covariance.shape == (6, 6)
     assert bool(est.converged)
     assert lie.rotation_error(est.X, p.X) < 1e-9
@@ -70,11 +71,11 @@ def test_noise_free_recovery(absolute, solver, backend):
 def test_closed_form_initialisation_and_unknown_noise_scale():
     """X0 = None starts from hecal.solve_axzb; unknown noise estimates the variance factor."""
     p, _, _ = _problem(3, noisy=True)
-    est = hecal.refine(p.A, p.B, absolute=True)
+    est = refine(p.A, p.B, absolute=True)
     assert bool(est.converged)
     # sigma2 = 2 cost / (6N - 12) with unit weights: a positive, finite factor.
     np.testing.assert_allclose(est.sigma2, 2 * est.cost / (6 * N - 12), rtol=1e-12)
-    known = hecal.refine(p.A, p.B, est.X, est.Z, noise=hecal.NoiseModel(**NOISE))
+    known = refine(p.A, p.B, est.X, est.Z, noise=hecal.NoiseModel(**NOISE))
     assert lie.rotation_error(known.X, p.X) < 0.05 and lie.translation_error(known.X, p.X) < 0.05
 
 
@@ -109,8 +110,8 @@ def test_float32():
 
 def test_not_converged_is_reported():
     p, X0, Z0 = _problem(0)
-    with pytest.warns(UserWarning, match="did not converge"):
-        est = hecal.refine(p.A, p.B, X0, Z0, solver="gn", max_steps=1)
+    with pytest.warns(RuntimeWarning, match="did not meet its tolerance"):
+        est = refine(p.A, p.B, X0, Z0, solver="gn", max_steps=1)
     assert not bool(est.converged)
 
 
@@ -127,7 +128,7 @@ def test_derivative_wrt_measurements_matches_finite_differences():
     def x_of(eps):
         A = p.A.at[0].set(p.A[0] @ lie.exp(eps * v))
         est = refine_arrays(A, p.B, X0, Z0, noise, solver="gn")
-        return losses._se3_log(lie.inverse(p.X) @ est.X)
+        return se3.log(lie.inverse(p.X) @ est.X)
 
     _, d_fwd = jax.jvp(x_of, (0.0,), (1.0,))
     h = 1e-5
@@ -150,19 +151,19 @@ def test_derivative_wrt_measurements_matches_finite_differences():
 def test_bad_noise_model_refused(kwargs, match):
     p, X0, Z0 = _problem(0)
     with pytest.raises(ValueError, match=match):
-        hecal.refine(p.A, p.B, X0, Z0, noise=hecal.NoiseModel(**kwargs))
+        refine(p.A, p.B, X0, Z0, noise=hecal.NoiseModel(**kwargs))
 
 
 def test_bad_arguments_refused():
     p, X0, Z0 = _problem(0)
     with pytest.raises(ValueError, match="solver"):
-        hecal.refine(p.A, p.B, X0, Z0, solver="bfgs")
+        refine(p.A, p.B, X0, Z0, solver="bfgs")
     with pytest.raises(ValueError, match="robust"):
-        hecal.refine(p.A, p.B, X0, Z0, robust="tukey")
+        refine(p.A, p.B, X0, Z0, robust="tukey")
     with pytest.raises(ValueError, match="shape"):
-        hecal.refine(p.A[:, :3], p.B, X0, Z0)
+        refine(p.A[:, :3], p.B, X0, Z0)
     with pytest.raises(TypeError, match="NoiseModel"):
-        hecal.refine(p.A, p.B, X0, Z0, noise=(1e-3, 1e-3))
+        refine(p.A, p.B, X0, Z0, noise=(1e-3, 1e-3))
 
 
 def _planar(noisy):
@@ -192,8 +193,11 @@ def test_planar_motion_not_confidently_wrong():
     A, B, X, X0 = _planar(noisy=False)
     with pytest.raises(ValueError):  # the closed form refuses, naming the direction
         hecal.solve_axxb(A, B)
-    with pytest.warns(UserWarning, match="do not determine 1 direction"):
-        est = hecal.refine(A, B, X0)
+    with pytest.raises(hecal.DegenerateMotionError, match="planar motion") as err:
+        refine(A, B, X0)  # refused by default, naming the direction
+    assert err.value.kind == "planar" and "translation of X along n" in err.value.direction
+    with pytest.warns(hecal.NotIdentifiableWarning, match="do not determine translation of X"):
+        est = refine(A, B, X0, on_degenerate="warn")
     assert not bool(est.identifiable) and int(est.rank) == 5
     # The unobservable direction: translation of X along the common axis, in X's frame.
     n_body = X[:3, :3].T @ np.array([0.0, 0.0, 1.0])
@@ -206,7 +210,9 @@ def test_planar_motion_not_confidently_wrong():
     A, B, X, X0 = _planar(noisy=True)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        est = hecal.refine(A, B, X0, noise=hecal.NoiseModel(rot_B=1e-3, trans_B=1e-3))
+        est = refine(
+            A, B, X0, noise=hecal.NoiseModel(rot_B=1e-3, trans_B=1e-3), on_degenerate="warn"
+        )
     cov = np.asarray(est.covariance)
     var_axis = n_body @ cov[:3, :3] @ n_body if np.all(np.isfinite(cov[:3, :3])) else np.inf
     assert var_axis > 0.1**2  # at least 10 cm std: honest, not confident

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import hecal
-from hecal import lie, losses, synthetic
+from hecal import lie, losses, se3, synthetic
 from hecal.ml import refine_arrays, refine_fast
 
 NOISE = dict(rot_A=1e-3, trans_A=1e-3, rot_B=2e-3, trans_B=5e-3)
@@ -149,7 +149,7 @@ def _perturbed_problem(rot_scale, n=9):
     near pi: residual angles around the closed form's series thresholds and near pi."""
     p = _base_problem(n)
     dx = jnp.array([0.01, -0.02, 0.005, rot_scale, -0.5 * rot_scale, 0.3 * rot_scale])
-    B = p.B.at[2].set(p.B[2] @ losses._se3_exp(jnp.array([0.0, 0.0, 0.0, 0.0, 0.1, 3.1])))
+    B = p.B.at[2].set(p.B[2] @ se3.exp(jnp.array([0.0, 0.0, 0.0, 0.0, 0.1, 3.1])))
     return p, losses.retract(p.X, dx), losses.retract(p.Z, -0.7 * dx), B
 
 

@@ -4,6 +4,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from _hecal import refine
 
 import hecal
 from hecal import axzb, lie, robust, synthetic
@@ -59,8 +60,8 @@ def consensus_runs():
     runs = []
     for seed in range(4):
         p, B_bad, bad = _corrupted(seed)
-        clean = hecal.refine(p.A, p.B, noise=noise, absolute=True)
-        est = hecal.refine(
+        clean = refine(p.A, p.B, noise=noise, absolute=True)
+        est = refine(
             p.A, B_bad, noise=noise, absolute=True, robust="ransac", key=jax.random.PRNGKey(seed)
         )
         # hecal.solve_axzb refuses these data (angles of A and B motions disagree); its pure

@@ -9,6 +9,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from _hecal import arrays
 from _rigid import pose as _pose
 from _rigid import rot as _rot
 from hypothesis import given, settings
@@ -249,17 +250,17 @@ def test_builders_satisfy_ax_eq_zb(seed):
     inv = np.linalg.inv
     # eye in hand: the camera rides on the gripper and sees a fixed target
     T_cam_target = inv(T_gripper_cam) @ inv(T_base_gripper) @ T_base_target
-    A, B = hecal.eye_in_hand(T_base_gripper, T_cam_target)
+    A, B = arrays(hecal.eye_in_hand(T_base_gripper, T_cam_target))
     np.testing.assert_allclose(A @ T_gripper_cam, T_base_target @ B, atol=1e-9)
     # eye to hand (the seed's rig): fixed camera T_base_cam, target T_gripper_target on the hand
     T_base_cam, T_gripper_target = T_base_target, T_gripper_cam
     T_cam_target = inv(T_base_cam) @ T_base_gripper @ T_gripper_target
-    A, B = hecal.eye_to_hand(T_base_gripper, T_cam_target)
+    A, B = arrays(hecal.eye_to_hand(T_base_gripper, T_cam_target))
     np.testing.assert_allclose(A @ T_gripper_target, T_base_cam @ B, atol=1e-9)
     # robot-world (OpenCV): X = T_world_base, Z = T_cam_gripper
     T_world_base, T_cam_gripper = inv(T_base_target), inv(T_gripper_cam)
     T_cam_world = T_cam_gripper @ inv(T_base_gripper) @ inv(T_world_base)
-    A, B = hecal.robot_world(T_base_gripper, T_cam_world)
+    A, B = arrays(hecal.robot_world(T_base_gripper, T_cam_world))
     np.testing.assert_allclose(A @ T_world_base, T_cam_gripper @ B, atol=1e-9)
 
 
