@@ -70,7 +70,7 @@ def _cv_call(cv2, Tbg, Tct, method):
 
 def bench_many(cv2, n_problems: int, n_poses: int, cv_calls: int, repeat: int) -> None:
     Tbg, Tct = _problems(n_problems, n_poses)
-    A, B = hecal.eye_in_hand(Tbg, Tct)
+    A, B = Tbg, np.linalg.inv(Tct)  # eye in hand (hecal.eye_in_hand), batched
     Am, Bm = hecal.relative_motions(A, B)  # consecutive, numpy
     Aj, Bj, _ = _solve._as_jax(Am, Bm)
     print(f"(a) {n_problems} problems of N = {n_poses} poses ({n_poses - 1} consecutive motions)")
@@ -85,7 +85,7 @@ def bench_many(cv2, n_problems: int, n_poses: int, cv_calls: int, repeat: int) -
         first = time.perf_counter() - t0
         kernel = _best(lambda idx=idx: _solve._axxb_batched(Aj, Bj, idx), repeat)
         api = _best(
-            lambda m=m: hecal.solve_axxb(*hecal.relative_motions(*hecal.eye_in_hand(Tbg, Tct)), m),
+            lambda m=m: hecal.solve_axxb(*hecal.relative_motions(Tbg, np.linalg.inv(Tct)), m),
             repeat,
         )
         compile_s = max(first - kernel, 0.0)
@@ -118,7 +118,7 @@ def bench_large(cv2, n_poses: int, repeat: int) -> None:
     for m in hecal.AXXB_METHODS:
 
         def ours(m=m):
-            return hecal.solve_axxb(*hecal.relative_motions(*hecal.eye_in_hand(Tbg, Tct)), m)
+            return hecal.solve_axxb(*hecal.relative_motions(Tbg, np.linalg.inv(Tct)), m)
 
         t0 = time.perf_counter()
         jax.block_until_ready(ours())

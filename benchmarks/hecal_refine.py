@@ -73,7 +73,8 @@ def main(argv=None) -> dict:
     Xt = np.tile(np.stack([d[0] for d in data]), (reps, 1, 1))[: a.n]
     G = np.tile(np.stack([d[1] for d in data]), (reps, 1, 1, 1))[: a.n]
     C = np.tile(np.stack([d[2] for d in data]), (reps, 1, 1, 1))[: a.n]
-    A, B = (jnp.asarray(x) for x in hecal.eye_in_hand(G, C))
+    problem = hecal.eye_in_hand(G, C)  # B = T_cam_target^-1
+    A, B = problem.A, problem.B
     # The generating noise (as in the validation script): per-pose covariances, B inverted.
     cA = jnp.asarray(np.tile(np.stack([d[3] for d in data]), (reps, 1, 1, 1))[: a.n])
     cB = np.tile(np.stack([d[4] for d in data]), (reps, 1, 1, 1))[: a.n]

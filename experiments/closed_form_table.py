@@ -74,7 +74,8 @@ def _opencv_rows(p):
 def table(trials: int = 20, seed: int = 0) -> list[tuple]:
     """Rows ``(solver, X rot deg, X trans mm, Z rot deg, Z trans mm)``, RMS over ``trials``."""
     p = sample(trials, seed)
-    A, B = hecal.eye_to_hand(p.A, p.B)  # A = T_r_h, B = T_c_e; X = T_h_e, Z = T_r_c
+    problem = hecal.eye_to_hand(p.A, p.B)  # A = T_r_h, B = T_c_e; X = T_h_e, Z = T_r_c
+    A, B = np.asarray(problem.A), np.asarray(problem.B)
     Am, Bm = hecal.relative_motions(A, B)
     Ai, Bi = hecal.relative_motions(np.linalg.inv(A), np.linalg.inv(B))
     rows = []

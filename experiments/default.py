@@ -78,9 +78,6 @@ def _typical_draw(spec: SweepSpec):
 def posterior_case(spec: SweepSpec, path, quick: bool = False) -> xr.Dataset:
     """Refine and sample the posterior of the typical case; write it to ``path`` (zarr)."""
     import hecal
-    from hecal.bound import crlb as crlb_fn
-    from hecal.ml import refine
-    from hecal.sampling import posterior
 
     path = Path(path)
     key = spec.science_hash() + ("q" if quick else "")
@@ -94,23 +91,16 @@ def posterior_case(spec: SweepSpec, path, quick: bool = False) -> xr.Dataset:
         rot_B=s * base["rot_B"],
         trans_B=s * base["trans_B"],
     )
-    A, B = np.asarray(prob.A), np.asarray(prob.B)
-    X0, Z0 = hecal.solve_axzb(A, B, method="shah")
-    est = refine(A, B, np.asarray(X0), np.asarray(Z0), noise=noise)
+    # the sweep's draw is the knee rig as measured: T_base_gripper, T_cam_target
+    problem = hecal.eye_to_hand(np.asarray(prob.A), np.asarray(prob.B), noise=noise)
+    est = hecal.calibrate(problem, method="shah")
     n_samples = 4000 if quick else 40_000
-    post = posterior(
-        est, A, B, noise=noise, n_samples=n_samples, seed=spec.seed, burn=100 if quick else 300
+    post = hecal.posterior(
+        est, problem, n_samples=n_samples, seed=spec.seed, burn=100 if quick else 300
     )
     truth = post.tangent_of(np.asarray(prob.X), np.asarray(prob.Z))
-    bound = np.asarray(
-        crlb_fn(
-            np.asarray(prob.A_true),
-            np.asarray(prob.B_true),
-            np.asarray(prob.X),
-            np.asarray(prob.Z),
-            noise=noise,
-        )
-    )
+    true_problem = hecal.eye_to_hand(np.asarray(prob.A_true), np.asarray(prob.B_true), noise=noise)
+    bound = np.asarray(hecal.crlb(true_problem, np.asarray(prob.X), np.asarray(prob.Z)))
     comp = [
         "tX_x",
         "tX_y",
@@ -156,10 +146,10 @@ def dynid_case(spec: SweepSpec, path, quick: bool = False) -> xr.Dataset:
     """Identify the TX90 base parameters from a simulated controller log; write to ``path``."""
     import jax
     import jax.numpy as jnp
-
     from dynid.identify import identify
-    from dynid.log import simulate_controller_log
     from dynid.preprocess import preprocess
+
+    from dynid.log import simulate_controller_log
 
     from .dynid_task import IMPAIRMENTS, design, true_base
 
@@ -225,7 +215,7 @@ def _pieces_missing() -> list[str]:
     need = {
         "hecal.solve_axzb": ("hecal", "solve_axzb"),
         "hecal.NoiseModel": ("hecal", "NoiseModel"),
-        "hecal.refine": ("hecal.ml", "refine_arrays"),
+        "hecal.calibrate": ("hecal", "calibrate"),
         "hecal.crlb": ("hecal.bound", "crlb_arrays"),
         "hecal.posterior": ("hecal.sampling", "posterior"),
         "dynid.models.tx90": ("dynid.models", "tx90"),

@@ -12,11 +12,15 @@ CELLS = [
 
         The closed forms of notebook 01 give X and Z; here we ask **how sure** we are.
 
-        * `hecal.refine` solves the maximum-likelihood problem of `A_k X = Z B_k` with noise on
-          both the robot poses A and the tracker poses B (`hecal.NoiseModel`, standard deviations
-          in rad and m of the right perturbation `T_measured = T_true @ exp(xi)`), by
-          Levenberg-Marquardt on the tangent space, and returns the **Laplace covariance** of
-          `delta` in `T_true = T_est @ exp(delta)` (12x12: X then Z, each (translation, rotation)).
+        * `hecal.eye_to_hand(T_base_gripper, T_cam_target, noise=...)` builds the `hecal.Problem`:
+          the poses as measured and their noise (`hecal.NoiseModel`, standard deviations in rad
+          and m of the right perturbation `T_measured = T_true @ exp(xi)`, A part on the robot
+          poses, B part on the tracker poses), carried through any inversion the setup takes.
+        * `hecal.calibrate(problem)` checks the conventions and the motions, starts from a closed
+          form, solves the maximum-likelihood problem of `A_k X = Z B_k` by Levenberg-Marquardt on
+          the tangent space, and returns a `hecal.Estimate` with the **Laplace covariance** of
+          `delta` in `T_true = T_est @ exp(delta)` (12x12: X then Z, each (translation, rotation))
+          and the chi-square of its residuals against the stated noise.
         * `hecal.crlb` is the **Cramer-Rao bound** for the true poses and the noise model: no
           unbiased estimator does better.
         * `hecal.posterior` samples the **posterior** of `delta` with emcee (vectorised, jitted
@@ -44,7 +48,8 @@ CELLS = [
         noise = hecal.NoiseModel(**noise_kw)
         prob = synthetic.sample_problem(jax.random.PRNGKey(0), 20, rot_range=np.deg2rad(30.0),
                                         trans_range=0.1, **noise_kw)
-        A, B = np.asarray(prob.A), np.asarray(prob.B)
+        A, B = np.asarray(prob.A), np.asarray(prob.B)  # T_base_gripper, T_cam_target
+        problem = hecal.eye_to_hand(A, B, noise=noise)
 
 
         def errors(X, Z):
@@ -57,10 +62,12 @@ CELLS = [
     md("## Closed form, then maximum-likelihood refinement"),
     code(
         """
-        X0, Z0 = hecal.solve_axzb(A, B, method="shah")
-        est = hecal.refine(A, B, X0, Z0, noise=noise)
-        print("closed form (Shah):", errors(X0, Z0))
+        cf = hecal.calibrate(problem, method="shah", refine=False)
+        est = hecal.calibrate(problem)
+        print("closed form (Shah):", errors(cf.X, cf.Z))
         print("ML refinement:     ", errors(est.X, est.Z), "| converged:", bool(est.converged))
+        print(f"chi2 {float(est.chi2):.1f} for {int(est.dof)} degrees of freedom "
+              f"(p = {float(est.chi2_pvalue()):.2f}): the data fit the stated noise")
         sd = np.sqrt(np.diag(np.asarray(est.covariance)))
         print("Laplace std of X: translation (mm)", np.round(1e3 * sd[:3], 3),
               "rotation (deg)", np.round(np.degrees(sd[3:6]), 4))
@@ -84,11 +91,12 @@ CELLS = [
         Bo = B.copy()
         kick = np.concatenate([rng.normal(0, 0.05, (4, 3)), rng.normal(0, np.deg2rad(10), (4, 3))], 1)
         Bo[bad] = B[bad] @ np.asarray(lie.exp(kick))
+        bad_problem = hecal.eye_to_hand(A, Bo, noise=noise)
         Xc, Zc = hecal.solve_axzb(A, Bo, method="shah")
         with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            plain = hecal.refine(A, Bo, Xc, Zc, noise=noise)
-        robust = hecal.refine(A, Bo, Xc, Zc, noise=noise, robust="cauchy")
+            warnings.simplefilter("ignore")  # the chi-square says the data do not fit the noise
+            plain = hecal.calibrate(bad_problem, start=(Xc, Zc))
+        robust = hecal.calibrate(bad_problem, start=(Xc, Zc), robust="cauchy")
         print("closed form, outliers:", errors(Xc, Zc))
         print("plain ML, outliers:   ", errors(plain.X, plain.Z))
         print("robust (Cauchy):      ", errors(robust.X, robust.Z))
@@ -106,8 +114,9 @@ CELLS = [
     ),
     code(
         """
-        bound = np.asarray(hecal.crlb(prob.A_true, prob.B_true, prob.X, prob.Z, noise=noise))
-        post = hecal.posterior(est, A, B, noise=noise, n_samples=48 * 400, burn=100, seed=0)
+        truth = hecal.eye_to_hand(prob.A_true, prob.B_true, noise=noise)
+        bound = np.asarray(hecal.crlb(truth, prob.X, prob.Z))
+        post = hecal.posterior(est, problem, n_samples=48 * 400, burn=100, seed=0)
         print(f"emcee: {post.tangent.shape[0]} samples, acceptance {post.acceptance_fraction:.2f}, "
               f"tau max {post.autocorr_time.max():.0f} steps, chain too short: {post.chain_too_short}")
         labels = [f"{T}.{c}" for T in "XZ" for c in ("tx", "ty", "tz", "rx", "ry", "rz")]

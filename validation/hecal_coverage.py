@@ -5,7 +5,7 @@ poses, 10 deg rotation range, 10 cm cube, robot noise 0.1 mrad / 0.1 mm, Polaris
 noise 2 mrad / 0.25 mm; times a noise scale), with a fresh truth and fresh noise:
 
 1. closed form (``hecal.axzb.solve``, Shah) and ML refinement of ``A_k X = Z B_k``
-   (``hecal.refine`` per trial, the true noise model);
+   (``hecal.calibrate`` per trial, the true noise model);
 2. Laplace: ``delta_true = (log(X_est^-1 X_true), log(Z_est^-1 Z_true))`` is inside the 95 %
    ellipsoid iff ``delta^T C^-1 delta <= chi2_12(0.95)`` (and for X alone with its 6x6 block and
    ``chi2_6``);
@@ -37,10 +37,10 @@ import jax.numpy as jnp
 import numpy as np
 from scipy import stats
 
+import hecal
 from hecal import axzb, synthetic
 from hecal.lie import inverse, log
 from hecal.mcmc import ChainTooShortWarning
-from hecal.ml import refine
 from hecal.noise import NoiseModel
 from hecal.sampling import Posterior, posterior
 
@@ -65,7 +65,7 @@ def _draw_chunk(keys, stds, n_poses: int):
 
 
 class _Batch:
-    """Per-trial ``hecal.refine`` estimates stacked like a vmapped ``Estimate``."""
+    """Per-trial ``hecal.calibrate`` estimates stacked like a vmapped ``Estimate``."""
 
     def __init__(self, ests):
         self.X = np.stack([np.asarray(e.X) for e in ests])
@@ -77,7 +77,7 @@ class _Batch:
 def draw_and_refine(key, trials: int, n_poses: int, scale: float, chunk: int = 50):
     """``trials`` problems (vmapped draws and closed forms) and their ML estimates.
 
-    The refinement runs per trial through ``hecal.refine`` (compiled once): the same program
+    The refinement runs per trial through ``hecal.calibrate`` (compiled once): the same program
     vmapped over 50 trials intermittently deadlocked the XLA CPU runtime here (jax 0.10, all
     worker threads idle, main thread in block_until_ready), which the per-trial call never did.
     """
@@ -95,7 +95,8 @@ def draw_and_refine(key, trials: int, n_poses: int, scale: float, chunk: int = 5
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         for i in range(trials):
-            ests.append(refine(prob.A[i], prob.B[i], X0[i], Z0[i], noise=noise))
+            problem = hecal.eye_to_hand(prob.A[i], prob.B[i], noise=noise)
+            ests.append(hecal.calibrate(problem, start=(X0[i], Z0[i])))
     est = _Batch(ests)
     d = np.stack(
         [

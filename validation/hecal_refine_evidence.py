@@ -125,8 +125,7 @@ def opencv_section(trials: int, robot_noise: bool, seed: int = 0):
             e.append(Xe)
         errs["OpenCV " + name] = np.stack(e)
     # Ours: eye-in-hand as A X = Z B with B = target2cam^-1; ML with the generating noise.
-    A, B = hecal.eye_in_hand(G, C)
-    A, B = jnp.asarray(A), jnp.asarray(B)
+    A, B = jnp.asarray(G), jnp.asarray(np.linalg.inv(C))  # eye in hand: B = T_cam_target^-1
     covB = inverted(
         jnp.asarray(np.stack([d[4] for d in data])).reshape(-1, 6, 6),
         jnp.asarray(C).reshape(-1, 4, 4),
@@ -142,7 +141,20 @@ def opencv_section(trials: int, robot_noise: bool, seed: int = 0):
 
     X0, Xr, ok = jax.jit(jax.vmap(ours))(A, B, covA, covB)
     errs["hecal Shah (closed form, init)"] = np.asarray(X0)
-    errs["hecal ML refinement"] = np.asarray(Xr)
+    errs["hecal ML, per-pose covariances"] = np.asarray(Xr)
+    # As a user calls it: the noise stated on the poses as measured (2 mrad, 5 mm on
+    # T_cam_target; 1 mrad, 1 mm on T_base_gripper when applied), the builder carries it
+    # through the inversion eye-in-hand takes.
+    stated = NoiseModel(
+        rot_A=1e-3 if robot_noise else 0.0,
+        trans_A=1e-3 if robot_noise else 0.0,
+        rot_B=2e-3,
+        trans_B=5e-3,
+    )
+    Xu = []
+    for i in range(trials):
+        Xu.append(np.asarray(hecal.calibrate(hecal.eye_in_hand(G[i], C[i], noise=stated)).X))
+    errs["hecal.calibrate(eye_in_hand(G, C, noise))"] = np.stack(Xu)
     rows = []
     for name, Xe in errs.items():
         rot = np.rad2deg(np.asarray(lie.rotation_error(jnp.asarray(Xe), jnp.asarray(Xt))))
@@ -244,9 +256,9 @@ def outlier_section(trials: int, n=20, seed=2):
         )
         B = np.asarray(p.B).copy()
         B[bad] = B[bad] @ np.asarray(lie.exp(jnp.asarray(gross)))
-        clean = hecal.refine(p.A, p.B, noise=noise, absolute=True)
-        rob = hecal.refine(
-            p.A, B, noise=noise, absolute=True, robust="ransac", key=jax.random.PRNGKey(t)
+        clean = hecal.calibrate(hecal.eye_to_hand(p.A, p.B, noise=noise))
+        rob = hecal.calibrate(
+            hecal.eye_to_hand(p.A, B, noise=noise), robust="ransac", key=jax.random.PRNGKey(t)
         )
         found += set(np.flatnonzero(~np.asarray(rob.inliers))) == set(bad.tolist())
         Xc, Zc = axzb.solve(jnp.asarray(p.A), jnp.asarray(B), "shah")  # solve_axzb refuses
