@@ -26,6 +26,7 @@ def main(argv=None) -> dict:
     # Large chunks amortise the per-chunk host work (zarr writes, completion records).
     p.add_argument("--chunk", type=int, default=2000)
     p.add_argument("--n-poses", type=int, default=20)
+    p.add_argument("--no-peer", action="store_true", help="skip the OpenCV loop (ours alone)")
     args = p.parse_args(argv)
 
     import jax
@@ -72,6 +73,9 @@ def main(argv=None) -> dict:
         f"rotation error of X {err_cf:.4f} deg closed form, {err_ml:.4f} deg refined"
     )
 
+    out = {"ours_s": ours_s, "compile_s": compile_s, "trials": args.trials}
+    if args.no_peer:
+        return out
     # OpenCV on the same draws (same keys, same cell values), a subset, scaled.
     m = min(args.subset, args.trials)
     cells = jnp.asarray(plan.slot_cell[:m], jnp.int32)
@@ -103,7 +107,7 @@ def main(argv=None) -> dict:
     )
     ratio = cv_s / ours_s
     print(f"ratio OpenCV loop / engine: {ratio:.1f}x (aim >= 20x)")
-    return {"ours_s": ours_s, "opencv_s": cv_s, "ratio": ratio, "compile_s": compile_s}
+    return {**out, "opencv_s": cv_s, "ratio": ratio}
 
 
 if __name__ == "__main__":
