@@ -146,9 +146,8 @@ def dynid_case(spec: SweepSpec, path, quick: bool = False) -> xr.Dataset:
     """Identify the TX90 base parameters from a simulated controller log; write to ``path``."""
     import jax
     import jax.numpy as jnp
-    from dynid.identify import identify
-    from dynid.preprocess import preprocess
 
+    from dynid import identify, preprocess  # public names: independent of dynid's module layout
     from dynid.log import simulate_controller_log
 
     from .dynid_task import IMPAIRMENTS, design, true_base
@@ -221,8 +220,8 @@ def _pieces_missing() -> list[str]:
         "dynid.models.tx90": ("dynid.models", "tx90"),
         "dynid.optimize_excitation": ("dynid.excitation", "optimize_excitation"),
         "dynid.simulate_controller_log": ("dynid.log", "simulate_controller_log"),
-        "dynid.preprocess": ("dynid.preprocess", "preprocess"),
-        "dynid.identify": ("dynid.identify", "identify"),
+        "dynid.preprocess": ("dynid", "preprocess"),
+        "dynid.identify": ("dynid", "identify"),
     }
     missing = []
     for label, (module, name) in need.items():
