@@ -1,19 +1,22 @@
-"""Least squares of ``tau = Phi beta``: the normal equations, (weighted) least squares by QR and
-Gautier's two-step weighted least squares.
+"""Least squares of ``tau = Phi beta``: the normal equations, (weighted) least squares (QR or
+CholeskyQR2) and Gautier's two-step weighted least squares.
 
 ``Phi (T, n, P)`` is a stacked regressor (``T`` samples, ``n`` joints, ``P`` parameters) and
 ``tau (T, n)`` the torques; the system has ``M = T n`` rows, sample-major. These are the one
 implementation of each estimator: :func:`dynid.identify` and :func:`dynid.identification_posterior`
 use them, and so does the dynid task of :mod:`experiments`.
 
-- :func:`least_squares`: ``beta = argmin |S^-1/2 (Phi beta - tau)|^2`` by QR, rows of joint ``j``
+- :func:`least_squares`: ``beta = argmin |S^-1/2 (Phi beta - tau)|^2`` by Householder QR (or
+  CholeskyQR2 of the column-scaled regressor, ``solver="cholesky_qr2"``), rows of joint ``j``
   scaled by ``weights[j] = 1 / sigma_j`` (or unscaled). Covariance (Gautier 1991; Swevers et al.
   1997): ``sigma^2 (Phi^T Phi)^-1`` with ``sigma^2 = |r|^2 / (M - P)`` without weights (white,
   equal noise on every row: a lower bound for filtered, resampled data), ``(Phi^T S^-1 Phi)^-1``
   with them (known variances).
 - :func:`weighted_least_squares`: Gautier's two steps (Gautier, "Numerical calculation of the base
   inertial parameters of robots", 1991; Gautier and Poignet 2001): OLS, then each joint's rows
-  weighted by ``1 / sigma_j``, ``sigma_j^2 = |r_j|^2 / (T - P / n)`` from the OLS residuals.
+  weighted by ``1 / sigma_j``, ``sigma_j^2 = |r_j|^2 / (T - P / n)`` from the OLS residuals;
+  :func:`fit_weighted_least_squares` runs it compiled, for many fits of varying sample counts
+  (a sweep's trials).
 - :func:`normal_equations`: ``Phi^T S^-1 Phi``, ``Phi^T S^-1 tau`` (float64, on the host) for the
   physically consistent estimate and its posterior, which work on the factor of
   :func:`factor_normal_equations` (``P`` residuals instead of ``M``).
@@ -35,9 +38,12 @@ __all__ = [
     "normal_equations",
     "factor_normal_equations",
     "LeastSquares",
+    "SOLVERS",
     "least_squares",
     "WeightedLeastSquares",
     "weighted_least_squares",
+    "padded_samples",
+    "fit_weighted_least_squares",
 ]
 
 
@@ -89,24 +95,62 @@ class LeastSquares(NamedTuple):
     residuals: Array
 
 
+SOLVERS = ("qr", "cholesky_qr2")
+"""Factorisations of the (weighted) regressor that :func:`least_squares` offers."""
+
+
+def _solve(A, y, solver: str):
+    """``beta`` of ``min |A beta - y|`` and ``(A^T A)^-1``."""
+    P = A.shape[1]
+    if solver == "qr":
+        Q, R = jnp.linalg.qr(A)
+        beta = jax.scipy.linalg.solve_triangular(R, Q.T @ y, lower=False)
+        Rinv = jax.scipy.linalg.solve_triangular(R, jnp.eye(P, dtype=R.dtype), lower=False)
+        return beta, Rinv @ Rinv.T
+    if solver == "cholesky_qr2":
+        # CholeskyQR2 (Fukaya, Nakatsukasa et al. 2014; Yamamoto et al. 2015) of the column-scaled
+        # regressor: A_s = Q1 R1 with R1 the Cholesky factor of A_s^T A_s, then once more on Q1
+        # (R = R2 R1). As accurate as Householder QR while cond(A_s) < 1 / sqrt(eps), the limit of
+        # dynid's excitation check, and all matrix products: no LAPACK QR, whose threads crawl
+        # on a loaded CPU next to XLA's.
+        norms = jnp.sqrt(jnp.sum(A * A, axis=0))
+        scale = jnp.where(norms > 0, norms, 1.0)
+        As = A / scale
+        eye = jnp.eye(P, dtype=A.dtype)
+        R1i = jax.scipy.linalg.solve_triangular(jnp.linalg.cholesky(As.T @ As).T, eye, lower=False)
+        Q1 = As @ R1i
+        R2i = jax.scipy.linalg.solve_triangular(jnp.linalg.cholesky(Q1.T @ Q1).T, eye, lower=False)
+        Rinv = R1i @ R2i
+        beta = Rinv @ (R2i.T @ (Q1.T @ y))
+        return beta / scale, (Rinv @ Rinv.T) / jnp.outer(scale, scale)
+    raise ValueError(f"solver must be one of {SOLVERS}, got {solver!r}")
+
+
 def least_squares(
-    Phi: Float[Array, "T n P"], tau: Float[Array, "T n"], weights: Float[Array, " n"] | None = None
+    Phi: Float[Array, "T n P"],
+    tau: Float[Array, "T n"],
+    weights: Float[Array, " n"] | None = None,
+    n_samples=None,
+    solver: str = "qr",
 ) -> LeastSquares:
-    """(Weighted) least squares of ``tau = Phi beta`` by QR; pure JAX, vmappable over ``tau``.
+    """(Weighted) least squares of ``tau = Phi beta``; pure JAX, vmappable over ``tau``.
 
     ``weights`` (``1 / sigma_j`` per joint) given: rows of joint ``j`` are scaled by it and the
     covariance is ``(Phi^T S^-1 Phi)^-1`` (known variances, Gautier's WLS); otherwise
     ``sigma^2 (Phi^T Phi)^-1`` with ``sigma^2 = |r|^2 / (T n - P)``. ``residual_std[j]`` is
-    ``sqrt(|r_j|^2 / (T - P / n))`` (unweighted residuals).
+    ``sqrt(|r_j|^2 / (T - P / n))`` (unweighted residuals). ``n_samples``: the number ``T`` of
+    real samples when the arrays are padded with zero samples after them (which change neither
+    the fit nor the residual sums; default ``Phi.shape[0]``; may be traced). ``solver``:
+    ``"qr"`` (Householder QR, the default) or ``"cholesky_qr2"`` (CholeskyQR2 of the
+    column-scaled regressor: the same estimate to rounding, ~1e-13 relative for a well excited
+    regressor, in matrix products; many times faster on a loaded CPU).
     """
     T, n, P = Phi.shape
+    T = T if n_samples is None else n_samples
     w = jnp.ones(n, Phi.dtype) if weights is None else weights
-    A = (Phi * w[None, :, None]).reshape(T * n, P)
-    y = (tau * w[None, :]).reshape(T * n)
-    Q, R = jnp.linalg.qr(A)
-    beta = jax.scipy.linalg.solve_triangular(R, Q.T @ y, lower=False)
-    Rinv = jax.scipy.linalg.solve_triangular(R, jnp.eye(P, dtype=R.dtype), lower=False)
-    unscaled = Rinv @ Rinv.T
+    A = (Phi * w[None, :, None]).reshape(-1, P)
+    y = (tau * w[None, :]).reshape(-1)
+    beta, unscaled = _solve(A, y, solver)
     r = tau - jnp.einsum("tnp,p->tn", Phi, beta)
     dof = T * n - P
     if weights is None:
@@ -127,14 +171,46 @@ class WeightedLeastSquares(NamedTuple):
 
 
 def weighted_least_squares(
-    Phi: Float[Array, "T n P"], tau: Float[Array, "T n"], ols: LeastSquares | None = None
+    Phi: Float[Array, "T n P"],
+    tau: Float[Array, "T n"],
+    ols: LeastSquares | None = None,
+    n_samples=None,
+    solver: str = "qr",
 ) -> WeightedLeastSquares:
     """Gautier's two-step weighted least squares of ``tau = Phi beta`` (module docstring).
 
-    ``ols``: the first step when already computed (``least_squares(Phi, tau)``). Pure JAX,
-    vmappable over ``tau``.
+    ``ols``: the first step when already computed (``least_squares(Phi, tau)``); ``n_samples``
+    and ``solver`` as for :func:`least_squares`. Pure JAX, vmappable over ``tau``.
     """
     if ols is None:
-        ols = least_squares(Phi, tau)
+        ols = least_squares(Phi, tau, n_samples=n_samples, solver=solver)
     w = 1.0 / jnp.maximum(ols.residual_std, jnp.finfo(Phi.dtype).tiny)
-    return WeightedLeastSquares(ols, w, least_squares(Phi, tau, weights=w))
+    wls = least_squares(Phi, tau, weights=w, n_samples=n_samples, solver=solver)
+    return WeightedLeastSquares(ols, w, wls)
+
+
+def padded_samples(T: int, chunk: int = 2048) -> int:
+    """A sample count ``>= T`` from few distinct values: powers of two (at least 64) up to
+    ``chunk``, then multiples of ``chunk`` (so that a jitted fit compiles a few times, not once
+    for every ``T``)."""
+    if T > chunk:
+        return -(-T // chunk) * chunk
+    return max(64, 1 << (T - 1).bit_length())
+
+
+_weighted_least_squares_jit = jax.jit(weighted_least_squares, static_argnames=("solver",))
+
+
+def fit_weighted_least_squares(Phi, tau, solver: str = "qr") -> WeightedLeastSquares:
+    """:func:`weighted_least_squares` of host arrays ``Phi (T, n, P)``, ``tau (T, n)``, compiled
+    for zero-padded sample counts (:func:`padded_samples`): one compilation serves many ``T``.
+    Returns numpy arrays, the residuals cut back to the ``T`` samples."""
+    Phi, tau = np.asarray(Phi), np.asarray(tau)
+    T = Phi.shape[0]
+    pad = padded_samples(T) - T
+    if pad:  # on the host: no compilation for each new T
+        Phi = np.concatenate([Phi, np.zeros((pad,) + Phi.shape[1:], Phi.dtype)])
+        tau = np.concatenate([tau, np.zeros((pad,) + tau.shape[1:], tau.dtype)])
+    fit = jax.device_get(_weighted_least_squares_jit(Phi, tau, n_samples=T, solver=solver))
+    cut = lambda ls: ls._replace(residuals=ls.residuals[:T])  # noqa: E731
+    return WeightedLeastSquares(cut(fit.ols), fit.weights, cut(fit.wls))
