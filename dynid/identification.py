@@ -59,6 +59,7 @@ class Identification(eqx.Module):
 
     @property
     def base_names(self) -> tuple[str, ...]:
+        """Names of the base parameters (``setup.names``)."""
         return self.setup.names
 
     @property
@@ -69,6 +70,7 @@ class Identification(eqx.Module):
 
     @property
     def friction(self) -> FrictionModel:
+        """The friction model of the identification (``setup.friction``)."""
         return self.setup.friction
 
     def predict(self, q, qd, qdd) -> Float[Array, "T n"]:

@@ -80,15 +80,18 @@ class IdentificationSetup(eqx.Module):
 
     @property
     def friction_names(self) -> tuple[str, ...]:
+        """Names of the friction parameters, per joint then per friction column."""
         cols = self.friction.columns
         return tuple(f"{jn}.{c}" for jn in self.robot.joint_names for c in cols)
 
     @property
     def names(self) -> tuple[str, ...]:
+        """Names of the base parameters: rigid-body base, then friction."""
         return self.rb_names + self.friction_names
 
     @property
     def n_base(self) -> int:
+        """Number of base parameters (columns of the base regressor)."""
         return len(self.rb_names) + len(self.friction_names)
 
     @property

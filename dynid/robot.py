@@ -240,10 +240,12 @@ class Robot(eqx.Module):
     # ---------------------------------------------------------------- parameters
     @property
     def n_joints(self) -> int:
+        """Number ``n`` of moving joints (and links)."""
         return len(self.parent)
 
     @property
     def n_parameters(self) -> int:
+        """Length ``14 n`` of the full parameter vector."""
         return 14 * self.n_joints
 
     @property
@@ -276,6 +278,7 @@ class Robot(eqx.Module):
 
     @property
     def parameter_names(self) -> tuple[str, ...]:
+        """Name of every entry of :attr:`parameters` (``"link_3.m_cx"``, ``"joint_2.fv"``)."""
         inert = [f"{ln}.{k}" for ln in self.link_names for k in INERTIAL_NAMES]
         joint = [f"{jn}.{k}" for jn in self.joint_names for k in JOINT_PARAMETER_NAMES]
         return tuple(inert + joint)
@@ -317,6 +320,7 @@ class Robot(eqx.Module):
         )
 
     def with_gravity(self, g) -> Robot:
+        """A copy with the gravity vector ``g`` (base frame) replaced."""
         g = jnp.asarray(g, dtype=self.gravity_vector.dtype)
         return eqx.tree_at(lambda r: r.gravity_vector, self, g)
 

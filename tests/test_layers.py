@@ -10,7 +10,10 @@ a cycle). The test fails on
 (c) a private name imported across modules: ``from x import _name`` where ``x`` is one of the
     packages' modules, or a private module ``pkg._mod`` imported from outside ``pkg``. Anything
     used by another module is public, with a docstring. Tests may import private names only from
-    the tests' own helpers (``tests/_*.py``, ``conftest.py``), never from the packages.
+    the tests' own helpers (``tests/_*.py``, ``conftest.py``), never from the packages;
+(d) a function with the name of a module of its package (``dynid.identify`` the function would
+    hide ``dynid.identify`` the module), or a package ``__init__`` binding a submodule's name to
+    something else.
 
 A dependency on ``from pkg import name`` is the submodule ``pkg.name`` when it is one, otherwise
 ``pkg`` (its ``__init__``); importing ``pkg.sub`` is a dependency on ``pkg.sub`` only (the
@@ -225,3 +228,28 @@ def test_tests_import_private_names_only_from_their_helpers():
     for path in sorted((ROOT / "tests").glob("*.py")):
         bad += _private_imports(_imports(path, f"tests.{path.stem}"), f"tests.{path.stem}")
     assert not bad, "tests import private names of the packages:\n" + "\n".join(map(repr, bad))
+
+
+def _submodule_names(package: str) -> set[str]:
+    return {m.rpartition(".")[2] for m in MODULES if m.startswith(package + ".")}
+
+
+@pytest.mark.parametrize("package", PACKAGES)
+def test_no_function_named_like_a_module(package):
+    names = _submodule_names(package)
+    bad = []
+    for mod, path in MODULES.items():
+        if _package(mod) != package:
+            continue
+        tree = ast.parse(path.read_text(), filename=str(path))
+        for node in tree.body:
+            if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef) and node.name in names:
+                bad.append(f"{path.relative_to(ROOT)}:{node.lineno}: def {node.name}")
+        if path.name != "__init__.py":
+            continue
+        subs = {m.rpartition(".")[2] for m in MODULES if m.rpartition(".")[0] == mod}
+        for imp in IMPORTS[mod]:
+            for name in imp.names:
+                if name in subs and f"{imp.module}.{name}" != f"{mod}.{name}":
+                    bad.append(f"{imp!r}: binds {mod}.{name} to {imp.module}.{name}")
+    assert not bad, f"{package}: names that hide a module:\n" + "\n".join(bad)
