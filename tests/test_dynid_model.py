@@ -149,6 +149,74 @@ def test_bad_urdf_refused_naming_link_or_joint(tmp_path, links, joints, match):
         dynid.robot_from_urdf(_write(tmp_path, _urdf(links, joints)))
 
 
+_TWO_INERTIALS = LINK.replace("</link>", "<inertial><mass value='1'/></inertial></link>")
+
+
+@pytest.mark.parametrize(
+    "text,match",
+    [
+        ("<robot name='t'><link name='a'>", "could not parse URDF"),
+        ("<model name='t'/>", "root element is <model>"),
+        (
+            _urdf(_good_links(l2=_TWO_INERTIALS.format(name="l2", mass=1.0, ixx=0.01)), []),
+            "link 'l2'.*<inertial> given multiple times",
+        ),
+        (
+            _urdf(
+                _good_links(
+                    l2=LINK.format(name="l2", mass=1.0, ixx=0.01).replace('<mass value="1.0"/>', "")
+                ),
+                _good_joints(),
+            ),
+            "link 'l2'.*needs a <mass",
+        ),
+        (
+            _urdf(
+                _good_links(),
+                _good_joints(
+                    j2=JOINT.format(name="j2", type="revolute", parent="l1", child="l2").replace(
+                        '<axis xyz="0 1 0"/>', '<axis xyz="0 1"/>'
+                    )
+                ),
+            ),
+            "joint 'j2'.*three numbers",
+        ),
+        (
+            _urdf(
+                _good_links(),
+                _good_joints(
+                    j2=JOINT.format(name="j2", type="revolute", parent="l1", child="l2").replace(
+                        ' effort="10"', ""
+                    )
+                ),
+            ),
+            "joint 'j2'.*<limit> needs the attribute 'effort'",
+        ),
+        (_urdf(_good_links() + ['<link name="l1"/>'], _good_joints()), "link 'l1'.*multiple times"),
+    ],
+    ids=["malformed", "not-robot", "two-inertials", "no-mass", "short-axis", "no-effort", "dup"],
+)
+def test_malformed_urdf_refused(text, match):
+    with pytest.raises(ValueError, match=match):
+        dynid.robot_from_urdf(text)
+
+
+def test_urdf_read_without_torch(tmp_path):
+    # the base install reads URDF with the standard library: no torch imported on the way
+    import os
+    import subprocess
+    import sys
+
+    path = _write(tmp_path, _urdf(_good_links(), _good_joints()))
+    code = (
+        "import sys, dynid; r = dynid.robot_from_urdf(sys.argv[1]); assert r.n_joints == 2; "
+        "bad = [m for m in ('torch', 'pytorch_kinematics') if m in sys.modules]; "
+        "assert not bad, bad"
+    )
+    env = {**os.environ, "JAX_PLATFORMS": "cpu"}
+    subprocess.run([sys.executable, "-c", code, str(path)], check=True, env=env, timeout=120)
+
+
 def test_continuous_joint_is_revolute_without_limits(tmp_path):
     j2 = JOINT.format(name="j2", type="continuous", parent="l1", child="l2")
     robot = dynid.robot_from_urdf(_write(tmp_path, _urdf(_good_links(), _good_joints(j2=j2))))
