@@ -96,6 +96,10 @@ def _closed_form(problem: Problem, method: str):
     return X, axzb.z_from_x(A, B, X)
 
 
+def _finite(X, Z) -> bool:
+    return bool(np.all(np.isfinite(X))) and (Z is None or bool(np.all(np.isfinite(Z))))
+
+
 def _degenerate_error(est: Estimate, p: int) -> DegenerateMotionError:
     words = describe_directions(np.asarray(est.null_space), p - int(est.rank), p)
     return DegenerateMotionError(
@@ -193,8 +197,15 @@ def calibrate(
         cons = robust_mod.consensus(key, A, B, noise, absolute, n_hypotheses=n_hypotheses)
         X0, Z0 = cons.X, (cons.Z if absolute else None)
         weights = jnp.asarray(cons.inliers, dtype)
+        if degenerate is not None and not _finite(X0, Z0):  # no minimal set is determined
+            X0, Z0 = _closed_form(problem, "daniilidis")
+            weights = jnp.ones(n, dtype)
     else:
         X0, Z0 = _closed_form(problem, method)
+        if degenerate is not None and not _finite(X0, Z0):
+            # Exactly degenerate motions leave most closed forms singular (their translation
+            # normal equations); Daniilidis' dual-quaternion SVD still returns a finite start.
+            X0, Z0 = _closed_form(problem, "daniilidis")
     from .lie import check_poses
 
     X0 = jnp.asarray(check_poses(np.asarray(X0), "start X0"), dtype)

@@ -34,8 +34,12 @@ Without any, the noise is unknown: the refinement weighs 1 rad like 1 m and scal
 by the variance factor of the residuals, and ``--posterior`` is refused.
 
 Output JSON: for X and Z the 4x4 matrix, translation (mm), rotation vector (deg), Laplace std per
-tangent component (mm, deg), the full covariance (m, rad, layout of ``hecal.refine``), and with
-``--posterior N`` emcee's summaries. Bad input prints ``hecal: error: ...`` and exits with 2.
+tangent component (mm, deg), the full covariance (m, rad, layout of
+``hecal.Estimate.covariance``), ``identifiable``, ``rank``, ``chi2`` / ``dof``, and with
+``--posterior N`` emcee's summaries. Bad input prints ``hecal: error: ...`` and exits with 2;
+motions that do not determine X and Z exit with 3 (``--on-degenerate warn`` writes the estimate
+instead), data that fit only another reading of the conventions (an inverted pose stack, the
+other setup) with 4.
 """
 
 from __future__ import annotations

@@ -32,8 +32,9 @@ Relative motions built from absolute poses (``A_i^-1 A_{i+1}``) share a pose bet
 and are correlated. The residuals here treat each given motion pair as an independent
 measurement whose noise is the noise model's. For motions derived from absolute poses the exact
 ML is the absolute formulation (``A_i X = Z B_i``, eye-in-hand with ``B_i`` the inverse of the
-camera pose), which has no correlation; ``hecal.refine`` with ``Z0`` solves it and X is read off
-with Z as a nuisance unknown. This is the recommended route and the one our evidence uses.
+camera pose), which has no correlation; ``hecal.calibrate`` of an absolute-pose problem solves
+it and X is read off with Z as a nuisance unknown. This is the recommended route and the one our
+evidence uses.
 
 Strobl-Hirzinger metric
 -----------------------

@@ -13,7 +13,7 @@ value per measurement (shape ``(N,)``). Full per-measurement 6x6 covariances can
 (``inverted``: ``B^-1 = B_true^-1 exp(-Ad_B b)``).
 
 A model whose standard deviations are all zero means *unknown noise*: the losses then weight
-rotation (rad) and translation (m) residuals equally and ``hecal.refine`` estimates one common
+rotation (rad) and translation (m) residuals equally and ``hecal.calibrate`` estimates one common
 variance factor from the residuals (the classic ``s^2 = 2 cost / (M - p)``).
 """
 

@@ -22,7 +22,7 @@ over hypotheses), scores every hypothesis by the truncated chi-square cost
 model's whitened residual, and returns the best hypothesis and its inlier mask. Minimal-set
 hypotheses are noisier than the final estimate, so the scoring threshold is inflated by
 ``hypothesis_inflation``; the final inlier set is re-derived after refinement at the plain
-quantile (see ``hecal.refine(robust="ransac")``).
+quantile (see ``hecal.calibrate(problem, robust="ransac")``).
 """
 
 from __future__ import annotations
