@@ -1,6 +1,6 @@
 """SE(3) / SO(3) helpers on 4x4 homogeneous matrices, and the boundary checks on poses.
 
-Conventions (fixed once for the whole package, see ``shared/DESIGN.md``):
+Conventions (fixed once for the whole package, see ``docs/conventions.md``):
 
 * ``T_a_b`` is a 4x4 homogeneous transform mapping coordinates in frame ``b`` to frame ``a``:
   ``p_a = T_a_b @ p_b``. Arrays of poses have shape ``(..., 4, 4)``.
