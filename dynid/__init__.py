@@ -5,7 +5,8 @@ Inertial parameters per link, about the link frame origin (Pinocchio's order):
 ``[m, m c_x, m c_y, m c_z, I_xx, I_xy, I_yy, I_xz, I_yz, I_zz]``, then per joint optional rotor
 inertia and friction (viscous, Coulomb, offset).
 
-Modules, bottom layer first (each imports only modules above it in this list):
+Modules, bottom layer first (each imports only modules of its own or earlier bullets, never
+later ones; tests/test_layers.py checks that the imports form no cycle):
 
 * :mod:`dynid.inertia` inertial algebra and poses (numpy); :mod:`dynid.physical` log-Cholesky
   coordinates; :mod:`dynid.friction` friction columns; :mod:`dynid.lsq` normal equations and

@@ -276,3 +276,42 @@ def test_posterior_samples_are_physical_and_centred_on_the_estimate(tx90, physic
     assert np.median(np.abs(z)) < 1.0
     with pytest.raises(ValueError, match="physical"):
         dynid.identification_posterior(wls, noisy)
+
+
+def test_the_physical_result_keeps_its_normal_equations_for_the_posterior(tx90, physical_fit):
+    # the posterior reads the identification's own normal equations (also through JSON), and
+    # builds the same ones from the samples for an identification that lacks them
+    from dynid.lsq import normal_equations
+    from hecal.mcmc import ChainTooShortWarning
+
+    robot, setup, p = tx90
+    noisy, est, wls = physical_fit
+    assert wls.normal_equations is None and est.normal_equations is not None
+    Phi = identification_regressor(setup, noisy.q, noisy.qd, noisy.qdd, full=True)
+    ref = normal_equations(Phi, jnp.asarray(noisy.tau), est.joint_weights)
+    for a, b in zip(est.normal_equations, ref, strict=True):
+        np.testing.assert_array_equal(a, b)
+    back = Identification.from_json(est.to_json(), robot)
+    for a, b in zip(back.normal_equations, est.normal_equations, strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-15)
+    bare = Identification.from_json(wls.to_json(), robot)
+    assert bare.normal_equations is None
+    kw = dict(n_samples=400, burn=10, seed=2)
+    with pytest.warns(ChainTooShortWarning):
+        kept = dynid.identification_posterior(est, **kw)
+        rebuilt = dynid.identification_posterior(_without_normal_equations(est), noisy, **kw)
+    np.testing.assert_array_equal(kept.theta, rebuilt.theta)
+    with pytest.raises(ValueError, match="identification samples"):
+        dynid.identification_posterior(
+            est,
+            SimpleNamespace(**{k: getattr(noisy, k)[:100] for k in ("q", "qd", "qdd", "tau")}),
+            **kw,
+        )
+    with pytest.raises(ValueError, match="pass the samples"):
+        dynid.identification_posterior(_without_normal_equations(est), **kw)
+
+
+def _without_normal_equations(est):
+    import equinox as eqx
+
+    return eqx.tree_at(lambda e: e.normal_equations, est, None, is_leaf=lambda x: x is None)
