@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from scipy import stats
 
 from experiments.engine import make_plan, run
 from experiments.spec import load_spec, spec_from_dict
@@ -89,8 +90,20 @@ def test_results_are_labelled_and_sane(reference):
     assert np.all(ds.rot_err_Z.sel(solver="park").isnull())  # AX=XB gives no Z
     assert ds.n_outliers.values[~clean].sum() > 0 and ds.n_outliers.values[clean].sum() == 0
     assert np.all(np.isfinite(ds.rot_err_Z.sel(solver="opencv_shah").values))
-    ratio = np.median(err[:, :, 0]) / np.median(err[:, :, 1])
-    assert 0.3 < ratio < 3.0
+    # Our Park against OpenCV's Park on the same draws: the ratio of their mean squared rotation
+    # errors over the n = 10 outlier-free trials. Each trial's squared error is chi-square-like
+    # with d = 3 degrees of freedom (rotation of X), so each mean is sigma^2 chi2(n d) / (n d)
+    # (relative standard error sqrt(2 / (n d)) = 0.26); for two estimators of equal MSE with
+    # independent errors the ratio is F(n d, n d), and the band is its two-sided 1e-6 quantiles
+    # [0.146, 6.85]. Ours uses consecutive motions, OpenCV all pairs: its MSE ratio is ~1.33 here
+    # (400 trials per cell, measured), which leaves the failure probability below 1.2e-5 even
+    # with independent errors; the errors on the same draws are positively correlated (0.75),
+    # which only narrows the ratio's spread.
+    n, d = err.shape[0] * err.shape[1], 3
+    ratio = np.sum(err[:, :, 0] ** 2) / np.sum(err[:, :, 1] ** 2)
+    alpha = 1e-6
+    lo, hi = stats.f.ppf(alpha / 2, n * d, n * d), stats.f.ppf(1 - alpha / 2, n * d, n * d)
+    assert lo < ratio < hi, (ratio, lo, hi)
 
 
 def test_chunk_size_and_dask_give_identical_results(reference, tmp_path):
@@ -309,7 +322,8 @@ def test_default_compilation_cache_is_per_machine(monkeypatch, tmp_path):
     another instruction set load with a warning and can crash)."""
     import jax
 
-    from experiments.engine import _machine_tag, use_compilation_cache
+    from hecal.cache import machine_tag as _machine_tag
+    from hecal.cache import use_compilation_cache
 
     before = jax.config.jax_compilation_cache_dir
     min_time = jax.config.jax_persistent_cache_min_compile_time_secs

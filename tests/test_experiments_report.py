@@ -7,6 +7,7 @@ import re
 import numpy as np
 import pytest
 import xarray as xr
+from scipy import stats
 
 from experiments.report import dynid_summary, efficiency, error_summary
 from experiments.store import open_results
@@ -83,8 +84,19 @@ def test_report_numbers_come_from_the_results_on_disk(quick_study):
     # OpenCV ran on the same draws: its errors are there, finite, at the noise level.
     cv = ds.rot_err_X.sel(solver="opencv_park", stage="closed_form").values
     assert np.all(np.isfinite(cv)) and np.median(cv) < 0.05
-    # Refinement is at least as good as the closed form on average and near the bound.
-    assert 0.3 < eff < 5.0
+    # Refinement near the bound: eff = mean(err^2) / mean(trace CRLB) over the cell's n trials.
+    # At the bound each trial's squared rotation error of X is chi-square-like with d = 3
+    # degrees of freedom scaled by its CRLB trace t_i (isotropic approximation), so eff is
+    # chi2(nu) / nu with the Satterthwaite degrees of freedom nu = d (sum t_i)^2 / sum t_i^2
+    # (= n d = 18 for equal traces; relative standard error sqrt(2 / nu) = 0.33). The band is
+    # the two-sided 1e-6 quantiles of chi2(nu) / nu, about [0.10, 3.6] at nu = 17.7: a correct
+    # ML estimator at the bound falls outside it with probability 1e-6 (seen: 0.59 to 1.03 in
+    # the six quick cells, nu 16.9 to 17.8).
+    t = ds.crlb_rot_X.isel(cell=cell).values
+    nu = 3 * t.sum() ** 2 / np.sum(t**2)
+    alpha = 1e-6
+    lo, hi = stats.chi2.ppf(alpha / 2, nu) / nu, stats.chi2.ppf(1 - alpha / 2, nu) / nu
+    assert lo < eff < hi, (eff, lo, hi, nu)
     dyn = xr.open_zarr(out / "dynid.zarr", consolidated=False).load()
     rows = _table(text, "table-dynid-parameters")[1:]
     assert len(rows) == dyn.sizes["parameter"]
