@@ -34,6 +34,8 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
+from hecal.cache import use_compilation_cache
+
 from .spec import SweepSpec, spec_from_dict
 from .store import Store, open_results
 from .task import chunk_arguments  # re-exported: every task builds its chunk call with it
@@ -46,37 +48,6 @@ __all__ = [
     "chunk_arguments",
     "use_compilation_cache",
 ]
-
-
-def _machine_tag() -> str:
-    """A short hash of this CPU's instruction-set features (Linux ``/proc/cpuinfo`` flags)."""
-    import hashlib
-    import platform
-
-    try:
-        with open("/proc/cpuinfo") as f:
-            flags = next((line for line in f if line.startswith("flags")), "")
-    except OSError:
-        flags = ""
-    flags = flags or platform.machine() + platform.processor()
-    return hashlib.sha1(flags.encode()).hexdigest()[:12]
-
-
-def use_compilation_cache(path=None) -> str:
-    """Turn on JAX's persistent compilation cache (``path``, ``$ROBOCAL_JAX_CACHE`` or
-    ``~/.cache/robocal/jax/<machine>``): a sweep run again, resumed, or run in another process
-    with the same shapes loads its compiled chunk functions instead of compiling them (minutes
-    on 2 cores). The default folder is one per CPU feature set (a home directory shared between
-    machines): XLA:CPU loads executables compiled for another instruction set with only a
-    warning, and they can crash (SIGILL).
-    """
-    import jax
-
-    default = Path.home() / ".cache" / "robocal" / "jax" / _machine_tag()
-    path = str(path or os.environ.get("ROBOCAL_JAX_CACHE") or default)
-    jax.config.update("jax_compilation_cache_dir", path)
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
-    return path
 
 
 @dataclasses.dataclass(frozen=True)

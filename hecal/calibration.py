@@ -18,7 +18,9 @@ The steps, each of which refuses or flags what it cannot vouch for:
    for motions. ``robust="ransac"`` starts from consensus over minimal sets instead.
 4. **ML refinement** (``hecal.ml.refine_arrays``: Levenberg-Marquardt or Gauss-Newton, optimistix
    or jaxopt) with the Laplace covariance; ``refine=False`` returns the closed form alone, with the
-   Laplace covariance at it.
+   Laplace covariance at it. The measurements are padded to a size bucket (16, 32, 64, ...) with
+   zero-weight copies, so one compiled program serves every number of poses in a bucket
+   (``robust="ransac"`` runs on the measurements as they are).
 5. **Fit**: ``Estimate.chi2`` against ``Estimate.dof``; a p-value below 1e-6 under a stated noise
    model is reported by a ``hecal.ModelMismatchWarning`` (the noise is understated, or outliers:
    try ``robust=``).
@@ -38,10 +40,18 @@ from .diagnostics import check_observability
 from .errors import DegenerateMotionError, InconsistentDataError, NotIdentifiableWarning
 from .estimate import Estimate, describe_directions
 from .guard import convention_message, diagnose_problem
+from .noise import NoiseModel
 from .problem import Problem
 from .solve import relative_motions
 
-__all__ = ["calibrate", "ModelMismatchWarning", "ON_DEGENERATE", "default_method"]
+__all__ = [
+    "calibrate",
+    "ModelMismatchWarning",
+    "ON_DEGENERATE",
+    "default_method",
+    "bucket",
+    "pad_measurements",
+]
 
 ON_DEGENERATE = ("raise", "warn")
 #: p-value of the chi-square statistic below which the data are called far outside the model
@@ -94,6 +104,57 @@ def _closed_form(problem: Problem, method: str):
     Am, Bm = relative_motions(A, B, "all" if problem.n <= 64 else "consecutive")
     X = axxb.solve(Am, Bm, method)
     return X, axzb.z_from_x(A, B, X)
+
+
+def bucket(n: int) -> int:
+    """The padded number of measurements for ``n``: 16, 32, 64, ... 512, then multiples of 512."""
+    if n > 512:
+        return -(-n // 512) * 512
+    return max(16, 1 << (n - 1).bit_length())
+
+
+def pad_measurements(A, B, noise: NoiseModel, weights):
+    """``A``, ``B``, the noise model and the weights padded to :func:`bucket` ``(n)`` with
+    copies of the first measurement at weight zero (they add nothing to the cost, its gradient
+    or the information; per-measurement noise fields are padded alike)."""
+    n = A.shape[0]
+    m = bucket(n) - n
+    if m == 0:
+        return A, B, noise, weights
+
+    def pad(x):
+        return jnp.concatenate([x, jnp.repeat(x[:1], m, axis=0)])
+
+    def pad_field(v, per_ndim):
+        return v if v is None or jnp.ndim(v) != per_ndim else pad(jnp.asarray(v))
+
+    noise = NoiseModel(
+        rot_A=pad_field(noise.rot_A, 1),
+        trans_A=pad_field(noise.trans_A, 1),
+        rot_B=pad_field(noise.rot_B, 1),
+        trans_B=pad_field(noise.trans_B, 1),
+        cov_A=pad_field(noise.cov_A, 3),
+        cov_B=pad_field(noise.cov_B, 3),
+    )
+    return pad(A), pad(B), noise, jnp.concatenate([weights, jnp.zeros(m, weights.dtype)])
+
+
+def _unpad(est: Estimate, n: int) -> Estimate:
+    return Estimate(
+        X=est.X,
+        Z=est.Z,
+        converged=est.converged,
+        identifiable=est.identifiable,
+        rank=est.rank,
+        cost=est.cost,
+        num_steps=est.num_steps,
+        dof=est.dof,
+        sigma2=est.sigma2,
+        covariance=est.covariance,
+        null_space=est.null_space,
+        residuals=est.residuals[: 6 * n],
+        inliers=est.inliers[:n],
+    )
 
 
 def _finite(X, Z) -> bool:
@@ -213,9 +274,18 @@ def calibrate(
 
     # 4. refinement
     kw = dict(solver=solver, backend=backend, max_steps=max_steps)
-    if not refine:
+    if robust != "ransac":
+        # padded to a size bucket with zero-weight copies: one compiled program serves nearby
+        # numbers of poses (the estimate is that of the n real measurements)
+        Ap, Bp, noise_p, wp = pad_measurements(A, B, noise, weights)
+        if not refine:
+            est = ml.evaluate(Ap, Bp, X0, Z0, noise_p, wp)
+        else:
+            est = ml.refine_arrays(Ap, Bp, X0, Z0, noise_p, wp, robust=robust, **kw)
+        est = _unpad(est, n)
+    elif not refine:
         est = ml.evaluate(A, B, X0, Z0, noise, weights)
-    elif robust == "ransac":
+    else:
         est = ml.refine_arrays(A, B, X0, Z0, noise, weights, robust="cauchy", **kw)
         # final inliers: the chi-square test of every measurement at the robust estimate
         from . import losses
@@ -230,8 +300,6 @@ def calibrate(
                 "(hecal.diagnose) or the data."
             )
         est = ml.refine_arrays(A, B, est.X, est.Z, noise, weights, **kw)
-    else:
-        est = ml.refine_arrays(A, B, X0, Z0, noise, weights, robust=robust, **kw)
 
     # 5. identifiability of the result, one policy for every path
     if not bool(est.identifiable) or degenerate is not None:

@@ -457,6 +457,10 @@ def main(argv: list[str] | None = None) -> int:
     # An application, not a library call: calibrate in double precision (the library itself
     # follows the dtype of its inputs).
     jax.config.update("jax_enable_x64", True)
+    if not jax.config.jax_compilation_cache_dir:  # unless the caller chose one (JAX's own env)
+        from .cache import use_compilation_cache
+
+        use_compilation_cache()
     try:
         result, post = calibrate(args)
         args.out.write_text(json.dumps(result, indent=2), encoding="utf-8")

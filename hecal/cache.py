@@ -1,0 +1,43 @@
+"""JAX's persistent compilation cache, one folder per CPU feature set.
+
+Compiling the refinement takes tens of seconds on a small CPU; with the cache a command line
+call or a notebook that has seen the same shapes before loads the compiled program instead.
+``hecal calibrate`` turns it on by default, ``python -m experiments`` too.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import platform
+from pathlib import Path
+
+__all__ = ["machine_tag", "use_compilation_cache"]
+
+
+def machine_tag() -> str:
+    """A short hash of this CPU's instruction-set features (Linux ``/proc/cpuinfo`` flags)."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            flags = next((line for line in f if line.startswith("flags")), "")
+    except OSError:
+        flags = ""
+    flags = flags or platform.machine() + platform.processor()
+    return hashlib.sha1(flags.encode()).hexdigest()[:12]
+
+
+def use_compilation_cache(path=None) -> str:
+    """Turn on JAX's persistent compilation cache (``path``, ``$ROBOCAL_JAX_CACHE`` or
+    ``~/.cache/robocal/jax/<machine>``) and return its folder. A program run again, resumed, or
+    run in another process with the same shapes loads its compiled functions instead of
+    compiling them (minutes on 2 cores). The default folder is one per CPU feature set (a home
+    directory shared between machines): XLA:CPU loads executables compiled for another
+    instruction set with only a warning, and they can crash (SIGILL).
+    """
+    import jax
+
+    default = Path.home() / ".cache" / "robocal" / "jax" / machine_tag()
+    path = str(path or os.environ.get("ROBOCAL_JAX_CACHE") or default)
+    jax.config.update("jax_compilation_cache_dir", path)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+    return path
