@@ -108,7 +108,7 @@ def design(harmonics: int, base_frequency: float, steps: int, seed: int):
     study's single identification case and its impairment sweep share one design."""
     import dynid
     from dynid.excitation import optimize_excitation
-    from dynid.identify import identification_setup
+    from dynid.problem import identification_setup
 
     robot = dynid.models.tx90()
     exc = optimize_excitation(
@@ -130,10 +130,10 @@ def true_base(robot, setup) -> np.ndarray:
     the model's coefficient of that column (viscous ``fv``, Coulomb ``fc``, offset ``fo``; a
     column the robot does not have, e.g. Stribeck, is 0: the simulated torques hold none of it).
     """
-    from dynid.identify import _rb_columns
+    from dynid.problem import rigid_body_columns
 
     p = np.asarray(robot.parameters, dtype=float)
-    rb = np.asarray(setup.K_rb) @ p[_rb_columns(robot.n_joints)]
+    rb = np.asarray(setup.K_rb) @ p[rigid_body_columns(robot.n_joints)]
     by_name = dict(zip(robot.parameter_names, p, strict=True))
     fr = [
         by_name.get(f"{j}.{_FRICTION_OF.get(c, '')}", 0.0)
@@ -144,47 +144,28 @@ def true_base(robot, setup) -> np.ndarray:
 
 
 def wls(Phi: np.ndarray, tau: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Gautier's two-step WLS in numpy: ``(beta, covariance)`` of ``tau = Phi beta``.
+    """Gautier's two-step WLS: ``(beta, covariance)`` of ``tau = Phi beta``.
 
-    ``Phi (T, n, P)``, ``tau (T, n)``. OLS first; ``sigma_j^2 = |r_j|^2 / (T - P / n)`` per joint
-    from its residuals; then the rows of joint ``j`` weighted by ``1 / sigma_j``; covariance
-    ``(Phi^T S^-1 Phi)^-1``: the estimator of ``dynid.identify(method="wls")``, with its
-    excitation check (``ValueError`` when a combination of base parameters is not excited).
-
-    Solved by the normal equations of the column-scaled regressor (unit column norms, so their
-    condition number is that of the scaled regressor squared, ~1e2-1e6 for a designed excitation:
-    ~1e-10 relative agreement with the QR of ``dynid.identify``). The products are ``einsum``
-    loops, not BLAS: a threaded BLAS next to XLA's threads on a loaded CPU took up to seconds
-    per trial, these take tens of milliseconds.
+    ``Phi (T, n, P)``, ``tau (T, n)``. The estimator of ``dynid.identify(method="wls")``,
+    :func:`dynid.lsq.fit_weighted_least_squares`: OLS first; ``sigma_j^2 = |r_j|^2 / (T - P / n)``
+    per joint from its residuals; then the rows of joint ``j`` weighted by ``1 / sigma_j``;
+    covariance ``(Phi^T S^-1 Phi)^-1``. Solved by CholeskyQR2 of the column-scaled regressor
+    (matrix products, compiled for padded sample counts; no LAPACK QR, whose threads crawl next
+    to XLA's on a loaded CPU): rounding-level agreement with the QR of ``dynid.identify``. A
+    regressor that does not excite every base parameter (a scaled Gram matrix that is not
+    positive definite in float64) raises ``ValueError``.
     """
-    import scipy.linalg
+    from dynid.lsq import fit_weighted_least_squares
 
-    T, n, P = Phi.shape
-    norms = np.sqrt(np.einsum("tnp,tnp->p", Phi, Phi))
-    scale = np.where(norms > 0, norms, 1.0)
-    A = Phi / scale  # unit columns
-    # per-joint normal equations, once: weighting joint j by w_j scales its share by w_j^2
-    G_j = np.einsum("tnp,tnq->npq", A, A)
-    b_j = np.einsum("tnp,tn->np", A, tau)
-    # dynid.identify's excitation check: a singular value of the scaled regressor below
-    # sqrt(eps) of the largest (an eigenvalue of its Gram matrix below eps) is not excited
-    ev = np.linalg.eigvalsh(G_j.sum(0))
-    if not ev[0] > np.finfo(float).eps * ev[-1]:
+    fit = fit_weighted_least_squares(Phi, tau, solver="cholesky_qr2")
+    beta = np.asarray(fit.wls.beta, dtype=np.float64)
+    cov = np.asarray(fit.wls.covariance, dtype=np.float64)
+    if not (np.all(np.isfinite(beta)) and np.all(np.isfinite(cov))):
         raise ValueError(
-            f"the samples do not excite every base parameter (scaled regressor condition number "
-            f"{np.sqrt(ev[-1] / max(ev[0], np.finfo(float).tiny)):.3g})"
+            "the samples do not excite every base parameter (the column-scaled regressor is "
+            "rank deficient in float64)"
         )
-
-    def solve(w):
-        c = scipy.linalg.cho_factor(np.einsum("n,npq->pq", w**2, G_j))
-        beta = scipy.linalg.cho_solve(c, np.einsum("n,np->p", w**2, b_j))
-        cov = scipy.linalg.cho_solve(c, np.eye(P))
-        return beta / scale, cov / np.outer(scale, scale)
-
-    beta, _ = solve(np.ones(n))
-    r = tau - np.einsum("tnp,p->tn", Phi, beta)
-    sd = np.sqrt(np.einsum("tn,tn->n", r, r) / ((T * n - P) / n))
-    return solve(1.0 / np.maximum(sd, np.finfo(float).tiny))
+    return beta, cov
 
 
 @register
@@ -280,7 +261,7 @@ class DynidTask(Task):
         return d
 
     def __init__(self, spec: SweepSpec):
-        from dynid.identify import identification_regressor
+        from dynid.problem import identification_regressor
 
         d = spec.baseline_values
         self.seed = spec.seed
@@ -374,9 +355,9 @@ class DynidTask(Task):
         return out
 
     def _identify(self, logs, i: int, delay: float) -> dict:
-        from dynid.identify import identification_regressor
         from dynid.log import JointLog
-        from dynid.preprocess import preprocess
+        from dynid.problem import identification_regressor
+        from dynid.samples import preprocess
 
         n = self.robot.n_joints
         s = preprocess(
