@@ -30,7 +30,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import dynid
-from dynid import robot as R
+from dynid import dynamics as R
 from dynid.urdf import robot_to_urdf
 
 

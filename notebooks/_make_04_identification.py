@@ -55,7 +55,7 @@ CELLS = [
         "data = require_data('the Panda part of this notebook', 'robots/panda_gaz_nohand.urdf',\n"
         "                    'dynid/panda_gaz_trajectory1')\n"
         "if data is not None:\n"
-        "    panda = dynid.Robot.from_urdf(data / 'robots' / 'panda_gaz_nohand.urdf')\n"
+        "    panda = dynid.robot_from_urdf(data / 'robots' / 'panda_gaz_nohand.urdf')\n"
         "    plog = dynid.JointLog.from_gaz(data / 'dynid' / 'panda_gaz_trajectory1')\n"
         "    train, test = plog.split(0.7)\n"
         "    opts = dict(cutoff=8.0, velocity='logged')\n"

@@ -90,7 +90,7 @@ def main() -> int:
     import jax
 
     jax.config.update("jax_enable_x64", True)
-    robot = dynid.Robot.from_urdf(DATA / "robots" / "panda_gaz_nohand.urdf")
+    robot = dynid.robot_from_urdf(DATA / "robots" / "panda_gaz_nohand.urdf")
     log = dynid.JointLog.from_gaz(DATA / "dynid" / "panda_gaz_trajectory1")
     setup = dynid.identification_setup(robot)
     train, test = log.split(0.7)
