@@ -25,7 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import hecal
-from hecal import solve as _solve
+from hecal import closed_form as _solve
 from hecal import synthetic
 
 CV_METHODS = ("tsai", "park", "horaud", "andreff", "daniilidis")

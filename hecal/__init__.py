@@ -29,8 +29,8 @@ from .io import (
     write_pose_numpy,
 )
 from .pairing import estimate_time_offset, interpolate_poses, pair_streams
-from . import axxb, axzb
-from .solve import (
+from . import axxb, axzb, closed_form
+from .closed_form import (
     AXXB_METHODS,
     AXZB_METHODS,
     calibrate_hand_eye,
@@ -82,6 +82,7 @@ __all__ = [
     "estimate_time_offset",
     "axxb",
     "axzb",
+    "closed_form",
     "solve_axxb",
     "solve_axzb",
     "AXXB_METHODS",

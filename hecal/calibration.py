@@ -36,13 +36,13 @@ import numpy as np
 
 from . import axxb, axzb, ml
 from . import robust as robust_mod
+from .closed_form import relative_motions
 from .diagnostics import check_observability
 from .errors import DegenerateMotionError, InconsistentDataError, NotIdentifiableWarning
 from .estimate import Estimate, describe_directions
 from .guard import convention_message, diagnose_problem
 from .noise import NoiseModel
 from .problem import Problem
-from .solve import relative_motions
 
 __all__ = [
     "calibrate",
@@ -78,7 +78,7 @@ def _far_off(reading, dof: int, noise_known: bool) -> bool:
 
 
 def _check_choices(method, robust, solver, backend, on_degenerate, problem):
-    from .solve import AXXB_METHODS, AXZB_METHODS
+    from .closed_form import AXXB_METHODS, AXZB_METHODS
 
     if method is not None:
         allowed = (AXZB_METHODS + AXXB_METHODS) if problem.absolute else AXXB_METHODS

@@ -68,12 +68,25 @@ _FRAMES = {
 EXIT_BAD_INPUT, EXIT_DEGENERATE, EXIT_INCONSISTENT = 2, 3, 4
 
 
+def _stds(text: str):
+    """One standard deviation or three comma-separated ones (per axis)."""
+    try:
+        v = [float(x) for x in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"{text!r}: give a number or three, comma-separated"
+        ) from None
+    if len(v) not in (1, 3):
+        raise argparse.ArgumentTypeError(f"{text!r}: give one value or three (per axis)")
+    return v[0] if len(v) == 1 else tuple(v)
+
+
 class CLIError(ValueError):
     """A problem with the user's input, reported without a traceback (exit code 2)."""
 
 
 def _methods():
-    from .solve import AXXB_METHODS, AXZB_METHODS
+    from .closed_form import AXXB_METHODS, AXZB_METHODS
 
     return tuple(AXZB_METHODS), tuple(AXXB_METHODS)
 
@@ -91,9 +104,16 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--tracker", required=True, type=Path, help="tracker poses T_cam_target")
     c.add_argument(
         "--format",
-        choices=("csv", "json", "npy"),
+        choices=("csv", "tum", "json", "npy"),
         default=None,
-        help="file format (default: from the file extension)",
+        help="file format (default: from the file extension; .tum and .txt are TUM trajectory "
+        "files, 'timestamp tx ty tz qx qy qz qw' separated by whitespace)",
+    )
+    c.add_argument(
+        "--delimiter",
+        default=",",
+        help="CSV field separator ('whitespace' for any run of blanks); a header row naming the "
+        "columns (t, x, y, z, qx, qy, qz, qw) selects them by name",
     )
     c.add_argument(
         "--quat-order",
@@ -110,17 +130,28 @@ def build_parser() -> argparse.ArgumentParser:
         "method (park, tsai, ...) on consecutive motions (default shah)",
     )
     for side in ("A", "B"):
+        who = "robot" if side == "A" else "tracker"
         c.add_argument(
             f"--noise-rot-{side}",
-            type=float,
+            type=_stds,
             default=0.0,
-            help=f"rotation noise std of {'robot' if side == 'A' else 'tracker'} (rad)",
+            help=f"rotation noise std of the {who} poses (rad): one value, or three per axis "
+            "('2e-3,2e-3,4e-3')",
         )
         c.add_argument(
             f"--noise-trans-{side}",
-            type=float,
+            type=_stds,
             default=0.0,
-            help=f"translation noise std of {'robot' if side == 'A' else 'tracker'} (m)",
+            help=f"translation noise std of the {who} poses (m): one value, or three per axis "
+            "('1e-3,1e-3,3e-3': an RGB-D camera's depth noise three times its lateral)",
+        )
+        c.add_argument(
+            f"--noise-frame-{side}",
+            choices=("pose", "reference"),
+            default="pose",
+            help=f"the frame the {who} noise is stated in: 'pose' (the measured object's own "
+            "frame, the right perturbation) or 'reference' (the frame the pose is expressed in: "
+            "the camera's for T_cam_target, the base's for T_base_gripper)",
         )
     c.add_argument(
         "--robust",
@@ -192,18 +223,22 @@ def _format_of(path: Path, fmt: str | None) -> str:
     if fmt is not None:
         return fmt
     ext = path.suffix.lower().lstrip(".")
-    if ext in ("csv", "txt"):
+    if ext == "csv":
         return "csv"
+    if ext in ("tum", "txt"):
+        return "tum"
     if ext == "json":
         return "json"
     if ext in ("npy", "npz"):
         return "npy"
     raise CLIError(
-        f"{path}: cannot tell the format from the extension; pass --format csv|json|npy."
+        f"{path}: cannot tell the format from the extension; pass --format csv|tum|json|npy."
     )
 
 
-def read_poses(path: Path, fmt: str | None, quat_order: str, units: str, sort: bool = False):
+def read_poses(
+    path: Path, fmt: str | None, quat_order: str, units: str, sort: bool = False, delimiter=","
+):
     """``(t or None, T (N, 4, 4))`` from a pose file, through ``hecal.io``."""
     from . import io as hio
 
@@ -212,7 +247,11 @@ def read_poses(path: Path, fmt: str | None, quat_order: str, units: str, sort: b
     fmt = _format_of(path, fmt)
     try:
         if fmt == "csv":
-            t, T = hio.read_pose_csv(path, quat_order=quat_order, units=units, sort=sort)
+            t, T = hio.read_pose_csv(
+                path, quat_order=quat_order, units=units, sort=sort, delimiter=delimiter
+            )
+        elif fmt == "tum":
+            t, T = hio.read_pose_tum(path, units=units, sort=sort)
         elif fmt == "json":
             t, T = None, hio.read_pose_json(path, units=units)
         else:
@@ -233,24 +272,30 @@ def _log(quiet: bool, msg: str) -> None:
         print(f"hecal: {msg}", file=sys.stderr, flush=True)
 
 
-def _build_problem(setup, T_bg, T_ct, noise_args, file_robot=None, file_tracker=None):
+def _build_problem(setup, T_bg, T_ct, noise, file_robot=None, file_tracker=None):
     """The ``hecal.Problem`` of the setup from the poses and the noise of the files.
 
-    ``noise_args = (rot_robot, trans_robot, rot_tracker, trans_tracker)`` describe the poses as
-    stored in the files; ``file_robot`` / ``file_tracker`` are those stored poses when the CLI
-    inverted them (else None): each such inversion maps the right-perturbation covariance by
-    ``Ad_T`` (``hecal.noise.inverted``) before the builder carries it through the setup.
+    ``noise`` is the ``NoiseModel`` of the poses as stored in the files (A: robot, B: tracker);
+    ``file_robot`` / ``file_tracker`` are those stored poses when the CLI inverted them (else
+    None): each such inversion maps the right-perturbation covariance by ``Ad_T``
+    (``hecal.noise.inverted``, after a reference-frame model is turned into the right
+    perturbation on the stored poses) before the builder carries it through the setup.
     """
     from .noise import NoiseModel, inverted
     from .problem import build
 
-    rot_r, trans_r, rot_t, trans_t = noise_args
-    noise = NoiseModel(rot_A=rot_r, trans_A=trans_r, rot_B=rot_t, trans_B=trans_t)
     flipped = file_robot is not None or file_tracker is not None
     if flipped and not bool(noise.is_unspecified):
         n = len(T_bg)
-        S_r = np.asarray(noise.side_covariances("A", n, np.float64))
-        S_t = np.asarray(noise.side_covariances("B", n, np.float64))
+
+        def body(which, T_file):
+            S = np.asarray(noise.side_covariances(which, n, np.float64))
+            if getattr(noise, f"frame_{which}") == "reference":
+                S = np.asarray(inverted(S, np.linalg.inv(T_file)))
+            return S
+
+        S_r = body("A", T_bg if file_robot is None else file_robot)
+        S_t = body("B", T_ct if file_tracker is None else file_tracker)
         if file_robot is not None:
             S_r = np.asarray(inverted(S_r, file_robot))
         if file_tracker is not None:
@@ -258,6 +303,20 @@ def _build_problem(setup, T_bg, T_ct, noise_args, file_robot=None, file_tracker=
         sym = lambda S: 0.5 * (S + np.swapaxes(S, -1, -2))  # noqa: E731
         noise = NoiseModel(cov_A=sym(S_r), cov_B=sym(S_t))
     return build(setup, T_bg, T_ct, noise)
+
+
+def _noise_model(args):
+    """The ``NoiseModel`` of the files' poses from the command line."""
+    from .noise import NoiseModel
+
+    vals = (args.noise_rot_A, args.noise_trans_A, args.noise_rot_B, args.noise_trans_B)
+    frames = (args.noise_frame_A, args.noise_frame_B)
+    if all(np.ndim(v) == 0 for v in vals) and frames == ("pose", "pose"):
+        return NoiseModel(*vals)
+    rA, tA, rB, tB = vals
+    return NoiseModel.per_axis(
+        trans_A=tA, rot_A=rA, trans_B=tB, rot_B=rB, frame_A=frames[0], frame_B=frames[1]
+    )
 
 
 def _transform_entry(T, cov6, frame: str) -> dict:
@@ -307,8 +366,10 @@ def calibrate(args: argparse.Namespace):
     from .lie import check_pose_pairs
 
     q = args.quiet
-    t_a, T_a = read_poses(args.robot, args.format, args.quat_order, args.units, args.sort_times)
-    t_b, T_b = read_poses(args.tracker, args.format, args.quat_order, args.units, args.sort_times)
+    delim = None if args.delimiter == "whitespace" else args.delimiter
+    fmt = (args.format, args.quat_order, args.units, args.sort_times, delim)
+    t_a, T_a = read_poses(args.robot, *fmt)
+    t_b, T_b = read_poses(args.tracker, *fmt)
     _log(q, f"read {len(T_a)} robot poses and {len(T_b)} tracker poses")
     pairing = None
     have_t = t_a is not None and t_b is not None
@@ -351,7 +412,7 @@ def calibrate(args: argparse.Namespace):
         T_a, T_b = T_a[idx], T_b[idx]
     T_a, T_b = check_pose_pairs(T_a, T_b, min_count=3, names=("robot poses", "tracker poses"))
 
-    noise_args = (args.noise_rot_A, args.noise_trans_A, args.noise_rot_B, args.noise_trans_B)
+    stated = _noise_model(args)
     # Inverted after pairing: interpolation commutes with inversion only up to the metric, and
     # the stored poses are what was sampled.
     file_a = T_a if args.invert_robot else None
@@ -360,7 +421,7 @@ def calibrate(args: argparse.Namespace):
         T_a = np.linalg.inv(T_a)
     if args.invert_tracker:
         T_b = np.linalg.inv(T_b)
-    problem = _build_problem(args.setup, T_a, T_b, noise_args, file_a, file_b)
+    problem = _build_problem(args.setup, T_a, T_b, stated, file_a, file_b)
     A, B, noise = np.asarray(problem.A), np.asarray(problem.B), problem.noise
     unknown_noise = bool(noise.is_unspecified)
     if unknown_noise and args.posterior:
@@ -394,6 +455,8 @@ def calibrate(args: argparse.Namespace):
             "trans_A_m": args.noise_trans_A,
             "rot_B_rad": args.noise_rot_B,
             "trans_B_m": args.noise_trans_B,
+            "frame_A": args.noise_frame_A,
+            "frame_B": args.noise_frame_B,
             "unknown": unknown_noise,
         },
         "transforms": {

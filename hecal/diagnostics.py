@@ -28,46 +28,16 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
-from jaxtyping import Float
 
 from .errors import DegenerateMotionError
 from .lie import check_pose_pairs
+from .se3 import rotation_vectors
 
-__all__ = ["MotionDiagnostics", "motion_diagnostics", "check_observability", "rotation_vectors"]
+__all__ = ["MotionDiagnostics", "motion_diagnostics", "check_observability"]
 
 #: a motion counts as informative when its angle exceeds this many times the RMS angle mismatch
 #: between the two sides (the noise estimate); 3 keeps a real rotation a few times the noise.
 NOISE_FACTOR = 3.0
-
-
-def rotation_vectors(R: Float[np.ndarray, "... 3 3"]) -> Float[np.ndarray, "... 3"]:
-    """Rotation vectors ``theta * a`` of rotation matrices (numpy, batched), ``theta in [0, pi]``.
-
-    The angle is ``atan2(|v| / 2, (tr R - 1) / 2)`` with ``v`` the skew part, accurate near 0 and
-    pi. The axis comes from ``v`` below 90 degrees and from the symmetric part
-    ``(R + R^T) / 2 - cos(theta) I = (1 - cos theta) a a^T`` above (where ``v`` vanishes at pi),
-    with its sign taken from ``v``.
-    """
-    R = np.ascontiguousarray(R)
-    v = np.stack(
-        [R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]],
-        axis=-1,
-    )
-    vn = np.linalg.norm(v, axis=-1)
-    c = 0.5 * (R[..., 0, 0] + R[..., 1, 1] + R[..., 2, 2] - 1.0)
-    theta = np.arctan2(0.5 * vn, c)
-    tiny = np.finfo(R.dtype).tiny
-    axis = v / np.maximum(vn, tiny)[..., None]
-    big = c < 0  # usually few: only those take the symmetric-part branch
-    if big.any():
-        Rb, cb, vb = R[big], c[big], v[big]
-        S = 0.5 * (Rb + np.swapaxes(Rb, -1, -2)) - cb[:, None, None] * np.eye(3, dtype=R.dtype)
-        col = np.argmax(np.diagonal(S, axis1=-2, axis2=-1), axis=-1)
-        a = S[np.arange(S.shape[0]), :, col]
-        a = a / np.maximum(np.linalg.norm(a, axis=-1), tiny)[:, None]
-        sign = np.where(np.einsum("ni,ni->n", a, vb) < 0, -1.0, 1.0).astype(R.dtype)
-        axis[big] = a * sign[:, None]
-    return axis * theta[..., None]
 
 
 class MotionDiagnostics(NamedTuple):

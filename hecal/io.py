@@ -11,8 +11,10 @@ say). Conventions made explicit in the signatures:
 
 Formats:
 
-* CSV, one pose per row, ``t, x, y, z, q1, q2, q3, q4`` (:func:`read_pose_csv`,
-  :func:`write_pose_csv`); lines starting with ``#`` are comments.
+* CSV (or any delimiter, whitespace included), one pose per row, ``t, x, y, z, q1, q2, q3, q4``
+  or columns named by a header row (:func:`read_pose_csv`, :func:`write_pose_csv`); lines starting
+  with ``#`` are comments.
+* TUM trajectory files, ``timestamp tx ty tz qx qy qz qw`` (:func:`read_pose_tum`).
 * JSON, a list of 4x4 matrices (nested lists, row-major) (:func:`read_pose_json`,
   :func:`write_pose_json`).
 * numpy, ``.npy`` (an ``(N, 4, 4)`` array) or ``.npz`` (arrays ``poses`` and optionally ``t``)
@@ -32,8 +34,8 @@ from pathlib import Path
 import numpy as np
 from jaxtyping import Float
 
-from .diagnostics import rotation_vectors
 from .lie import check_poses
+from .se3 import rotation_vectors
 
 __all__ = [
     "QUAT_ORDERS",
@@ -43,7 +45,9 @@ __all__ = [
     "poses_from_quaternions",
     "quaternions_from_poses",
     "rodrigues_to_matrix",
+    "COLUMN_NAMES",
     "read_pose_csv",
+    "read_pose_tum",
     "write_pose_csv",
     "read_pose_json",
     "write_pose_json",
@@ -194,28 +198,90 @@ def quaternions_from_poses(T, quat_order: str = "xyzw"):
 # --------------------------------------------------------------------------------------------
 
 
-def _parse_csv(path: Path, delimiter: str) -> np.ndarray:
+#: the names a header may give each column (lower case), in the order the reader returns them
+COLUMN_NAMES = {
+    "t": ("t", "time", "timestamp", "stamp", "#timestamp", "# timestamp", "sec", "seconds"),
+    "x": ("x", "tx", "pos_x", "p_x", "position_x", "px"),
+    "y": ("y", "ty", "pos_y", "p_y", "position_y", "py"),
+    "z": ("z", "tz", "pos_z", "p_z", "position_z", "pz"),
+    "qx": ("qx", "q_x", "quat_x", "orientation_x", "rx"),
+    "qy": ("qy", "q_y", "quat_y", "orientation_y", "ry"),
+    "qz": ("qz", "q_z", "quat_z", "orientation_z", "rz"),
+    "qw": ("qw", "q_w", "quat_w", "orientation_w", "rw", "w"),
+}
+
+
+def _split(line: str, delimiter: str | None) -> list[str]:
+    return [f.strip() for f in (line.split() if delimiter is None else line.split(delimiter))]
+
+
+def _header_columns(fields: list[str]) -> list[int] | None:
+    """Column indices of ``t, x, y, z, qx, qy, qz, qw`` named by a header row (or None)."""
+    names = [f.strip().lower().lstrip("#").strip() for f in fields]
+    idx = []
+    for aliases in COLUMN_NAMES.values():
+        known = {a.lstrip("#").strip() for a in aliases}
+        hit = [i for i, nm in enumerate(names) if nm in known]
+        if not hit:
+            return None
+        idx.append(hit[0])
+    return idx
+
+
+def _parse_csv(path: Path, delimiter: str | None, quat_order: str) -> np.ndarray:
+    """Rows of ``t, x, y, z`` and the quaternion in ``quat_order``. A first row of column names
+    (``t, x, y, z, qx, qy, qz, qw`` and the aliases of ``COLUMN_NAMES``, any order, more columns
+    allowed) selects the columns by name; without one the file has exactly those 8 columns."""
     rows = []
+    cols = None
     for lineno, line in enumerate(path.read_text().splitlines(), start=1):
         s = line.strip()
-        if not s or s.startswith("#"):
+        if not s:
             continue
-        fields = [f.strip() for f in s.split(delimiter)]
-        if len(fields) != 8:
+        fields = _split(s.lstrip("#") if s.startswith("#") else s, delimiter)
+        if not rows and cols is None:
+            named = _header_columns(fields)
+            if named is not None:
+                cols = named
+                if quat_order == "wxyz":  # the file's named columns, returned in our order
+                    cols = cols[:4] + [cols[7], cols[4], cols[5], cols[6]]
+                continue
+        if s.startswith("#"):
+            continue
+        if cols is None and len(fields) != 8:
+            sep = "whitespace" if delimiter is None else repr(delimiter)
             raise ValueError(
                 f"{path}:{lineno}: {len(fields)} columns, expected 8 (t, x, y, z and a "
-                f"quaternion, separated by {delimiter!r})."
+                f"quaternion, separated by {sep}), or a header row naming the columns (t, x, y, "
+                "z, qx, qy, qz, qw). Pass delimiter=None for whitespace-separated files (TUM: "
+                "hecal.io.read_pose_tum)."
             )
         try:
-            rows.append([float(f) for f in fields])
+            values = [float(f) for f in fields]
         except ValueError:
             raise ValueError(
                 f"{path}:{lineno}: a field is not a number: {s!r}. Header lines must start "
-                "with '#'."
+                "with '#' or name the columns (t, x, y, z, qx, qy, qz, qw)."
             ) from None
+        if cols is not None:
+            if len(values) <= max(cols):
+                raise ValueError(
+                    f"{path}:{lineno}: {len(values)} columns, the header names {max(cols) + 1}."
+                )
+            values = [values[i] for i in cols]
+        rows.append(values)
     if not rows:
         raise ValueError(f"{path}: no pose rows found.")
     return np.array(rows, dtype=np.float64)
+
+
+def read_pose_tum(path, units: str = "m", sort: bool = False, quat_tol: float = QUAT_TOL):
+    """Read a TUM trajectory file: ``timestamp tx ty tz qx qy qz qw`` separated by whitespace,
+    ``#`` comments (the exchange format of the TUM RGB-D benchmark, evo and most SLAM / hand-eye
+    tools). Returns ``(t, poses)`` like :func:`read_pose_csv`."""
+    return read_pose_csv(
+        path, quat_order="xyzw", units=units, sort=sort, delimiter=None, quat_tol=quat_tol
+    )
 
 
 def read_pose_csv(
@@ -223,10 +289,14 @@ def read_pose_csv(
     quat_order: str = "xyzw",
     units: str = "m",
     sort: bool = False,
-    delimiter: str = ",",
+    delimiter: str | None = ",",
     quat_tol: float = QUAT_TOL,
 ):
     """Read a pose stream ``t, x, y, z, q..`` (one pose per row; ``#`` lines are comments).
+
+    A first row that names the columns (``t, x, y, z, qx, qy, qz, qw``, or aliases such as
+    ``timestamp``, ``tx``, ``pos_x``, ``orientation_w``: ``hecal.io.COLUMN_NAMES``; in any order,
+    other columns ignored) selects them by name; the quaternion order is then the header's.
 
     Args:
         path: the CSV file.
@@ -237,7 +307,7 @@ def read_pose_csv(
             True, rows are sorted by time and exact repeats (same time, same pose: the ethz
             simulated ``hand.csv`` has 1,364 of them) are dropped; two different poses at the same
             time still raise.
-        delimiter: field separator.
+        delimiter: field separator; ``None`` for any whitespace (TUM files).
         quat_tol: accepted deviation of the quaternion norm from 1.
 
     Returns:
@@ -246,7 +316,7 @@ def read_pose_csv(
     path = Path(path)
     s = _scale(units)
     _check_order(quat_order)
-    data = _parse_csv(path, delimiter)
+    data = _parse_csv(path, delimiter, quat_order)
     t = data[:, 0]
     if not np.isfinite(data).all():
         row = int(np.argwhere(~np.isfinite(data).all(axis=1))[0, 0])

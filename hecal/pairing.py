@@ -28,8 +28,8 @@ from typing import NamedTuple
 import numpy as np
 from jaxtyping import Float
 
-from .diagnostics import rotation_vectors
 from .lie import check_poses
+from .se3 import numpy_exp, numpy_log, rotation_vectors
 
 __all__ = [
     "PairedPoses",
@@ -44,64 +44,6 @@ __all__ = [
 GAP_FACTOR = 5.0
 
 
-def _skew(w: np.ndarray) -> np.ndarray:
-    z = np.zeros_like(w[..., 0])
-    return np.stack(
-        [
-            np.stack([z, -w[..., 2], w[..., 1]], -1),
-            np.stack([w[..., 2], z, -w[..., 0]], -1),
-            np.stack([-w[..., 1], w[..., 0], z], -1),
-        ],
-        axis=-2,
-    )
-
-
-def _coefficients(th: np.ndarray):
-    """``sin/th``, ``(1 - cos)/th^2``, ``(th - sin)/th^3``, ``(1 - th sin / (2 (1 - cos)))/th^2``.
-
-    Written without cancellation where possible (``1 - cos = 2 sin^2(th/2)``, the last one as
-    ``(1 - (th/2) cot(th/2)) / th^2``); the two that still cancel use their Taylor series below
-    0.1 rad (truncation error below 1e-15).
-    """
-    small = th < 0.1
-    t = np.where(th > 0, th, 1.0)
-    t2 = th * th
-    a = np.where(th > 0, np.sin(t) / t, 1.0)
-    half = np.where(th > 0, np.sin(0.5 * t) / (0.5 * t), 1.0)
-    b = 0.5 * half * half
-    c_series = 1 / 6 - t2 / 120 + t2**2 / 5040 - t2**3 / 362880
-    d_series = 1 / 12 + t2 / 720 + t2**2 / 30240 + t2**3 / 1209600
-    ts = np.where(small, 1.0, t)
-    c = np.where(small, c_series, (ts - np.sin(ts)) / ts**3)
-    d = np.where(small, d_series, (1 - 0.5 * ts / np.tan(0.5 * ts)) / ts**2)
-    return a, b, c, d
-
-
-def _se3_log(T: np.ndarray) -> np.ndarray:
-    """jaxlie's SE(3) log ``(rho, omega)`` in closed form (numpy): ``rho = V(omega)^-1 t``."""
-    w = rotation_vectors(T[..., :3, :3])
-    _, _, _, d = _coefficients(np.linalg.norm(w, axis=-1))
-    W = _skew(w)
-    Vinv = np.eye(3) - 0.5 * W + d[..., None, None] * (W @ W)
-    return np.concatenate([np.einsum("...ij,...j->...i", Vinv, T[..., :3, 3]), w], axis=-1)
-
-
-def _se3_exp(xi: np.ndarray) -> np.ndarray:
-    """jaxlie's SE(3) exp of ``(rho, omega)`` (numpy): ``R = exp([w]), t = V(w) rho``."""
-    rho, w = xi[..., :3], xi[..., 3:]
-    th = np.linalg.norm(w, axis=-1)
-    a, b, c, _ = _coefficients(th)
-    W = _skew(w)
-    W2 = W @ W
-    R = np.eye(3) + a[..., None, None] * W + b[..., None, None] * W2
-    V = np.eye(3) + b[..., None, None] * W + c[..., None, None] * W2
-    T = np.zeros(xi.shape[:-1] + (4, 4), dtype=xi.dtype)
-    T[..., :3, :3] = R
-    T[..., :3, 3] = np.einsum("...ij,...j->...i", V, rho)
-    T[..., 3, 3] = 1.0
-    return T
-
-
 def _geodesic_np(T0: np.ndarray, T1: np.ndarray, s: np.ndarray) -> np.ndarray:
     """``T0 exp(s log(T0^-1 T1))``, batched (numpy: no compilation at the data boundary)."""
     R0t = np.swapaxes(T0[..., :3, :3], -1, -2)
@@ -109,7 +51,7 @@ def _geodesic_np(T0: np.ndarray, T1: np.ndarray, s: np.ndarray) -> np.ndarray:
     D[..., :3, :3] = R0t @ T1[..., :3, :3]
     D[..., :3, 3] = np.einsum("...ij,...j->...i", R0t, T1[..., :3, 3] - T0[..., :3, 3])
     D[..., 3, 3] = 1.0
-    return T0 @ _se3_exp(s[..., None] * _se3_log(D))
+    return T0 @ numpy_exp(s[..., None] * numpy_log(D))
 
 
 def _check_stream(t, poses, name: str):

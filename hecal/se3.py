@@ -15,8 +15,13 @@ axis near pi with masks. At the numpy boundary scipy's ``Rotation`` is used inst
 from __future__ import annotations
 
 import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Float
 
 __all__ = [
+    "numpy_log",
+    "rotation_vectors",
+    "numpy_exp",
     "mm",
     "mv",
     "hat",
@@ -180,3 +185,96 @@ def adjoint(T):
     top = jnp.concatenate([R, mm(hat(t), R)], -1)
     bottom = jnp.concatenate([jnp.zeros_like(R), R], -1)
     return jnp.concatenate([top, bottom], -2)
+
+
+# numpy forms for the data boundary (pairing, interpolation of recorded streams, checks)
+
+
+def rotation_vectors(R: Float[np.ndarray, "... 3 3"]) -> Float[np.ndarray, "... 3"]:
+    """Rotation vectors ``theta * a`` of rotation matrices (numpy, batched), ``theta in [0, pi]``.
+
+    The angle is ``atan2(|v| / 2, (tr R - 1) / 2)`` with ``v`` the skew part, accurate near 0 and
+    pi. The axis comes from ``v`` below 90 degrees and from the symmetric part
+    ``(R + R^T) / 2 - cos(theta) I = (1 - cos theta) a a^T`` above (where ``v`` vanishes at pi),
+    with its sign taken from ``v``.
+    """
+    R = np.ascontiguousarray(R)
+    v = np.stack(
+        [R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]],
+        axis=-1,
+    )
+    vn = np.linalg.norm(v, axis=-1)
+    c = 0.5 * (R[..., 0, 0] + R[..., 1, 1] + R[..., 2, 2] - 1.0)
+    theta = np.arctan2(0.5 * vn, c)
+    tiny = np.finfo(R.dtype).tiny
+    axis = v / np.maximum(vn, tiny)[..., None]
+    big = c < 0  # usually few: only those take the symmetric-part branch
+    if big.any():
+        Rb, cb, vb = R[big], c[big], v[big]
+        S = 0.5 * (Rb + np.swapaxes(Rb, -1, -2)) - cb[:, None, None] * np.eye(3, dtype=R.dtype)
+        col = np.argmax(np.diagonal(S, axis1=-2, axis2=-1), axis=-1)
+        a = S[np.arange(S.shape[0]), :, col]
+        a = a / np.maximum(np.linalg.norm(a, axis=-1), tiny)[:, None]
+        sign = np.where(np.einsum("ni,ni->n", a, vb) < 0, -1.0, 1.0).astype(R.dtype)
+        axis[big] = a * sign[:, None]
+    return axis * theta[..., None]
+
+
+def _skew_np(w: np.ndarray) -> np.ndarray:
+    z = np.zeros_like(w[..., 0])
+    return np.stack(
+        [
+            np.stack([z, -w[..., 2], w[..., 1]], -1),
+            np.stack([w[..., 2], z, -w[..., 0]], -1),
+            np.stack([-w[..., 1], w[..., 0], z], -1),
+        ],
+        axis=-2,
+    )
+
+
+def _coefficients_np(th: np.ndarray):
+    """``sin/th``, ``(1 - cos)/th^2``, ``(th - sin)/th^3``, ``(1 - th sin / (2 (1 - cos)))/th^2``.
+
+    Written without cancellation where possible (``1 - cos = 2 sin^2(th/2)``, the last one as
+    ``(1 - (th/2) cot(th/2)) / th^2``); the two that still cancel use their Taylor series below
+    0.1 rad (truncation error below 1e-15).
+    """
+    small = th < 0.1
+    t = np.where(th > 0, th, 1.0)
+    t2 = th * th
+    a = np.where(th > 0, np.sin(t) / t, 1.0)
+    half = np.where(th > 0, np.sin(0.5 * t) / (0.5 * t), 1.0)
+    b = 0.5 * half * half
+    c_series = 1 / 6 - t2 / 120 + t2**2 / 5040 - t2**3 / 362880
+    d_series = 1 / 12 + t2 / 720 + t2**2 / 30240 + t2**3 / 1209600
+    ts = np.where(small, 1.0, t)
+    c = np.where(small, c_series, (ts - np.sin(ts)) / ts**3)
+    d = np.where(small, d_series, (1 - 0.5 * ts / np.tan(0.5 * ts)) / ts**2)
+    return a, b, c, d
+
+
+def numpy_log(T: np.ndarray) -> np.ndarray:
+    """The numpy form of :func:`log` (at the data boundary: no compilation for concrete arrays
+    of any length): jaxlie's SE(3) log ``(rho, omega)``, ``rho = V(omega)^-1 t``."""
+    w = rotation_vectors(T[..., :3, :3])
+    _, _, _, d = _coefficients_np(np.linalg.norm(w, axis=-1))
+    W = _skew_np(w)
+    Vinv = np.eye(3) - 0.5 * W + d[..., None, None] * (W @ W)
+    return np.concatenate([np.einsum("...ij,...j->...i", Vinv, T[..., :3, 3]), w], axis=-1)
+
+
+def numpy_exp(xi: np.ndarray) -> np.ndarray:
+    """The numpy form of :func:`exp`: jaxlie's SE(3) exp of ``(rho, omega)``,
+    ``R = exp([w])``, ``t = V(w) rho``."""
+    rho, w = xi[..., :3], xi[..., 3:]
+    th = np.linalg.norm(w, axis=-1)
+    a, b, c, _ = _coefficients_np(th)
+    W = _skew_np(w)
+    W2 = W @ W
+    R = np.eye(3) + a[..., None, None] * W + b[..., None, None] * W2
+    V = np.eye(3) + b[..., None, None] * W + c[..., None, None] * W2
+    T = np.zeros(xi.shape[:-1] + (4, 4), dtype=xi.dtype)
+    T[..., :3, :3] = R
+    T[..., :3, 3] = np.einsum("...ij,...j->...i", V, rho)
+    T[..., 3, 3] = 1.0
+    return T

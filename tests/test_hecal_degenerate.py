@@ -326,11 +326,11 @@ def test_rotation_vectors_match_scipy_at_every_angle():
         ]
     )
     R = Rotation.from_rotvec(axis * ang[:, None]).as_matrix()
-    w = hecal.diagnostics.rotation_vectors(R)
+    w = hecal.se3.rotation_vectors(R)
     np.testing.assert_allclose(Rotation.from_rotvec(w).as_matrix(), R, atol=1e-14)
     np.testing.assert_allclose(np.linalg.norm(w, axis=1), ang, atol=1e-12)
     assert w.dtype == np.float64
-    assert hecal.diagnostics.rotation_vectors(R.astype(np.float32)).dtype == np.float32
+    assert hecal.se3.rotation_vectors(R.astype(np.float32)).dtype == np.float32
 
 
 @settings(max_examples=25, deadline=None)

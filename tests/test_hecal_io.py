@@ -265,3 +265,34 @@ def test_other_format_errors(tmp_path):
         hecal.write_pose_numpy(tmp_path / "p.npy", np.eye(4)[None], t=[0.0])
     with pytest.raises(ValueError, match="poses of shape|t has 2 times"):
         hecal.write_pose_csv(tmp_path / "x.csv", [0.0, 1.0], np.eye(4)[None])
+
+
+def test_tum_files_and_named_columns(tmp_path):
+    """TUM trajectories (whitespace, '#' header) and CSVs whose header names the columns."""
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(3)
+    n = 5
+    q = Rotation.random(n, random_state=3).as_quat()  # scipy: xyzw
+    xyz = rng.normal(size=(n, 3))
+    t = np.arange(n) * 0.1 + 1e9  # epoch-like stamps keep their resolution
+    T = np.tile(np.eye(4), (n, 1, 1))
+    T[:, :3, :3] = Rotation.from_quat(q).as_matrix()
+    T[:, :3, 3] = xyz
+    lines = ["# timestamp tx ty tz qx qy qz qw"]
+    lines += [" ".join(f"{v:.17g}" for v in (t[i], *xyz[i], *q[i])) + "  " for i in range(n)]
+    (tmp_path / "traj.tum").write_text("\n".join(lines) + "\n")
+    t2, T2 = hecal.io.read_pose_tum(tmp_path / "traj.tum")
+    np.testing.assert_allclose(t2, t, rtol=0, atol=1e-6)
+    np.testing.assert_allclose(T2, T, atol=1e-12)
+    # named columns in another order, an extra column, the quaternion scalar first
+    rows = ["frame;qw;qx;qy;qz;time;pos_x;pos_y;pos_z"]
+    rows += [
+        ";".join(f"{v:.17g}" for v in (i, q[i, 3], *q[i, :3], t[i], *xyz[i])) for i in range(n)
+    ]
+    (tmp_path / "named.csv").write_text("\n".join(rows) + "\n")
+    t3, T3 = hecal.read_pose_csv(tmp_path / "named.csv", delimiter=";")
+    np.testing.assert_allclose(T3, T, atol=1e-12)
+    np.testing.assert_allclose(t3, t, rtol=0, atol=1e-6)
+    with pytest.raises(ValueError, match="whitespace"):
+        hecal.read_pose_csv(tmp_path / "traj.tum")  # a TUM file read as comma-separated

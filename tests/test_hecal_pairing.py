@@ -11,7 +11,8 @@ from scipy.spatial.transform import Rotation
 
 import hecal
 from hecal import lie
-from hecal.pairing import _se3_exp, _se3_log
+from hecal.se3 import numpy_exp as _se3_exp
+from hecal.se3 import numpy_log as _se3_log
 
 
 def se3_expm(xi):

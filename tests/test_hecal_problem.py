@@ -291,3 +291,45 @@ def test_names_resolve():
                     if not ok:
                         missing.add(f"{m}: {dotted}")
     assert not missing, sorted(missing)
+
+
+def test_padding_to_a_size_bucket_does_not_change_the_estimate():
+    """calibrate pads N = 12 to 16 with zero-weight copies: the same optimum, covariance, dof."""
+    from hecal.calibration import bucket
+
+    assert [bucket(n) for n in (3, 16, 17, 200, 513)] == [16, 16, 32, 256, 1024]
+    p, A, B = _rig(9)
+    noise = hecal.NoiseModel(**NOISE)
+    est = hecal.calibrate(hecal.eye_to_hand(A, B, noise=noise))
+    ref = refine_arrays(jnp.asarray(A), jnp.asarray(B), est.X, est.Z, noise)  # unpadded
+    np.testing.assert_allclose(est.X, ref.X, atol=1e-10)
+    np.testing.assert_allclose(est.covariance, ref.covariance, rtol=1e-8, atol=1e-18)
+    np.testing.assert_allclose(est.residuals, ref.residuals, atol=1e-8)
+    assert int(est.dof) == int(ref.dof) == 6 * N - 12 and est.inliers.shape == (N,)
+
+
+def test_cli_reads_tum_files_with_anisotropic_camera_noise(tmp_path):
+    """A peer benchmark's export: TUM files, depth noise 3x the lateral in the camera frame."""
+    p, A, B = _rig(10)
+    t = np.arange(N) * 0.5
+    for name, T in (("robot.tum", A), ("tracker.tum", B)):
+        q = np.asarray(hecal.io.matrix_to_quat(T[:, :3, :3], "xyzw"))
+        rows = [" ".join(f"{v:.17g}" for v in (t[i], *T[i, :3, 3], *q[i])) for i in range(N)]
+        (tmp_path / name).write_text("# timestamp tx ty tz qx qy qz qw\n" + "\n".join(rows))
+    out = tmp_path / "x.json"
+    argv = [
+        "calibrate", "--robot", str(tmp_path / "robot.tum"),
+        "--tracker", str(tmp_path / "tracker.tum"), "--setup", "eye_to_hand",
+        "--noise-rot-A", "1e-4", "--noise-trans-A", "1e-4", "--noise-rot-B", "2e-3",
+        "--noise-trans-B", "2e-4,2e-4,6e-4", "--noise-frame-B", "reference",
+        "--out", str(out), "--quiet",
+    ]  # fmt: skip
+    assert main(argv) == 0
+    res = json.loads(out.read_text())
+    assert res["noise"]["frame_B"] == "reference" and res["noise"]["trans_B_m"] == [
+        2e-4,
+        2e-4,
+        6e-4,
+    ]
+    X = np.asarray(res["transforms"]["X"]["matrix"])
+    assert float(lie.rotation_error(X, p.X)) < 5e-3 and res["identifiable"]

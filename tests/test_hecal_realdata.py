@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 import hecal
-from hecal.diagnostics import rotation_vectors
+from hecal.se3 import rotation_vectors
 
 N = 8
 

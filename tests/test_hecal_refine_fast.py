@@ -211,10 +211,14 @@ def test_first_order_information_is_jacobian_gram(absolute):
 
 
 def test_sweep_refinement_of_a_member_does_not_depend_on_its_chunk():
-    """experiments' chunk-level solver: a clean trial, one with gross outliers (needs the
-    Gauss-Newton fallback) and a planar one (unidentifiable: never converges; it does not send
-    its chunk to the fallback) give the same answers together as each alone."""
-    from experiments.handeye import _refine_chunk
+    """hecal.ml.refine_batch (the sweep's solver): a clean trial, one with gross outliers (needs
+    the Gauss-Newton fallback) and a planar one (unidentifiable: it does not send its chunk to
+    the fallback and is reported so) give the same answers together as each alone."""
+    from hecal.ml import refine_batch
+
+    def _refine_chunk(A, B, X0, Z0, nz):
+        e = refine_batch(A, B, X0, Z0, nz)
+        return e.X, e.Z, e.converged & e.identifiable
 
     A, B, X0, Z0, probs = _batch(n=20, outliers=0.2, seed0=100)
     Ac, Bc, Xc, Zc, _ = _batch(n=20)

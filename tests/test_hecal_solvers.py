@@ -304,7 +304,7 @@ def test_solvers_keep_batch_shapes(seed, batch):
 
 def test_chunked_batches_equal_one_vmap(monkeypatch):
     """Large batches run as sequential chunks (lax.map); same answers as a single vmap."""
-    from hecal import solve as solve_module
+    from hecal import closed_form as solve_module
 
     A, B, X, _ = _batch((8,))
     Am, Bm = (jnp.asarray(T) for T in hecal.relative_motions(A, B, "all"))

@@ -29,7 +29,7 @@ import numpy as np
 import hecal
 from experiments.data import SHARED
 from experiments.data import root as data_root
-from hecal.diagnostics import rotation_vectors
+from hecal.se3 import rotation_vectors
 
 # ../shared/data, else the cache of `python -m experiments.data fetch`
 DATA = (data_root() or SHARED) / "handeye"
