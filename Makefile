@@ -13,7 +13,7 @@ $(STAMP): pyproject.toml
 	$(BIN)/pip install --quiet --upgrade pip
 	# CPU torch first, from the wheel on disk, so pytorch-kinematics does not pull a CUDA build
 	$(BIN)/pip install --quiet torch==2.13.0
-	$(BIN)/pip install --quiet -e '.[urdf,experiments,test]'
+	$(BIN)/pip install --quiet -e '.[experiments,test]'
 	touch $(STAMP)
 
 demo: $(STAMP)

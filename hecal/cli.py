@@ -366,6 +366,14 @@ def calibrate(args: argparse.Namespace):
     from .lie import check_pose_pairs
 
     q = args.quiet
+    if args.report is not None:  # before any work: the report's figures need the extra
+        try:
+            import corner  # noqa: F401
+            import matplotlib  # noqa: F401
+        except ImportError as e:
+            raise CLIError(
+                f"--report needs matplotlib and corner ({e}): pip install 'robocal[report]'."
+            ) from None
     delim = None if args.delimiter == "whitespace" else args.delimiter
     fmt = (args.format, args.quat_order, args.units, args.sort_times, delim)
     t_a, T_a = read_poses(args.robot, *fmt)
