@@ -39,16 +39,22 @@ the host part treats trials one by one.
 from __future__ import annotations
 
 import functools
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .task import COMMON_KEYS, Factor, Task, check_sweep, check_value, chunk_arguments, register
-
-if TYPE_CHECKING:
-    from .spec import SweepSpec
+from .task import (
+    COMMON_KEYS,
+    Factor,
+    SweepSpec,
+    Task,
+    check_sweep,
+    check_value,
+    chunk_arguments,
+    register,
+)
 
 __all__ = [
     "DynidTask",

@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import functools
 import math
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -41,6 +41,7 @@ from .opencv import OPENCV_AXXB, OPENCV_AXZB
 from .opencv import estimate as opencv_estimate
 from .task import (
     Factor,
+    SweepSpec,
     Task,
     check_sweep,
     check_value,
@@ -49,9 +50,6 @@ from .task import (
     table_items,
     task_class,
 )
-
-if TYPE_CHECKING:
-    from .spec import SweepSpec
 
 __all__ = ["FACTORS", "HandEyeTask", "available_methods", "draw", "opencv_estimate"]
 

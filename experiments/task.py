@@ -18,12 +18,15 @@ from __future__ import annotations
 
 import abc
 import math
-from typing import TYPE_CHECKING, Any, ClassVar
+from typing import Any, ClassVar
 
-if TYPE_CHECKING:  # annotations only: the spec module sits above this one
-    from .spec import SweepSpec
+# The specification a task receives is an experiments.spec.SweepSpec. That module sits above the
+# tasks (it asks the registry for them), so the tasks name its type through this alias and never
+# import it, not even for type checking: the layers stay acyclic for every reader of the imports.
+SweepSpec = Any
 
 __all__ = [
+    "SweepSpec",
     "Factor",
     "Task",
     "register",
