@@ -46,6 +46,8 @@ from .problem import Problem, eye_in_hand, eye_to_hand, from_motions, from_strea
 from .estimate import Estimate
 from .guard import Diagnosis, diagnose
 from .calibration import ModelMismatchWarning, calibrate
+from . import screw
+from .screw import ScrewConsistency, screw_consistency
 
 # --- refinement and uncertainty --------------------------------------------------------------
 from . import losses, noise, robust
@@ -109,6 +111,9 @@ __all__ = [
     "InconsistentDataError",
     "NotIdentifiableWarning",
     "ModelMismatchWarning",
+    "screw",
+    "screw_consistency",
+    "ScrewConsistency",
     # --- refinement and uncertainty
     "losses",
     "noise",

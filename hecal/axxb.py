@@ -28,6 +28,9 @@ Methods (``METHODS``), with the parametrisation each uses:
 * ``"chou"``: Chou & Kamel (1991), the three vector equations of ``q_A q_X = q_X q_B``,
   ``(a - b) w_X + [a + b]_x v_X = 0``, solved for the unit quaternion by its smallest singular
   vector (Horaud's system without the scalar row).
+* ``"screw"``: Chen (1991), Fassi & Legnani (2005), the registration of the motions' screw axes
+  (Plücker lines, ``log A = Ad_X log B``) weighted by their covariances, directions and moments
+  jointly (``hecal.screw``; unit weights here, the noise model's through ``hecal.calibrate``).
 
 Design differences from OpenCV (``cv2.calibrateHandEye``, same algorithms otherwise):
 
@@ -70,6 +73,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float, Int
 
+from . import screw as screw_mod
 from ._quat import (
     align_signs,
     det3,
@@ -92,7 +96,7 @@ __all__ = [
     "translation_lstsq",
 ]
 
-METHODS: tuple[str, ...] = ("tsai", "park", "horaud", "andreff", "daniilidis", "chou")
+METHODS: tuple[str, ...] = ("tsai", "park", "horaud", "andreff", "daniilidis", "chou", "screw")
 
 
 def _pose(R: Float[Array, "3 3"], t: Float[Array, "3"]) -> Float[Array, "4 4"]:
@@ -278,6 +282,8 @@ def solve_rotation(
     A: Float[Array, "N 4 4"], B: Float[Array, "N 4 4"], method: str = "park"
 ) -> Float[Array, "3 3"]:
     """Rotation ``R_X`` of ``A_k X = X B_k`` by the rotation step of ``method``."""
+    if method == "screw":  # rotation and translation are registered jointly
+        return screw_mod.solve(A, B)[:3, :3]
     if method == "andreff":
         return _andreff(A[:, :3, :3], A[:, :3, 3], B[:, :3, :3], B[:, :3, 3])[0]
     if method == "daniilidis":
@@ -317,6 +323,8 @@ def solve(
         qA, qB, _ = _quats(A, B)
         R, t = _daniilidis(qA, A[:, :3, 3], qB, B[:, :3, 3])
         return _pose(R, t)
+    if method == "screw":
+        return screw_mod.solve(A, B)
     R = solve_rotation(A, B, method)
     t = translation_lstsq(A[:, :3, :3], A[:, :3, 3], R, B[:, :3, 3])
     return _pose(R, t)
@@ -337,6 +345,9 @@ def solve_indexed(
     qA, qB, q0 = _quats(A, B)
     no_t = jnp.zeros(3, A.dtype)
 
+    def _with_t(X):
+        return X[:3, :3], X[:3, 3], jnp.array(True)
+
     def rotation_only(f):
         return lambda: (f(), no_t, jnp.array(False))
 
@@ -347,6 +358,7 @@ def solve_indexed(
         "andreff": lambda: (*_andreff(RA, tA, RB, tB), jnp.array(True)),
         "daniilidis": lambda: (*_daniilidis(qA, tA, qB, tB), jnp.array(True)),
         "chou": rotation_only(lambda: _rot_chou(qA, qB)),
+        "screw": lambda: _with_t(screw_mod.solve(A, B)),
     }
     R, t, has_t = jax.lax.switch(index, [branches[m] for m in METHODS])
     t = jnp.where(has_t, t, translation_lstsq(RA, tA, R, tB))

@@ -23,6 +23,9 @@ Methods (``METHODS``):
   and ``q_Z`` are the first left and right singular vectors of the 4x4 ``C``; translations as Shah.
   The signs of ``q_B`` are aligned with a sign-free first estimate (Shah's rotations), which keeps
   the method exact when motions turn by nearly 180 degrees.
+* ``"screw_axzb"``: the screw-axis registration of ``hecal.screw`` on the motions of all pairs of
+  poses, then ``Z`` (unit weights here; ``hecal.calibrate(problem, method="screw")`` weights
+  by the problem's noise).
 
 All least-squares problems are accumulated as normal matrices (6x6, 24x24), so the cost is linear
 in ``N``. Functions take one problem, ``(N, 4, 4)`` stacks, are jit / vmap friendly and validate
@@ -37,6 +40,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float, Int
 
+from . import screw as screw_mod
 from ._quat import (
     det3,
     project_so3,
@@ -50,7 +54,7 @@ from ._quat import (
 
 __all__ = ["METHODS", "solve", "solve_indexed", "translation_lstsq", "z_from_x"]
 
-METHODS: tuple[str, ...] = ("shah", "li", "dornaika")
+METHODS: tuple[str, ...] = ("shah", "li", "dornaika", "screw_axzb")
 
 
 def _pose(R: Float[Array, "3 3"], t: Float[Array, "3"]) -> Float[Array, "4 4"]:
@@ -136,6 +140,8 @@ def solve(
     if method == "li":
         RX, tX, RZ, tZ = _li(RA, tA, RB, tB)
         return _pose(RX, tX), _pose(RZ, tZ)
+    if method == "screw_axzb":
+        return screw_mod.solve_axzb(A, B)
     if method == "shah":
         RX, RZ = _shah_rotations(RA, RB)
     elif method == "dornaika":
@@ -157,6 +163,9 @@ def solve_indexed(
     RA, tA = A[:, :3, :3], A[:, :3, 3]
     RB, tB = B[:, :3, :3], B[:, :3, 3]
 
+    def _split_both(X, Z):
+        return X[:3, :3], X[:3, 3], Z[:3, :3], Z[:3, 3]
+
     def rotations_only(f):
         def branch():
             RX, RZ = f()
@@ -169,6 +178,7 @@ def solve_indexed(
         "shah": rotations_only(lambda: _shah_rotations(RA, RB)),
         "li": lambda: _li(RA, tA, RB, tB),
         "dornaika": rotations_only(lambda: _dornaika_rotations(RA, RB)),
+        "screw_axzb": lambda: _split_both(*screw_mod.solve_axzb(A, B)),
     }
     RX, tX, RZ, tZ = jax.lax.switch(index, [branches[m] for m in METHODS])
     return _pose(RX, tX), _pose(RZ, tZ)

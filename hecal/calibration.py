@@ -34,7 +34,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import axxb, axzb, ml
+from . import axxb, axzb, ml, screw
 from . import robust as robust_mod
 from .closed_form import relative_motions
 from .diagnostics import check_observability
@@ -96,6 +96,8 @@ def _check_choices(method, robust, solver, backend, on_degenerate, problem):
 
 def _closed_form(problem: Problem, method: str):
     """The unchecked closed form (the checks ran before)."""
+    if method in (screw.METHOD, screw.METHOD_AXZB):  # weighted by the problem's noise
+        return screw.solve_problem(problem)
     A, B = problem.A, problem.B
     if not problem.absolute:
         return axxb.solve(A, B, method), None
