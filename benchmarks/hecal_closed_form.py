@@ -1,18 +1,21 @@
 """Benchmark: closed-form hand-eye solvers, ours (JAX, batched) against ``cv2.calibrateHandEye``.
 
-(a) 10,000 problems of N = 20 poses, per method. Ours: one batched call of the jitted, vmapped
-    kernel on the consecutive motions ("kernel"), and end to end from absolute poses
-    (``relative_motions`` + ``solve_axxb`` with its input and observability checks, "API").
-    OpenCV: a Python loop of ``cv2.calibrateHandEye`` over the same problems (all N(N-1)/2 pairs,
-    its only scheme), timed on the first ``--cv-calls`` problems and scaled to 10,000.
-(b) One problem of N = 1000 poses: ours end to end (consecutive motions, cost linear in N)
-    against one OpenCV call (499,500 pairs).
+Like for like: both on the same poses and the same motion pairs, all ``N (N - 1) / 2`` of them
+(OpenCV's only scheme). Ours is called as a user calls it, checks included:
+``hecal.calibrate_hand_eye(T_base_gripper, T_cam_target, method=m, pairs="all")``, the same inputs
+and output as OpenCV's call. Beside it, labelled, our linear-cost scheme (``pairs="consecutive"``,
+N - 1 motions) with its accuracy: the median rotation / translation error of X against the truth
+for both schemes, so the speed of the cheaper scheme is never read as free.
+
+(a) 10,000 problems of N = 20 poses, per method; OpenCV in a Python loop over the same problems,
+    timed on the first ``--cv-calls`` and scaled to 10,000.
+(b) One problem of N = 1000 poses (499,500 pairs for both).
 
 Compile time (first call minus a warm call) is printed separately and not included in the
 ratios. Same process, same data, float64, CPU. The machine may be shared: the timings are the
 best of ``--repeat`` runs.
 
-    python -m benchmarks.hecal_closed_form [--problems 10000] [--cv-calls 500]
+    python -m benchmarks.hecal_closed_form [--problems 10000] [--cv-calls 500] [--large 1000]
 """
 
 from __future__ import annotations
@@ -25,13 +28,13 @@ import jax.numpy as jnp
 import numpy as np
 
 import hecal
-from hecal import closed_form as _solve
 from hecal import synthetic
 
 CV_METHODS = ("tsai", "park", "horaud", "andreff", "daniilidis")
 
 
 def _problems(n_problems: int, n_poses: int, seed: int = 0):
+    """Eye-in-hand poses ``(T_base_gripper, T_cam_target)`` and the true ``T_gripper_cam``."""
     keys = jax.random.split(jax.random.PRNGKey(seed), n_problems)
     draw = jax.jit(
         jax.vmap(
@@ -48,7 +51,14 @@ def _problems(n_problems: int, n_poses: int, seed: int = 0):
     )
     p = draw(keys)
     # eye-in-hand reading of A X = Z B: T_base_gripper = A, T_cam_target = B^-1
-    return np.asarray(p.A), np.asarray(hecal.lie.inverse(p.B))
+    return np.asarray(p.A), np.asarray(hecal.lie.inverse(p.B)), np.asarray(p.X)
+
+
+def _errors(X, X_true) -> str:
+    """Median rotation (deg) / translation (mm) error of X over the problems."""
+    r = np.rad2deg(np.median(np.asarray(hecal.lie.rotation_error(X, X_true))))
+    t = 1e3 * np.median(np.asarray(hecal.lie.translation_error(X, X_true)))
+    return f"{r:.4f}/{t:.3f}"
 
 
 def _best(f, repeat: int) -> float:
@@ -68,39 +78,51 @@ def _cv_call(cv2, Tbg, Tct, method):
     )
 
 
-def bench_many(cv2, n_problems: int, n_poses: int, cv_calls: int, repeat: int) -> None:
-    Tbg, Tct = _problems(n_problems, n_poses)
-    A, B = Tbg, np.linalg.inv(Tct)  # eye in hand (hecal.eye_in_hand), batched
-    Am, Bm = hecal.relative_motions(A, B)  # consecutive, numpy
-    Aj, Bj, _ = _solve._as_jax(Am, Bm)
-    print(f"(a) {n_problems} problems of N = {n_poses} poses ({n_poses - 1} consecutive motions)")
-    print(
-        f"{'method':<11} {'compile s':>9} {'kernel s':>9} {'API s':>8} {'OpenCV s':>9} "
-        f"{'(scaled)':>9} {'x kernel':>9} {'x API':>7}"
-    )
-    for m in hecal.AXXB_METHODS:
-        idx = jnp.int32(hecal.AXXB_METHODS.index(m))
-        t0 = time.perf_counter()
-        jax.block_until_ready(_solve._axxb_batched(Aj, Bj, idx))
-        first = time.perf_counter() - t0
-        kernel = _best(lambda idx=idx: _solve._axxb_batched(Aj, Bj, idx), repeat)
-        api = _best(
-            lambda m=m: hecal.solve_axxb(*hecal.relative_motions(Tbg, np.linalg.inv(Tct)), m),
-            repeat,
-        )
-        compile_s = max(first - kernel, 0.0)
-        if m in CV_METHODS and cv2 is not None:
-            k = min(cv_calls, n_problems)
-            t = time.perf_counter()
+def _row(cv2, m, Tbg, Tct, X_true, cv_calls, repeat):
+    def ours(pairs):
+        return hecal.calibrate_hand_eye(Tbg, Tct, method=m, pairs=pairs)
+
+    t0 = time.perf_counter()
+    jax.block_until_ready(ours("all"))
+    first = time.perf_counter() - t0
+    t_all = _best(lambda: ours("all"), repeat)
+    t_con = _best(lambda: ours("consecutive"), repeat)
+    err_all, err_con = _errors(ours("all"), X_true), _errors(ours("consecutive"), X_true)
+    cells = f"{m:<11} {max(first - t_all, 0.0):>9.2f} {t_all:>9.4f} {t_con:>9.4f}"
+    if m in CV_METHODS and cv2 is not None:
+        batch = Tbg.ndim == 4
+        k = min(cv_calls, len(Tbg)) if batch else 1
+        t = time.perf_counter()
+        if batch:
             for i in range(k):
                 _cv_call(cv2, Tbg[i], Tct[i], m)
-            cv = (time.perf_counter() - t) * n_problems / k
-            print(
-                f"{m:<11} {compile_s:>9.2f} {kernel:>9.3f} {api:>8.3f} {cv:>9.2f} "
-                f"{'(' + str(k) + ')':>9} {cv / kernel:>9.0f} {cv / api:>7.0f}"
-            )
+            cv = (time.perf_counter() - t) * len(Tbg) / k
         else:
-            print(f"{m:<11} {compile_s:>9.2f} {kernel:>9.3f} {api:>8.3f} {'-':>9} {'':>9}")
+            _cv_call(cv2, Tbg, Tct, m)
+            cv = time.perf_counter() - t
+        cells += f" {cv:>9.2f} {cv / t_all:>8.0f}"
+    else:
+        cells += f" {'-':>9} {'-':>8}"
+    print(f"{cells} {err_all:>16} {err_con:>16}", flush=True)
+
+
+def _header():
+    print(
+        f"{'method':<11} {'compile s':>9} {'all s':>9} {'consec s':>9} {'OpenCV s':>9} "
+        f"{'x (all)':>8} {'err all deg/mm':>16} {'err con deg/mm':>16}"
+    )
+
+
+def bench_many(cv2, n_problems: int, n_poses: int, cv_calls: int, repeat: int) -> None:
+    Tbg, Tct, X_true = _problems(n_problems, n_poses)
+    k = n_poses * (n_poses - 1) // 2
+    print(
+        f"(a) {n_problems} problems of N = {n_poses} poses: all {k} pairs for ours and OpenCV "
+        f"(ratio on these); ours on {n_poses - 1} consecutive motions beside"
+    )
+    _header()
+    for m in hecal.AXXB_METHODS:
+        _row(cv2, m, Tbg, Tct, X_true, cv_calls, repeat)
     print(
         f"OpenCV timed on the first {min(cv_calls, n_problems)} problems and scaled to "
         f"{n_problems}.\n"
@@ -108,32 +130,12 @@ def bench_many(cv2, n_problems: int, n_poses: int, cv_calls: int, repeat: int) -
 
 
 def bench_large(cv2, n_poses: int, repeat: int) -> None:
-    Tbg, Tct = _problems(1, n_poses, seed=1)
-    Tbg, Tct = Tbg[0], Tct[0]
-    print(
-        f"(b) one problem of N = {n_poses} poses (ours: {n_poses - 1} consecutive motions; "
-        f"OpenCV: {n_poses * (n_poses - 1) // 2} pairs)"
-    )
-    print(f"{'method':<11} {'compile s':>9} {'ours s':>9} {'OpenCV s':>9} {'ratio':>8}")
+    Tbg, Tct, X_true = _problems(1, n_poses, seed=1)
+    k = n_poses * (n_poses - 1) // 2
+    print(f"(b) one problem of N = {n_poses} poses: all {k} pairs for both")
+    _header()
     for m in hecal.AXXB_METHODS:
-
-        def ours(m=m):
-            return hecal.solve_axxb(*hecal.relative_motions(Tbg, np.linalg.inv(Tct)), m)
-
-        t0 = time.perf_counter()
-        jax.block_until_ready(ours())
-        first = time.perf_counter() - t0
-        t_ours = _best(ours, repeat)
-        if m in CV_METHODS and cv2 is not None:
-            t = time.perf_counter()
-            _cv_call(cv2, Tbg, Tct, m)
-            t_cv = time.perf_counter() - t
-            print(
-                f"{m:<11} {max(first - t_ours, 0):>9.2f} {t_ours:>9.4f} {t_cv:>9.2f} "
-                f"{t_cv / t_ours:>8.0f}"
-            )
-        else:
-            print(f"{m:<11} {max(first - t_ours, 0):>9.2f} {t_ours:>9.4f} {'-':>9}")
+        _row(cv2, m, Tbg[0], Tct[0], X_true[0], 1, repeat)
 
 
 def main(argv=None) -> int:

@@ -33,6 +33,7 @@ from . import axxb, axzb, closed_form
 from .closed_form import (
     AXXB_METHODS,
     AXZB_METHODS,
+    PAIR_SCHEMES,
     calibrate_hand_eye,
     relative_motions,
     solve_axxb,
@@ -89,6 +90,7 @@ __all__ = [
     "solve_axzb",
     "AXXB_METHODS",
     "AXZB_METHODS",
+    "PAIR_SCHEMES",
     "calibrate_hand_eye",
     "relative_motions",
     # --- the problem path

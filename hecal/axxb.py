@@ -90,13 +90,18 @@ from ._quat import (
 
 __all__ = [
     "METHODS",
+    "PAIR_SCHEMES",
+    "pair_indices",
     "solve",
+    "solve_pairs",
     "solve_indexed",
     "solve_rotation",
     "translation_lstsq",
 ]
 
 METHODS: tuple[str, ...] = ("tsai", "park", "horaud", "andreff", "daniilidis", "chou", "screw")
+#: pair schemes of motions ``(A_i^-1 A_j, B_i^-1 B_j)`` built from absolute poses
+PAIR_SCHEMES: tuple[str, ...] = ("consecutive", "all", "star")
 
 
 def _pose(R: Float[Array, "3 3"], t: Float[Array, "3"]) -> Float[Array, "4 4"]:
@@ -363,3 +368,123 @@ def solve_indexed(
     R, t, has_t = jax.lax.switch(index, [branches[m] for m in METHODS])
     t = jnp.where(has_t, t, translation_lstsq(RA, tA, R, tB))
     return _pose(R, t)
+
+
+# --- motion pairs formed inside the kernel ----------------------------------------------------
+
+
+def pair_indices(n: int, pairs: str) -> tuple[np.ndarray, np.ndarray]:
+    """Indices ``(i, j)`` of the motions ``A_i^-1 A_j`` of a pair scheme over ``n`` poses.
+
+    ``"consecutive"``: ``(k, k + 1)``; ``"star"``: ``(0, k)``; ``"all"``: every ``i < j`` in
+    row-major order (``N (N - 1) / 2`` pairs, OpenCV's scheme).
+    """
+    if pairs == "consecutive":
+        i = np.arange(n - 1)
+        return i, i + 1
+    if pairs == "star":
+        j = np.arange(1, n)
+        return np.zeros_like(j), j
+    if pairs == "all":
+        return np.triu_indices(n, k=1)
+    raise ValueError(f"unknown pair scheme {pairs!r}; expected one of {', '.join(PAIR_SCHEMES)}.")
+
+
+#: pairs per block of the Park-Martin accumulation: a block's per-pair arrays (a few hundred
+#: bytes a pair) stay in cache, which measured 3x faster than one pass over 5e5 pairs on CPU
+PAIR_BLOCK = 16384
+
+
+def _park_moments(qA, RA, tA, qB, RB, tB, q0, i, j):
+    """Sums over the pairs ``(i, j)`` of what Park-Martin and the translation step need.
+
+    ``M = sum alpha beta^T`` (rotation logarithms of ``A_ij`` and ``B_ij``, signs aligned by
+    ``q0``), ``G = sum C^T C`` and ``h = sum C^T t_A`` with ``C = R_A - I`` (formed per pair,
+    as in ``translation_lstsq``), and ``T[r, a, c] = sum C[r, a] t_B[c]``, so that
+    ``sum C^T (R_X t_B - t_A) = T : R_X - h`` once ``R_X`` is known: one pass over the pairs.
+    The padding pair ``(0, 0)`` is the identity motion and adds nothing.
+    """
+    qa = quat_mul(quat_conj(qA[i]), qA[j])
+    # w >= 0 on the A side, as quat_from_matrix gives for the stacked motions: the logarithm on
+    # the principal branch (angle in [0, pi], as OpenCV takes it), B's sign aligned to it
+    qa = qa * jnp.where(qa[:, :1] < 0, -1.0, 1.0).astype(qa.dtype)
+    qb = align_signs(qa, quat_mul(quat_conj(qB[i]), qB[j]), q0)
+    M = quat_rotvec(qa).T @ quat_rotvec(qb)
+    Ri = RA[i]
+    # R_i^T R_j and R_i^T (t_j - t_i) as broadcast sums (batched 3x3 matmuls are slow on CPU)
+    C = (Ri[:, :, :, None] * RA[j][:, :, None, :]).sum(1) - jnp.eye(3, dtype=RA.dtype)
+    tAk = (Ri * (tA[j] - tA[i])[:, :, None]).sum(1)
+    tBk = (RB[i] * (tB[j] - tB[i])[:, :, None]).sum(1)
+    rows = C.reshape(-1, 3)
+    G = rows.T @ rows
+    h = rows.T @ tAk.reshape(-1)
+    T = (C[:, :, :, None] * tBk[:, None, None, :]).sum(0)
+    return M, G, h, T
+
+
+def _park_pairs(A, B, i, j):
+    RA, tA = A[:, :3, :3], A[:, :3, 3]
+    RB, tB = B[:, :3, :3], B[:, :3, 3]
+    qA = quat_from_matrix(RA)
+    qB = quat_from_matrix(RB)
+    # the sign anchor from the star motions (N - 1 of them): it need only be good to well
+    # under 90 degrees (align_signs), and costs O(N) instead of a pass over all pairs
+    s = np.arange(1, A.shape[0])
+    q0 = _anchor(quat_mul(quat_conj(qA[:1]), qA[s]), quat_mul(quat_conj(qB[:1]), qB[s]))
+    args = (qA, RA, tA, qB, RB, tB, q0)
+    k = i.size
+    if k <= PAIR_BLOCK:
+        M, G, h, T = _park_moments(*args, jnp.asarray(i), jnp.asarray(j))
+    else:
+        nb = -(-k // PAIR_BLOCK)
+        pad = np.zeros(nb * PAIR_BLOCK - k, dtype=i.dtype)
+        ib = np.concatenate([i, pad]).reshape(nb, PAIR_BLOCK)
+        jb = np.concatenate([j, pad]).reshape(nb, PAIR_BLOCK)
+
+        def body(acc, ij):
+            return jax.tree.map(jnp.add, acc, _park_moments(*args, *ij)), None
+
+        dt = A.dtype
+        zero = (
+            jnp.zeros((3, 3), dt),
+            jnp.zeros((3, 3), dt),
+            jnp.zeros(3, dt),
+            jnp.zeros((3,) * 3, dt),
+        )
+        (M, G, h, T), _ = jax.lax.scan(body, zero, (jnp.asarray(ib), jnp.asarray(jb)))
+    R = project_so3(M)
+    return _pose(R, spd_solve(G, jnp.einsum("rac,rc->a", T, R) - h))
+
+
+def _relative(T, i, j):
+    R, t = T[..., :3, :3], T[..., :3, 3]
+    Ri = R[i]
+    Rk = (Ri[:, :, :, None] * R[j][:, :, None, :]).sum(1)
+    tk = (Ri * (t[j] - t[i])[:, :, None]).sum(1)
+    top = jnp.concatenate([Rk, tk[:, :, None]], -1)
+    bottom = jnp.broadcast_to(jnp.array([0, 0, 0, 1], T.dtype), (i.size, 1, 4))
+    return jnp.concatenate([top, bottom], -2)
+
+
+@partial(jax.jit, static_argnames=("method", "pairs"))
+def solve_pairs(
+    A: Float[Array, "N 4 4"],
+    B: Float[Array, "N 4 4"],
+    method: str = "park",
+    pairs: str = "all",
+) -> Float[Array, "4 4"]:
+    """Closed-form ``X`` from the motion pairs of *absolute* poses, formed inside the kernel.
+
+    ``A_ij X = X B_ij`` with ``A_ij = A_i^-1 A_j``, ``B_ij = B_i^-1 B_j`` over the pairs of
+    ``pairs`` (``pair_indices``): the same estimate as ``solve(A_ij, B_ij, method)`` on the
+    stacked motions, without the ``(K, 4, 4)`` stacks in memory. For ``"park"`` the pairs are
+    never formed at all: one blocked pass accumulates Park-Martin's ``M`` and the 3x3 normal
+    equations of the translation (``_park_moments``; quaternion products for the rotations),
+    about 0.1 us a pair on one CPU core, so all ``N (N - 1) / 2`` pairs, OpenCV's scheme, cost
+    what a few hundred flops should. Other methods form the motions in the kernel and call
+    ``solve``. No validation (``hecal.solve_axxb(..., pairs=...)`` is the checked entry point).
+    """
+    i, j = pair_indices(A.shape[0], pairs)
+    if method == "park":
+        return _park_pairs(A, B, i, j)
+    return solve(_relative(A, i, j), _relative(B, i, j), method)

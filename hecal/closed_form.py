@@ -21,13 +21,15 @@ all batch dimensions. Inside your own ``jit`` / ``vmap`` use ``hecal.axxb.solve`
 
 from __future__ import annotations
 
+from functools import partial
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
 from . import axxb, axzb
-from .diagnostics import check_observability
+from .diagnostics import check_observability, suspect_poses
 from .lie import check_pose_pairs, inverse
 from .se3 import compose as _compose
 from .se3 import inverse_rt as _inv_rt
@@ -50,7 +52,7 @@ AXXB_METHODS: tuple[str, ...] = axxb.METHODS
 #: methods of ``solve_axzb`` (see ``hecal.axzb``)
 AXZB_METHODS: tuple[str, ...] = axzb.METHODS
 #: pair schemes of ``relative_motions``
-PAIR_SCHEMES: tuple[str, ...] = ("consecutive", "all", "star")
+PAIR_SCHEMES: tuple[str, ...] = axxb.PAIR_SCHEMES
 #: setups of ``calibrate_hand_eye``
 SETUPS: tuple[str, ...] = ("eye_in_hand", "eye_to_hand")
 
@@ -87,17 +89,6 @@ def _keep(T):
     return np.asarray(T) if _is_numpy(T) else jnp.asarray(T)
 
 
-def _pair_indices(n: int, pairs: str) -> tuple[np.ndarray, np.ndarray]:
-    if pairs == "consecutive":
-        i = np.arange(n - 1)
-        return i, i + 1
-    if pairs == "star":
-        j = np.arange(1, n)
-        return np.zeros_like(j), j
-    i, j = np.triu_indices(n, k=1)
-    return i, j
-
-
 def relative_motions(
     A: Float[Array, "... N 4 4"], B: Float[Array, "... N 4 4"], pairs: str = "consecutive"
 ) -> tuple[Float[Array, "... K 4 4"], Float[Array, "... K 4 4"]]:
@@ -122,7 +113,7 @@ def relative_motions(
     elif pairs == "star":  # pose 0 broadcast against the others
         i, j = slice(0, 1), slice(1, None)
     else:
-        i, j = _pair_indices(A.shape[-3], pairs)
+        i, j = axxb.pair_indices(A.shape[-3], pairs)
     if xp is np:
         return _inv(A[..., i, :, :]) @ A[..., j, :, :], _inv(B[..., i, :, :]) @ B[..., j, :, :]
 
@@ -156,6 +147,25 @@ def _axxb_batched(A, B, index):
     return _batched(axxb.solve_indexed, A, B, index)
 
 
+@partial(jax.jit, static_argnames=("method", "pairs", "invert"))
+def _axxb_pairs_batched(A, B, method, pairs, invert):
+    """``X`` and the ``suspect_poses`` flag of each problem of absolute poses; ``invert`` says
+    which side is inverted first (the setups of ``calibrate_hand_eye``)."""
+    k = len(axxb.pair_indices(A.shape[1], pairs)[0])
+    # about PAIR_BLOCK pairs per vmapped chunk (a power of two of problems, at most CHUNK)
+    size = int(min(CHUNK, 2 ** max(0, int(np.log2(max(1, axxb.PAIR_BLOCK // k))))))
+
+    def one(ab):
+        A, B = (
+            _pose(*_inv_rt(*_split(T))) if inv else T for T, inv in zip(ab, invert, strict=True)
+        )
+        return axxb.solve_pairs(A, B, method, pairs), suspect_poses(A, B)
+
+    if A.shape[0] > size:
+        return jax.lax.map(one, (A, B), batch_size=size)
+    return jax.vmap(one)((A, B))
+
+
 @jax.jit
 def _axzb_batched(A, B, index):
     return _batched(axzb.solve_indexed, A, B, index)
@@ -178,27 +188,94 @@ def _as_jax(A: np.ndarray, B: np.ndarray):
 
 
 def solve_axxb(
-    A: Float[Array, "... N 4 4"], B: Float[Array, "... N 4 4"], method: str = "park"
+    A: Float[Array, "... N 4 4"],
+    B: Float[Array, "... N 4 4"],
+    method: str = "park",
+    pairs: str | None = None,
 ) -> Float[Array, "... 4 4"]:
     """Closed-form hand-eye ``X`` of ``A_k X = X B_k`` from motion pairs.
 
     Args:
-        A, B: *relative motions* (not absolute poses) of shape ``(..., N, 4, 4)``, ``N >= 2``,
-            e.g. from ``relative_motions``. Leading dimensions are independent problems.
+        A, B: with ``pairs=None`` (default), *relative motions* of shape ``(..., N, 4, 4)``,
+            ``N >= 2``, e.g. from ``relative_motions``. With ``pairs`` one of ``PAIR_SCHEMES``,
+            *absolute poses* ``(..., N, 4, 4)``, ``N >= 3``, whose motions ``A_i^-1 A_j``,
+            ``B_i^-1 B_j`` of that scheme are formed inside the compiled kernel
+            (``hecal.axxb.solve_pairs``): the same estimate as ``relative_motions`` then
+            ``solve_axxb``, with the checks on the ``N`` poses, and for ``"park"`` on all
+            ``N (N - 1) / 2`` pairs about two orders of magnitude faster than that route.
+            Leading dimensions are independent problems.
         method: one of ``AXXB_METHODS`` (``hecal.axxb`` gives the math and references).
+        pairs: ``None``, or the pair scheme of absolute poses (see above).
 
     Returns ``X`` of shape ``(..., 4, 4)``, in the dtype of the input (float32 or float64).
 
-    Raises ``ValueError`` for an unknown method, mismatched shapes, fewer than 2 motions, NaN,
-    non-orthonormal rotations, and for motions that do not determine ``X`` (pure translation,
-    parallel rotation axes, rotations below the noise), naming the unobservable direction.
+    Raises ``ValueError`` for an unknown method or scheme, mismatched shapes, too few poses,
+    NaN, non-orthonormal rotations, and ``hecal.DegenerateMotionError`` for motions that do not
+    determine ``X`` (pure translation, parallel rotation axes, rotations below the noise),
+    naming the unobservable direction. With ``pairs`` the observability check runs on the star
+    motions ``A_0^-1 A_k``: every other motion is composed of them, so they span the same axes.
     """
     _check_choice(method, AXXB_METHODS, "AX=XB method")
-    A, B = check_pose_pairs(A, B, min_count=2, names=("A (motions)", "B (motions)"))
-    check_observability(A, B)
+    if pairs is None:
+        A, B = check_pose_pairs(A, B, min_count=2, names=("A (motions)", "B (motions)"))
+        check_observability(A, B)
+        Aj, Bj, p = _as_jax(A, B)
+        X = _axxb_batched(Aj, Bj, jnp.int32(AXXB_METHODS.index(method)))
+        return X[:p].reshape(A.shape[:-3] + (4, 4))
+    _check_choice(pairs, PAIR_SCHEMES, "pair scheme")
+    return _axxb_on_poses(A, B, method, pairs, (False, False), ("A (poses)", "B (poses)"))
+
+
+def _axxb_on_poses(A, B, method: str, pairs: str, invert: tuple[bool, bool], names) -> np.ndarray:
+    """``solve_axxb(A', B', method, pairs)`` on absolute poses, ``A'``, ``B'`` the poses inverted
+    where ``invert`` says, checked as ``check_pose_pairs`` then ``check_observability`` on the
+    star motions would, at the cost of one fused pass: the compiled solver flags the problems
+    those checks might refuse (``hecal.diagnostics.suspect_poses``), and only when it flags one
+    do the numpy checks run, to decide and to name the cause."""
+    A, B = _stacks(A, B, names)
     Aj, Bj, p = _as_jax(A, B)
-    X = _axxb_batched(Aj, Bj, jnp.int32(AXXB_METHODS.index(method)))
-    return X[:p].reshape(A.shape[:-3] + (4, 4))
+    X, suspect = _axxb_pairs_batched(Aj, Bj, method, pairs, invert)
+    if bool(np.asarray(suspect[:p]).any()):
+        A, B = check_pose_pairs(A, B, min_count=3, names=names)
+        A, B = (_inv(T) if inv else T for T, inv in zip((A, B), invert, strict=True))
+        check_observability(*_star_rotations(A, B))
+    return np.asarray(X[:p]).reshape(A.shape[:-3] + (4, 4))
+
+
+def _stacks(A, B, names) -> tuple[np.ndarray, np.ndarray]:
+    """Shapes and dtypes of two matched pose stacks (the values are checked by the solver)."""
+    A, B = np.asarray(A), np.asarray(B)
+    A, B = (T if np.issubdtype(T.dtype, np.floating) else T.astype(np.float64) for T in (A, B))
+    for name, T in zip(names, (A, B), strict=True):
+        if T.ndim < 3 or T.shape[-2:] != (4, 4):
+            raise ValueError(
+                f"{name}: expected a stack of homogeneous transforms of shape (..., N, 4, 4), "
+                f"got shape {T.shape}. Stack the poses as an array of 4x4 matrices."
+            )
+    if A.shape != B.shape:
+        raise ValueError(
+            f"{names[0]} has shape {A.shape} but {names[1]} has shape {B.shape}: the two pose "
+            "lists must be matched one to one (same number of poses, same batch shape)."
+        )
+    if A.shape[-3] < 3:
+        raise ValueError(
+            f"{A.shape[-3]} pose pairs given, at least 3 are needed "
+            "(with rotations about non-parallel axes). Record more poses."
+        )
+    return A, B
+
+
+def _star_rotations(A: np.ndarray, B: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The star motions ``A_0^-1 A_k``, ``B_0^-1 B_k`` with their rotations only (zero
+    translation): all that ``check_observability`` reads."""
+
+    def star(T):
+        out = np.zeros(T.shape[:-3] + (T.shape[-3] - 1, 4, 4), dtype=T.dtype)
+        out[..., :3, :3] = np.swapaxes(T[..., :1, :3, :3], -1, -2) @ T[..., 1:, :3, :3]
+        out[..., 3, 3] = 1.0
+        return out
+
+    return star(A), star(B)
 
 
 def solve_axzb(
@@ -252,15 +329,10 @@ def calibrate_hand_eye(
     _check_choice(setup, SETUPS, "setup")
     _check_choice(method, AXXB_METHODS, "AX=XB method")
     _check_choice(pairs, PAIR_SCHEMES, "pair scheme")
-    Tbg, Tct = check_pose_pairs(
-        T_base_gripper, T_cam_target, min_count=3, names=("T_base_gripper", "T_cam_target")
-    )
-    if setup == "eye_in_hand":  # A = T_base_gripper, B = T_cam_target^-1 (hecal.eye_in_hand)
-        A, B = Tbg, _inv(Tct)
-    else:
-        # Z = T_base_cam is the X of the inverted poses: A_i^-1 Z = X B_i^-1.
-        A, B = _inv(Tbg), _inv(Tct)
-    # OpenCV's pair (i < j) is the motion A_j^-1 A_i: the "i < j" pairs of the reversed sequence.
-    A, B = A[..., ::-1, :, :], B[..., ::-1, :, :]
-    Am, Bm = relative_motions(A, B, pairs)
-    return solve_axxb(Am, Bm, method)
+    Tbg, Tct = _stacks(T_base_gripper, T_cam_target, ("T_base_gripper", "T_cam_target"))
+    # eye in hand: A = T_base_gripper, B = T_cam_target^-1 (hecal.eye_in_hand); eye to hand:
+    # Z = T_base_cam is the X of the inverted poses, A_i^-1 Z = X B_i^-1. OpenCV's pair (i < j)
+    # is the motion A_j^-1 A_i: the "i < j" pairs of the reversed sequence.
+    Tbg, Tct = Tbg[..., ::-1, :, :], Tct[..., ::-1, :, :]
+    invert = (setup == "eye_to_hand", True)
+    return _axxb_on_poses(Tbg, Tct, method, pairs, invert, ("T_base_gripper", "T_cam_target"))

@@ -27,13 +27,15 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+import jax.numpy as jnp
 import numpy as np
 
+from ._quat import quat_conj, quat_from_matrix, quat_mul, quat_rotvec
 from .errors import DegenerateMotionError
 from .lie import check_pose_pairs
 from .se3 import rotation_vectors
 
-__all__ = ["MotionDiagnostics", "motion_diagnostics", "check_observability"]
+__all__ = ["MotionDiagnostics", "motion_diagnostics", "check_observability", "suspect_poses"]
 
 #: a motion counts as informative when its angle exceeds this many times the RMS angle mismatch
 #: between the two sides (the noise estimate); 3 keeps a real rotation a few times the noise.
@@ -155,6 +157,57 @@ def _angle_floor(dtype) -> float:
     # rotations below sqrt(eps) are indistinguishable from rounding in the composed motions
     # (1.5e-8 rad in float64, 3.5e-4 rad = 0.02 deg in float32)
     return float(np.sqrt(np.finfo(dtype).eps))
+
+
+def suspect_poses(A, B, noise_factor: float = NOISE_FACTOR):
+    """Whether ``hecal.lie.check_pose_pairs`` or ``check_observability`` might refuse a problem
+    of absolute poses ``(N, 4, 4)``, as a jax boolean (traceable, vmappable).
+
+    A conservative screen that runs inside a compiled solver, so that checking 10^4 problems
+    costs one fused pass instead of numpy passes several times slower than the solve: the same
+    quantities as those checks (finiteness, bottom row, ``|R^T R - I|``, ``det``; on the star
+    motions ``A_0^-1 A_k``, ``B_0^-1 B_k`` the median-based noise scale, the informative
+    rotations, their RMS and count, the rotation perpendicular to the dominant axis), compared
+    with thresholds loosened by a factor of 2 (counts by one), so that it flags every problem
+    they would refuse. Only the flagged problems go through the numpy checks, which decide and
+    name the cause; a flag alone refuses nothing.
+    """
+    dt = A.dtype
+    tol = 1e-6 if dt == jnp.float64 else 1e-4
+
+    def bad_pose(T):
+        finite = jnp.isfinite(T).all(axis=(-2, -1))
+        bottom = jnp.abs(T[..., 3, :] - jnp.array([0, 0, 0, 1], dt)).max(-1) > 0.5 * tol
+        R = T[..., :3, :3]
+        ortho = jnp.abs(jnp.einsum("...ki,...kj->...ij", R, R) - jnp.eye(3, dtype=dt))
+        det = jnp.einsum("...i,...i->...", R[..., 0, :], jnp.cross(R[..., 1, :], R[..., 2, :]))
+        return (~finite | bottom | (ortho.max(axis=(-2, -1)) > 5 * tol) | (det < 0.5)).any()
+
+    def star(T):
+        q = quat_from_matrix(T[:, :3, :3])
+        qk = quat_mul(quat_conj(q[:1]), q[1:])
+        return quat_rotvec(qk * jnp.where(qk[:, :1] < 0, -1.0, 1.0).astype(dt))
+
+    wA, wB = star(A), star(B)
+    thA, thB = jnp.linalg.norm(wA, axis=-1), jnp.linalg.norm(wB, axis=-1)
+    sigma = jnp.median(jnp.abs(thA - thB)) / 0.6745
+    thr = jnp.maximum(_angle_floor(dt), noise_factor * sigma)
+    th = jnp.minimum(thA, thB)
+    informative = th > thr
+    count = informative.sum()
+    rms = jnp.sqrt(jnp.mean(th**2))
+
+    def second_singular(w):
+        # sqrt(sum |w_k x u|^2) with u the dominant axis lies in [s_2, sqrt(2) s_2]; formed from
+        # cross products it keeps its accuracy (~eps |w|) for planar motion, where s_2 from the
+        # eigenvalues of w^T w would carry an error of sqrt(eps) |w|, the size of the threshold
+        w = jnp.where(informative[:, None], w, 0.0)
+        u = jnp.linalg.eigh(w.T @ w)[1][:, -1]
+        return jnp.sqrt(jnp.sum(jnp.cross(w, u) ** 2))
+
+    perp = jnp.minimum(second_singular(wA), second_singular(wB)) / jnp.sqrt(jnp.maximum(count, 1))
+    degenerate = (count < 3) | (rms <= 2 * thr) | (perp <= 2 * thr) | ~jnp.isfinite(sigma)
+    return bad_pose(A) | bad_pose(B) | degenerate
 
 
 def _check_shapes(A, B, min_count: int):

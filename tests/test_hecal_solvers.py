@@ -14,6 +14,7 @@ from _rigid import pose as _pose
 from _rigid import rot as _rot
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from scipy.spatial.transform import Rotation
 
 import hecal
 from hecal import axxb, axzb, lie
@@ -105,6 +106,111 @@ def test_pair_schemes_recover_x(pairs):
     Am, Bm = hecal.relative_motions(A, B, pairs)
     assert Am.shape == (K, 4, 4)
     assert max(_err(hecal.solve_axxb(Am, Bm, "park"), X)) < TOL
+
+
+@pytest.mark.parametrize("method", hecal.AXXB_METHODS)
+def test_pairs_formed_in_the_kernel_equal_the_stacked_motions(method):
+    """``solve_axxb(poses, pairs=s)`` is ``solve_axxb(*relative_motions(poses, s))``, on noisy
+    poses (where the two routes could differ), for every scheme; and on noise-free poses it
+    recovers X."""
+    rng = np.random.default_rng(5)
+    A, B, X, _ = _batch((3,))
+    noise = np.stack([_pose(_rot(rng, 2e-3), rng.normal(size=3) * 1e-3) for _ in range(3 * N)])
+    Bn = B @ noise.reshape(3, N, 4, 4)
+    for pairs in hecal.PAIR_SCHEMES:
+        stacked = hecal.solve_axxb(*hecal.relative_motions(A, Bn, pairs), method)
+        fused = hecal.solve_axxb(A, Bn, method, pairs=pairs)
+        np.testing.assert_allclose(fused, stacked, atol=1e-12)
+    assert max(_err(hecal.solve_axxb(A[0], B[0], method, pairs="all"), X[0])) < TOL
+
+
+def test_park_on_all_pairs_in_blocks_equals_one_pass(monkeypatch):
+    """The blocked accumulation of Park-Martin over many pairs (zero-padded last block) is the
+    single pass over the same pairs."""
+    A, B, X, _ = _problem("full", seed=4, n=12)
+    one = np.asarray(axxb.solve_pairs(jnp.asarray(A), jnp.asarray(B), "park", "all"))
+    monkeypatch.setattr(axxb, "PAIR_BLOCK", 16)  # 66 pairs: 5 blocks, the last one padded
+    axxb.solve_pairs.clear_cache()
+    try:
+        blocked = np.asarray(axxb.solve_pairs(jnp.asarray(A), jnp.asarray(B), "park", "all"))
+    finally:
+        axxb.solve_pairs.clear_cache()
+    np.testing.assert_allclose(blocked, one, atol=1e-13)
+    assert max(_err(blocked, X)) < TOL
+
+
+def _refused(A, B):
+    """The exception the numpy checks raise on these poses (star motions), or None."""
+    try:
+        lie.check_pose_pairs(A, B, min_count=3)
+        hecal.diagnostics.check_observability(*hecal.relative_motions(A, B, "star"))
+    except ValueError as e:
+        return e
+    return None
+
+
+@settings(max_examples=30, deadline=None)
+@given(
+    seed=st.integers(0, 2**31 - 1),
+    defect=st.sampled_from(
+        ["none", "planar", "translation", "tiny", "nan", "skew", "reflection", "bottom", "noise"]
+    ),
+    noise=st.sampled_from([0.0, 1e-4, 1e-2]),
+)
+def test_suspect_screen_flags_everything_the_checks_refuse(seed, defect, noise):
+    """The solver's fused screen (``hecal.diagnostics.suspect_poses``) is conservative: on every
+    input the numpy checks refuse, it flags; and ``solve_axxb(..., pairs=...)`` then raises what
+    those checks raise."""
+    rng = np.random.default_rng(seed)
+    A, B, X, Z = _problem("full", seed=seed)
+    if defect in ("planar", "translation", "tiny"):
+        n = rng.normal(size=3)
+        n /= np.linalg.norm(n)
+        for k in range(N):
+            R = Rotation.from_rotvec(rng.uniform(0.2, 2.0) * n).as_matrix()
+            R = np.eye(3) if defect == "translation" else R
+            R = (
+                Rotation.from_rotvec(rng.normal(size=3) * 1e-9).as_matrix()
+                if defect == "tiny"
+                else R
+            )
+            A[k] = _pose(R, rng.normal(size=3))
+        B = np.linalg.inv(Z) @ A @ X
+    if noise:
+        B = B @ np.stack([_pose(_rot(rng, noise), rng.normal(size=3) * noise) for _ in range(N)])
+    k = int(rng.integers(N))
+    if defect == "nan":
+        B[k, 0, 3] = np.nan
+    elif defect == "skew":
+        A[k, :3, :3] *= 1.01
+    elif defect == "reflection":
+        A[k, :3, :3] = -A[k, :3, :3]
+    elif defect == "bottom":
+        B[k, 3, 0] = 0.1
+    elif defect == "noise":  # one gross outlier
+        B[k] = B[k] @ _pose(_rot(rng, 2.0), [0.3, 0.0, 0.0])
+    expected = _refused(A, B)
+    if expected is not None:
+        assert bool(hecal.diagnostics.suspect_poses(jnp.asarray(A), jnp.asarray(B)))
+        with pytest.raises(type(expected)) as got:
+            hecal.solve_axxb(A, B, "park", pairs="all")
+        assert (
+            str(got.value).split(":")[0].split(" (")[0]
+            == str(expected).split(":")[0].split(" (")[0]
+        )
+    else:
+        assert np.isfinite(hecal.solve_axxb(A, B, "park", pairs="all")).all()
+
+
+def test_a_refused_problem_of_a_batch_is_named():
+    A, B, X, Z = _batch((6,))
+    n = np.array([0.0, 0.6, 0.8])
+    A[4] = np.stack(
+        [_pose(Rotation.from_rotvec(a * n).as_matrix(), [a, 0, 1]) for a in range(1, N + 1)]
+    )
+    B[4] = np.linalg.inv(Z[4]) @ A[4] @ X[4]
+    with pytest.raises(hecal.DegenerateMotionError, match=r"planar motion \(problem \(4,\)"):
+        hecal.calibrate_hand_eye(A, np.linalg.inv(B), method="park")
 
 
 def _batch(shape, kind="full"):
