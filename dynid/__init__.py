@@ -16,7 +16,8 @@ later ones; tests/test_layers.py checks that the imports form no cycle):
 * loaders: :mod:`dynid.tree`, :mod:`dynid.urdf`, :mod:`dynid.dh`, :mod:`dynid.models`;
 * :mod:`dynid.base` base parameters; :mod:`dynid.excitation`, :mod:`dynid.log`,
   :mod:`dynid.samples` (preprocessing);
-* identification: :mod:`dynid.problem` (setup, regressor, checks), :mod:`dynid.identification`
+* identification: :mod:`dynid.problem` (setup, regressor, checks), :mod:`dynid.residual` (a
+  high-order neural residual beside the rigid body), :mod:`dynid.identification`
   (the result), :mod:`dynid.physical_fit`, :mod:`dynid.estimate` (:func:`identify`),
   :mod:`dynid.posterior`; :mod:`dynid.cli`.
 """
@@ -63,6 +64,14 @@ from dynid.identification import Identification
 from dynid.log import JointLog, SamplingModel, simulate_controller_log
 from dynid.posterior import IdentificationPosterior, identification_posterior
 from dynid.problem import NotExcitedError, identification_setup
+from dynid.residual import (
+    HighOrderResidual,
+    OnlineResidual,
+    ResidualFit,
+    ResidualNotHelpfulWarning,
+    online_residual,
+    online_step,
+)
 from dynid.samples import Samples, estimate_torque_delay, preprocess
 
 __all__ = [
@@ -112,4 +121,11 @@ __all__ = [
     "friction_model",
     "relative_error",
     "rmse",
+    # --- the high-order neural residual
+    "HighOrderResidual",
+    "ResidualFit",
+    "ResidualNotHelpfulWarning",
+    "OnlineResidual",
+    "online_residual",
+    "online_step",
 ]

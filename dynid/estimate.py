@@ -18,12 +18,19 @@ coordinates of :mod:`dynid.physical_fit` (``"physical"``), with the WLS weights;
 - ``"physical"``: the maximum a-posteriori estimate of the *full* parameter vector (PD
   pseudo-inertias, positive rotor inertia, viscous and Coulomb coefficients), see
   :mod:`dynid.physical_fit`.
+
+With ``residual=dynid.HighOrderResidual(...)`` (``"ols"``/``"wls"``) a high-order neural
+residual is identified jointly with the base parameters, by regularised least squares with the
+prior chosen on these samples (:mod:`dynid.residual`); where blocked cross-validation finds that
+it does not lower the held-out error, a :class:`dynid.residual.ResidualNotHelpfulWarning` says so
+and the rigid-body estimate is returned unchanged (with the fit's figures in ``.residual``).
 """
 
 from __future__ import annotations
 
 from typing import Literal
 
+import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
@@ -41,6 +48,7 @@ from dynid.problem import (
     identification_setup,
     sample_arrays,
 )
+from dynid.residual import warn_not_helpful
 from dynid.robot import Robot
 
 __all__ = ["identify", "rmse", "relative_error"]
@@ -62,6 +70,7 @@ def identify(
     rcond: float | None = None,
     max_steps: int = 100,
     progress: bool = False,
+    residual=None,
 ) -> Identification:
     """Identify the base parameters of ``robot`` from ``samples`` (see the module docstring).
 
@@ -73,11 +82,24 @@ def identify(
     For ``"physical"``: ``initial`` a full vector ``[pi (10 n), Ia (n), friction]`` to start
     from (default: the robot's inertials and armature, the friction of the least-squares
     estimate), ``prior_std`` the prior's width in log-Cholesky coordinates, ``max_steps`` the
-    Levenberg-Marquardt budget. Raises ``ValueError`` for wrong shapes, NaN, and
-    :class:`NotExcitedError` for data that leave base parameters unexcited.
+    Levenberg-Marquardt budget. ``residual``: a residual model (``dynid.HighOrderResidual()``)
+    identified jointly with the base parameters of ``"ols"``/``"wls"`` (module docstring).
+    Raises ``ValueError`` for wrong shapes, NaN, and :class:`NotExcitedError` for data that
+    leave base parameters unexcited.
     """
     if method not in ("ols", "wls", "physical"):
         raise ValueError(f"method must be 'ols', 'wls' or 'physical', got {method!r}")
+    if residual is not None:
+        if not callable(getattr(residual, "fit", None)):
+            raise TypeError(
+                "residual must be a residual model such as dynid.HighOrderResidual(order=2), "
+                f"got {type(residual).__name__}"
+            )
+        if method == "physical":
+            raise ValueError(
+                "residual= works with method='ols' or 'wls' (a linear joint fit); the physical "
+                "estimate has no residual model"
+            )
     if setup is None:
         setup = identification_setup(robot, friction, eps=eps, offsets=offsets, base=base)
     elif setup.robot.n_joints != robot.n_joints:
@@ -102,18 +124,42 @@ def identify(
     bar("least squares")
     if method == "ols":
         bar("done")
-        return Identification(
+        est = Identification(
             setup, "ols", ols.beta, ols.covariance, setup.names, ols.beta, ols.covariance,
             ols.residual_std, jnp.ones(n, Phi.dtype), cond, T,
         )  # fmt: skip
+        return est if residual is None else _with_residual(est, residual, Phi, tau, q, qd)
     _, w, wls = weighted_least_squares(Phi, tau, ols=ols)
     bar("weighted least squares")
     if method == "wls":
-        return Identification(
+        est = Identification(
             setup, "wls", wls.beta, wls.covariance, setup.names, wls.beta, wls.covariance,
             wls.residual_std, w, cond, T,
         )  # fmt: skip
+        return est if residual is None else _with_residual(est, residual, Phi, tau, q, qd)
     return identify_physical(setup, Phi_full, tau, w, wls, cond, initial, prior_std, max_steps, bar)
+
+
+def _with_residual(est: Identification, residual, Phi, tau, q, qd) -> Identification:
+    # OLS keeps one pooled noise level (no per-joint reweighting); WLS re-estimates it
+    fit = residual.fit(
+        est.setup,
+        Phi,
+        tau,
+        q,
+        qd,
+        est.joint_weights,
+        reweight=None if est.method == "wls" else False,
+    )
+    if not fit.helps:
+        warn_not_helpful(fit)
+        return eqx.tree_at(lambda e: e.residual, est, fit, is_leaf=lambda x: x is None)
+    P = fit.beta.shape[0]
+    return Identification(
+        est.setup, est.method, fit.beta, fit.covariance[:P, :P], est.names, fit.beta,
+        fit.covariance[:P, :P], fit.noise_std, fit.joint_weights, est.condition_number,
+        est.n_samples, residual=fit,
+    )  # fmt: skip
 
 
 def _progress(enabled: bool, total: int):

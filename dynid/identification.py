@@ -19,6 +19,7 @@ from dynid.problem import (
     full_layout,
     identification_regressor,
 )
+from dynid.residual import ResidualFit
 from dynid.robot import Robot
 
 __all__ = ["Identification"]
@@ -40,6 +41,10 @@ class Identification(eqx.Module):
       regressor on the identification samples (``Phi^T S^-1 Phi``, ``Phi^T S^-1 tau``, float64),
       from which the estimate was computed and on which :func:`dynid.identification_posterior`
       samples; ``None`` for least squares.
+    * ``residual``: the residual model fitted beside the rigid body (``identify(...,
+      residual=dynid.HighOrderResidual())``, :mod:`dynid.residual`), ``None`` without one. When
+      ``residual.helps`` the estimate above is the joint fit's and :meth:`predict` adds the
+      residual; otherwise the estimate is the rigid body's alone and the residual is left out.
     """
 
     setup: IdentificationSetup
@@ -56,6 +61,7 @@ class Identification(eqx.Module):
     converged: bool | None = eqx.field(static=True, default=None)
     n_steps: int | None = eqx.field(static=True, default=None)
     normal_equations: NormalEquations | None = None
+    residual: ResidualFit | None = None
 
     @property
     def base_names(self) -> tuple[str, ...]:
@@ -73,12 +79,40 @@ class Identification(eqx.Module):
         """The friction model of the identification (``setup.friction``)."""
         return self.setup.friction
 
+    @property
+    def uses_residual(self) -> bool:
+        """Whether predictions include a residual model (one was fitted and it helps)."""
+        return self.residual is not None and self.residual.helps
+
     def predict(self, q, qd, qdd) -> Float[Array, "T n"]:
-        """Joint torques ``Phi_base(q, qd, qdd) beta`` for states ``(T, n)`` (or ``(n,)``)."""
+        """Joint torques ``Phi_base(q, qd, qdd) beta`` (plus the residual ``r(q, qd)`` when
+        :attr:`uses_residual`) for states ``(T, n)`` (or ``(n,)``), N m."""
+        single = np.ndim(q) == 1  # before the check, which makes every input (T, n)
         q, qd, qdd = check_sample_states(self.setup.robot, q=q, qd=qd, qdd=qdd)
-        single = q.shape[0] == 1 and np.ndim(qd) == 1
         Phi = identification_regressor(self.setup, q, qd, qdd)
         out = jnp.einsum("tnp,p->tn", Phi, self.base_parameters.astype(Phi.dtype))
+        if self.uses_residual:
+            out = out + self.residual.torque(q, qd).astype(out.dtype)
+        return out[0] if single else out
+
+    def predict_std(self, q, qd, qdd) -> Float[Array, "T n"]:
+        """Predictive standard deviation (N m) of a *measured* torque at states ``(T, n)``:
+        ``sqrt(a^T C a + sigma_j^2)`` with ``a`` the sample's regressor row, ``C`` the
+        covariance of the estimate and ``sigma_j`` the noise of joint ``j`` (``residual_std``).
+        With a residual in use, ``a`` and ``C`` include its weights (their joint Gaussian
+        posterior, :mod:`dynid.residual`). The Gaussian interval ``predict +- 1.96 std`` is the
+        95 % predictive interval; filtered, resampled data have correlated errors, which it
+        does not model."""
+        single = np.ndim(q) == 1  # before the check, which makes every input (T, n)
+        q, qd, qdd = check_sample_states(self.setup.robot, q=q, qd=qd, qdd=qdd)
+        Phi = identification_regressor(self.setup, q, qd, qdd)
+        dt = Phi.dtype
+        if self.uses_residual:
+            var = self.residual.predictive_variance(Phi, self.residual.features(q, qd))
+        else:
+            C = self.base_covariance.astype(dt)
+            var = jnp.einsum("tjp,pq,tjq->tj", Phi, C, Phi) + self.residual_std.astype(dt) ** 2
+        out = jnp.sqrt(jnp.clip(var, 0.0))
         return out[0] if single else out
 
     def physical_robot(self) -> Robot:
@@ -147,6 +181,8 @@ class Identification(eqx.Module):
         }
         if self.normal_equations is not None:
             d["normal_equations"] = {k: f(v) for k, v in self.normal_equations._asdict().items()}
+        if self.residual is not None:
+            d["residual"] = self.residual.to_dict()
         return json.dumps(d, indent=1)
 
     @classmethod
@@ -189,6 +225,9 @@ class Identification(eqx.Module):
             converged=d["converged"],
             n_steps=d["n_steps"],
             normal_equations=_normal_equations_from_json(d.get("normal_equations")),
+            residual=None
+            if d.get("residual") is None
+            else ResidualFit.from_dict(d["residual"], dtype),
         )
 
 
