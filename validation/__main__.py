@@ -9,6 +9,7 @@ SCRIPTS = {
     "hecal_ethz": "real ethz data, every method",
     "hecal_refine_evidence": "OpenCV protocol, CRLB efficiency",
     "hecal_coverage": "Laplace / posterior coverage",
+    "hecal_screw_evidence": "screw-axis solver vs the bound, speed, consistency",
     "dynid_panda": "real Panda log, held-out torques",
     "dynid_tx90_crlb": "simulated TX90 vs the bound",
     "dynid_sampling": "effect of each sampling impairment",
