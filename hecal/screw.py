@@ -252,7 +252,8 @@ def pair_motions(
     Rj, tj = se3.split(T[j])
     Tij = se3.pose(*se3.compose(*se3.inverse_rt(Ri, ti), Rj, tj))
     Ad = se3.adjoint(se3.inverse(Tij))
-    S = Ad @ cov[i] @ jnp.swapaxes(Ad, -1, -2) + cov[j]
+    # broadcast sums, not batched matmuls (which run one tiny item at a time on CPU)
+    S = se3.mm(se3.mm(Ad, cov[i]), jnp.swapaxes(Ad, -1, -2)) + cov[j]
     return Tij, 0.5 * (S + jnp.swapaxes(S, -1, -2))
 
 
@@ -290,7 +291,7 @@ def _twists(T, cov, flip):
         g = lambda delta: _other_branch(_log_of_perturbed(t, delta), f)  # noqa: E731
         J = jax.jacfwd(g)(d0)
         xi = _other_branch(se3.log(t), f)
-        return xi, J @ c @ J.T
+        return xi, se3.mm(se3.mm(J, c), J.T)
 
     return jax.vmap(one)(T, cov, flip)
 
