@@ -51,7 +51,13 @@ estimate of the held-out one (``n_folds`` contiguous blocks of samples; each is 
 the others, ``lambda`` re-chosen on those; sums of whitened squared errors, read off the blocks'
 normal equations). Unless the held-out improvement exceeds ``min_improvement``, the residual does
 not help: :func:`dynid.identify` warns (:class:`ResidualNotHelpfulWarning`), sets
-``ResidualFit.helps = False`` and keeps the rigid-body estimate unchanged.
+``ResidualFit.helps = False`` and keeps the rigid-body estimate unchanged. Each held-out block
+is predicted from states the other blocks visited: on data from about one period of a single
+trajectory, a few long blocks each leave a stretch of the path unseen and the guard refuses a
+residual that does help on the next period (Panda log, 5 blocks); shorter blocks (``n_folds`` of
+a few tens, each still longer than the filter's memory) measure interpolation along the path.
+Neither tells how the residual does off the identified path: a flexible function of the state
+fitted on one path is unconstrained elsewhere.
 
 **Online law.** :func:`online_step`, jit-compiled, consumes one sample: Kosmatopoulos's
 Lyapunov-based law ``dW/dt = -gamma z e^T`` (with ``e`` the prediction error, ``V = |W - W*|^2 /
