@@ -5,9 +5,11 @@ small rotations: ``hecal.synthetic.sample_problem`` with rotations up to 10 degr
 tracker noise 0.25 mm / 1e-3 rad on ``B = T_c_e`` and robot noise 0.05 mm / 1e-4 rad on
 ``A = T_r_h`` (right perturbations, per axis). For each of ``trials`` independent draws:
 
-* ``A_ij X = X B_ij`` solvers (``hecal.AXXB_METHODS``) on the consecutive motions of the
-  ``eye_to_hand`` builder give ``X = T_h_e``; ``Z = T_r_c`` is the ``X`` of the inverted poses
-  (``A_i^-1 Z = X B_i^-1``, as ``hecal.calibrate_hand_eye(setup="eye_to_hand")`` computes it);
+* ``A_ij X = X B_ij`` solvers (``hecal.AXXB_METHODS``) on all ``N (N - 1) / 2`` motion pairs of
+  the ``eye_to_hand`` builder, OpenCV's scheme (and, labelled, on the ``N - 1`` consecutive
+  motions, the linear-cost scheme), give ``X = T_h_e``; ``Z = T_r_c`` is the ``X`` of the
+  inverted poses (``A_i^-1 Z = X B_i^-1``, as
+  ``hecal.calibrate_hand_eye(setup="eye_to_hand")`` computes it);
 * ``A_i X = Z B_i`` solvers (``hecal.AXZB_METHODS``) give both at once;
 * OpenCV's ``calibrateHandEye`` (all pairs, its only scheme) on the same draws, when installed.
 
@@ -76,13 +78,13 @@ def table(trials: int = 20, seed: int = 0) -> list[tuple]:
     p = sample(trials, seed)
     problem = hecal.eye_to_hand(p.A, p.B)  # A = T_r_h, B = T_c_e; X = T_h_e, Z = T_r_c
     A, B = np.asarray(problem.A), np.asarray(problem.B)
-    Am, Bm = hecal.relative_motions(A, B)
-    Ai, Bi = hecal.relative_motions(np.linalg.inv(A), np.linalg.inv(B))
+    Ai, Bi = np.linalg.inv(A), np.linalg.inv(B)
     rows = []
-    for m in hecal.AXXB_METHODS:
-        X = hecal.solve_axxb(Am, Bm, m)
-        Z = hecal.solve_axxb(Ai, Bi, m)
-        rows.append((f"AX=XB {m}", *_rms_errors(X, p.X), *_rms_errors(Z, p.Z)))
+    for pairs in ("all", "consecutive"):
+        for m in hecal.AXXB_METHODS:
+            X = hecal.solve_axxb(A, B, m, pairs=pairs)
+            Z = hecal.solve_axxb(Ai, Bi, m, pairs=pairs)
+            rows.append((f"AX=XB {m} ({pairs})", *_rms_errors(X, p.X), *_rms_errors(Z, p.Z)))
     for m in hecal.AXZB_METHODS:
         X, Z = hecal.solve_axzb(A, B, m)
         rows.append((f"AX=ZB {m}", *_rms_errors(X, p.X), *_rms_errors(Z, p.Z)))
@@ -103,7 +105,8 @@ def format_table(rows, trials: int) -> str:
     for name, xr, xt, zr, zt in rows:
         lines.append(f"{name:<30} {xr:>12.4f} {xt:>13.3f} {zr:>12.4f} {zt:>13.3f}")
     lines.append(
-        "ours: consecutive motions (cost linear in N); OpenCV: all N(N-1)/2 pairs. OpenCV's Tsai "
+        "(all): every one of the N(N-1)/2 motion pairs, as OpenCV uses; (consecutive): the N - 1 "
+        "consecutive motions (cost linear in N). OpenCV's Tsai "
         "(>= 4.10) drops motions under 17.2 deg: with these small rotations none is left and it "
         "returns the identity (logging an error)."
     )

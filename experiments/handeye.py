@@ -7,7 +7,8 @@ One trial (pure JAX, vmapped over a chunk, jit-compiled once per ``n_poses``):
    (``noise_scale`` times each level), rotation range and translation range; a fraction
    ``outlier_fraction`` of the tracker poses (each independently) replaced by gross outliers
    ``B_i exp(xi)``, ``xi`` a uniformly random rotation and a 0.1 m random translation;
-3. every hecal closed form (``AX = XB`` methods on consecutive relative motions, ``AX = ZB``
+3. every hecal closed form (``AX = XB`` methods on all ``N (N - 1) / 2`` motion pairs, the pairs
+   OpenCV uses, so that the two are compared like for like; ``AX = ZB``
    methods on the absolute poses), optionally followed by the maximum-likelihood refinement of
    ``(X, Z)`` on the absolute poses (``hecal.ml.refine_fast``, the batched solver of the
    same ML problem as ``hecal.refine``, started from that closed form; for an ``AX = XB``
@@ -119,13 +120,10 @@ def _closed_forms(A, B, axxb: tuple[str, ...], axzb: tuple[str, ...]):
     """``[(X, Z or None)]`` of every closed form, in the order ``axxb + axzb``."""
     from hecal import axxb as axxb_mod
     from hecal import axzb as axzb_mod
-    from hecal import relative_motions
 
     out = []
-    if axxb:
-        Ar, Br = relative_motions(A, B, "consecutive")
-        for m in axxb:
-            out.append((axxb_mod.solve(Ar, Br, m), None))
+    for m in axxb:  # all pairs, formed in the kernel (Park never forms them)
+        out.append((axxb_mod.solve_pairs(A, B, m, "all"), None))
     for m in axzb:
         out.append(tuple(axzb_mod.solve(A, B, m)))
     return out

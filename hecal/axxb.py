@@ -94,6 +94,7 @@ __all__ = [
     "pair_indices",
     "solve",
     "solve_pairs",
+    "solve_on_pairs",
     "solve_indexed",
     "solve_rotation",
     "translation_lstsq",
@@ -432,14 +433,15 @@ def _park_pairs(A, B, i, j):
     s = np.arange(1, A.shape[0])
     q0 = _anchor(quat_mul(quat_conj(qA[:1]), qA[s]), quat_mul(quat_conj(qB[:1]), qB[s]))
     args = (qA, RA, tA, qB, RB, tB, q0)
-    k = i.size
+    i, j = jnp.asarray(i), jnp.asarray(j)
+    k = i.shape[0]
     if k <= PAIR_BLOCK:
-        M, G, h, T = _park_moments(*args, jnp.asarray(i), jnp.asarray(j))
+        M, G, h, T = _park_moments(*args, i, j)
     else:
         nb = -(-k // PAIR_BLOCK)
-        pad = np.zeros(nb * PAIR_BLOCK - k, dtype=i.dtype)
-        ib = np.concatenate([i, pad]).reshape(nb, PAIR_BLOCK)
-        jb = np.concatenate([j, pad]).reshape(nb, PAIR_BLOCK)
+        pad = jnp.zeros(nb * PAIR_BLOCK - k, dtype=i.dtype)
+        ib = jnp.concatenate([i, pad]).reshape(nb, PAIR_BLOCK)
+        jb = jnp.concatenate([j, pad]).reshape(nb, PAIR_BLOCK)
 
         def body(acc, ij):
             return jax.tree.map(jnp.add, acc, _park_moments(*args, *ij)), None
@@ -451,7 +453,7 @@ def _park_pairs(A, B, i, j):
             jnp.zeros(3, dt),
             jnp.zeros((3,) * 3, dt),
         )
-        (M, G, h, T), _ = jax.lax.scan(body, zero, (jnp.asarray(ib), jnp.asarray(jb)))
+        (M, G, h, T), _ = jax.lax.scan(body, zero, (ib, jb))
     R = project_so3(M)
     return _pose(R, spd_solve(G, jnp.einsum("rac,rc->a", T, R) - h))
 
@@ -485,6 +487,22 @@ def solve_pairs(
     ``solve``. No validation (``hecal.solve_axxb(..., pairs=...)`` is the checked entry point).
     """
     i, j = pair_indices(A.shape[0], pairs)
+    return solve_on_pairs(A, B, i, j, method)
+
+
+def solve_on_pairs(
+    A: Float[Array, "N 4 4"],
+    B: Float[Array, "N 4 4"],
+    i: Int[Array, " K"],
+    j: Int[Array, " K"],
+    method: str = "park",
+) -> Float[Array, "4 4"]:
+    """``solve_pairs`` on the pairs ``(i_k, j_k)`` given as (possibly traced) index arrays.
+
+    A pair ``(0, 0)`` is the identity motion, which adds nothing to any method's sums (every
+    row of every method's system vanishes for it): index arrays padded with ``(0, 0)`` to a
+    size bucket give the estimate of the real pairs from one compiled program.
+    """
     if method == "park":
         return _park_pairs(A, B, i, j)
     return solve(_relative(A, i, j), _relative(B, i, j), method)

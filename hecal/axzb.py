@@ -73,25 +73,33 @@ def translation_lstsq(
     tA: Float[Array, "N 3"],
     RZ: Float[Array, "3 3"],
     tB: Float[Array, "N 3"],
+    weights: Float[Array, " N"] | None = None,
 ) -> tuple[Float[Array, "3"], Float[Array, "3"]]:
-    """Least-squares ``(t_X, t_Z)`` of ``-R_A t_X + t_Z = t_A - R_Z t_B`` (6x6 normal equations)."""
+    """Least-squares ``(t_X, t_Z)`` of ``-R_A t_X + t_Z = t_A - R_Z t_B`` (6x6 normal equations),
+    each pose weighted by ``weights`` (``None``: all 1)."""
     n = RA.shape[0]
+    w = _weights(weights, n, RA.dtype)
     I3 = jnp.broadcast_to(jnp.eye(3, dtype=RA.dtype), (n, 3, 3))
     C = jnp.concatenate([-RA, I3], axis=-1)  # (N, 3, 6)
     d = tA - jnp.einsum("ij,kj->ki", RZ, tB)
-    t = spd_solve(jnp.einsum("kji,kjl->il", C, C), jnp.einsum("kji,kj->i", C, d))
+    wC = C * w[:, None, None]
+    t = spd_solve(jnp.einsum("kji,kjl->il", wC, C), jnp.einsum("kji,kj->i", wC, d))
     return t[:3], t[3:]
 
 
-def _shah_rotations(RA, RB):
-    S = jnp.einsum("kij,kab->kiajb", RB, RA).reshape(-1, 9, 9).sum(0)  # sum R_B (x) R_A
+def _weights(weights, n, dtype):
+    return jnp.ones(n, dtype) if weights is None else jnp.asarray(weights, dtype)
+
+
+def _shah_rotations(RA, RB, w):
+    S = jnp.einsum("k,kij,kab->iajb", w, RB, RA).reshape(9, 9)  # sum w R_B (x) R_A
     U, _, Vt = jnp.linalg.svd(S)
     RX = Vt[0].reshape(3, 3).T  # column-major vec
     RZ = U[:, 0].reshape(3, 3).T
     return _normalize_rotation(RX), _normalize_rotation(RZ)
 
 
-def _li(RA, tA, RB, tB):
+def _li(RA, tA, RB, tB, w):
     n = RA.shape[0]
     dt = RA.dtype
     I3 = jnp.eye(3, dtype=dt)
@@ -105,14 +113,15 @@ def _li(RA, tA, RB, tB):
     )
     J = jnp.concatenate([top, bottom], axis=-2)  # (N, 12, 24)
     rhs = jnp.concatenate([jnp.zeros((n, 9), dt), tA], axis=-1)
-    y = spd_solve(jnp.einsum("kji,kjl->il", J, J), jnp.einsum("kji,kj->i", J, rhs))
+    wJ = J * w[:, None, None]
+    y = spd_solve(jnp.einsum("kji,kjl->il", wJ, J), jnp.einsum("kji,kj->i", wJ, rhs))
     RX = _normalize_rotation(y[:9].reshape(3, 3))
     RZ = _normalize_rotation(y[9:18].reshape(3, 3))
     return RX, y[18:21], RZ, y[21:24]
 
 
-def _dornaika_rotations(RA, RB):
-    RX0, RZ0 = _shah_rotations(RA, RB)
+def _dornaika_rotations(RA, RB, w):
+    RX0, RZ0 = _shah_rotations(RA, RB, w)
     qA = quat_from_matrix(RA)
     qB = quat_from_matrix(RB)
     lhs = quat_mul(qA, quat_from_matrix(RX0))
@@ -120,35 +129,42 @@ def _dornaika_rotations(RA, RB):
     # q_A q_X = +- q_Z q_B: make it + for every pose, using the sign-free Kronecker estimate.
     s = jnp.where(jnp.sum(lhs * rhs, axis=-1) < 0, -1.0, 1.0).astype(qB.dtype)
     qB = qB * s[:, None]
-    C = jnp.einsum("kji,kjl->il", quat_left(qA), quat_right(qB))
+    C = jnp.einsum("k,kji,kjl->il", w, quat_left(qA), quat_right(qB))
     U, _, Vt = jnp.linalg.svd(C)
     return quat_to_matrix(U[:, 0]), quat_to_matrix(Vt[0])
 
 
 @partial(jax.jit, static_argnames="method")
 def solve(
-    A: Float[Array, "N 4 4"], B: Float[Array, "N 4 4"], method: str = "shah"
+    A: Float[Array, "N 4 4"],
+    B: Float[Array, "N 4 4"],
+    method: str = "shah",
+    weights: Float[Array, " N"] | None = None,
 ) -> tuple[Float[Array, "4 4"], Float[Array, "4 4"]]:
     """Closed-form ``(X, Z)`` of ``A_k X = Z B_k`` from ``N`` absolute pose pairs, no validation.
 
     Pure JAX core for use inside ``jit`` / ``vmap`` (``method`` static, one of ``METHODS``).
     ``A`` and ``B`` are ``(N, 4, 4)``, ``N >= 3`` with motions about non-parallel axes; nothing is
     checked (use ``hecal.solve_axzb`` at the boundary). See the module docstring for the math.
+    ``weights`` (``(N,)``, default all 1) scale each pose's terms in the sums of Shah, Li and
+    Dornaika (a pose of weight 0 adds nothing: what padding to a size bucket relies on); the
+    screw registration weights by its own covariances and takes none.
     """
+    w = _weights(weights, A.shape[0], A.dtype)
     RA, tA = A[:, :3, :3], A[:, :3, 3]
     RB, tB = B[:, :3, :3], B[:, :3, 3]
     if method == "li":
-        RX, tX, RZ, tZ = _li(RA, tA, RB, tB)
+        RX, tX, RZ, tZ = _li(RA, tA, RB, tB, w)
         return _pose(RX, tX), _pose(RZ, tZ)
     if method == "screw_axzb":
         return screw_mod.solve_axzb(A, B)
     if method == "shah":
-        RX, RZ = _shah_rotations(RA, RB)
+        RX, RZ = _shah_rotations(RA, RB, w)
     elif method == "dornaika":
-        RX, RZ = _dornaika_rotations(RA, RB)
+        RX, RZ = _dornaika_rotations(RA, RB, w)
     else:
         raise ValueError(f"unknown AX=ZB method {method!r}; expected one of {METHODS}")
-    tX, tZ = translation_lstsq(RA, tA, RZ, tB)
+    tX, tZ = translation_lstsq(RA, tA, RZ, tB, w)
     return _pose(RX, tX), _pose(RZ, tZ)
 
 
@@ -160,6 +176,7 @@ def solve_indexed(
     One compiled function for every method (what ``hecal.solve_axzb`` uses); keep ``index``
     unbatched under ``vmap``.
     """
+    w = jnp.ones(A.shape[0], A.dtype)
     RA, tA = A[:, :3, :3], A[:, :3, 3]
     RB, tB = B[:, :3, :3], B[:, :3, 3]
 
@@ -175,9 +192,9 @@ def solve_indexed(
         return branch
 
     branches = {
-        "shah": rotations_only(lambda: _shah_rotations(RA, RB)),
-        "li": lambda: _li(RA, tA, RB, tB),
-        "dornaika": rotations_only(lambda: _dornaika_rotations(RA, RB)),
+        "shah": rotations_only(lambda: _shah_rotations(RA, RB, w)),
+        "li": lambda: _li(RA, tA, RB, tB, w),
+        "dornaika": rotations_only(lambda: _dornaika_rotations(RA, RB, w)),
         "screw_axzb": lambda: _split_both(*screw_mod.solve_axzb(A, B)),
     }
     RX, tX, RZ, tZ = jax.lax.switch(index, [branches[m] for m in METHODS])
@@ -185,12 +202,16 @@ def solve_indexed(
 
 
 def z_from_x(
-    A: Float[Array, "N 4 4"], B: Float[Array, "N 4 4"], X: Float[Array, "4 4"]
+    A: Float[Array, "N 4 4"],
+    B: Float[Array, "N 4 4"],
+    X: Float[Array, "4 4"],
+    weights: Float[Array, " N"] | None = None,
 ) -> Float[Array, "4 4"]:
     """Least-squares ``Z`` of ``A_k X = Z B_k`` given ``X``: each pose gives
     ``Z_k = A_k X B_k^-1``; the rotation is their chordal mean (the polar factor of
     ``sum_k R_Zk``), the translation their mean. Pure JAX (what turns an ``A X = X B`` closed
-    form into a start for the absolute problem)."""
+    form into a start for the absolute problem). ``weights`` weight both means (default 1)."""
+    w = _weights(weights, A.shape[0], A.dtype)
     RA, tA = A[:, :3, :3], A[:, :3, 3]
     RB, tB = B[:, :3, :3], B[:, :3, 3]
     RX, tX = X[:3, :3], X[:3, 3]
@@ -198,7 +219,7 @@ def z_from_x(
     tAX = jnp.einsum("kij,j->ki", RA, tX) + tA
     RZk = jnp.einsum("kij,klj->kil", RAX, RB)  # R_A R_X R_B^T
     tZk = tAX - jnp.einsum("kij,kj->ki", RZk, tB)
-    U, _, Vt = jnp.linalg.svd(RZk.sum(0))
+    U, _, Vt = jnp.linalg.svd(jnp.einsum("k,kij->ij", w, RZk))
     d = jnp.sign(jnp.linalg.det(U @ Vt))
     R = U @ jnp.diag(jnp.array([1.0, 1.0, 1.0], dtype=A.dtype).at[2].set(d)) @ Vt
-    return _pose(R, tZk.mean(0))
+    return _pose(R, jnp.einsum("k,ki->i", w, tZk) / jnp.sum(w))

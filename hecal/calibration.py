@@ -41,7 +41,7 @@ from .diagnostics import check_observability
 from .errors import DegenerateMotionError, InconsistentDataError, NotIdentifiableWarning
 from .estimate import Estimate, describe_directions
 from .guard import convention_message, diagnose_problem
-from .noise import NoiseModel
+from .padding import bucket, pad_measurements, pad_pairs
 from .problem import Problem
 
 __all__ = [
@@ -94,51 +94,35 @@ def _check_choices(method, robust, solver, backend, on_degenerate, problem):
         raise ValueError(f"on_degenerate={on_degenerate!r}; use one of {ON_DEGENERATE}.")
 
 
-def _closed_form(problem: Problem, method: str):
-    """The unchecked closed form (the checks ran before)."""
+def _closed_form(problem: Problem, method: str, A=None, B=None, weights=None):
+    """The unchecked closed form (the checks ran before), on the padded stacks ``A``, ``B`` with
+    their ``weights`` when given (one compiled program per size bucket), else on the problem's."""
     if method in (screw.METHOD, screw.METHOD_AXZB):  # weighted by the problem's noise
         return screw.solve_problem(problem)
-    A, B = problem.A, problem.B
+    if A is None:
+        A, B, weights = problem.A, problem.B, None
+    A, B = jnp.asarray(A), jnp.asarray(B)
     if not problem.absolute:
-        return axxb.solve(A, B, method), None
+        if weights is not None:  # the padding as identity motions, which add nothing
+            pad = jnp.asarray(weights)[:, None, None] == 0
+            eye = jnp.eye(4, dtype=A.dtype)
+            A, B = jnp.where(pad, eye, A), jnp.where(pad, eye, B)
+        return _axxb_jit(A, B, method), None
     if method in axzb.METHODS:
-        return axzb.solve(A, B, method)
-    Am, Bm = relative_motions(A, B, "all" if problem.n <= 64 else "consecutive")
-    X = axxb.solve(Am, Bm, method)
-    return X, axzb.z_from_x(A, B, X)
+        return _axzb_jit(A, B, method, weights)
+    # the motion pairs among the real poses, padded with the identity pair (0, 0)
+    n = problem.n
+    i, j = axxb.pair_indices(n, "all" if n <= 64 else "consecutive")
+    if weights is not None:
+        i, j = pad_pairs(i, j)
+    X = _pairs_jit(A, B, jnp.asarray(i), jnp.asarray(j), method)
+    return X, _z_from_x_jit(A, B, X, weights)
 
 
-def bucket(n: int) -> int:
-    """The padded number of measurements for ``n``: 16, 32, 64, ... 512, then multiples of 512."""
-    if n > 512:
-        return -(-n // 512) * 512
-    return max(16, 1 << (n - 1).bit_length())
-
-
-def pad_measurements(A, B, noise: NoiseModel, weights):
-    """``A``, ``B``, the noise model and the weights padded to :func:`bucket` ``(n)`` with
-    copies of the first measurement at weight zero (they add nothing to the cost, its gradient
-    or the information; per-measurement noise fields are padded alike)."""
-    n = A.shape[0]
-    m = bucket(n) - n
-    if m == 0:
-        return A, B, noise, weights
-
-    def pad(x):
-        return jnp.concatenate([x, jnp.repeat(x[:1], m, axis=0)])
-
-    def pad_field(v, per_ndim):
-        return v if v is None or jnp.ndim(v) != per_ndim else pad(jnp.asarray(v))
-
-    noise = NoiseModel(
-        rot_A=pad_field(noise.rot_A, 1),
-        trans_A=pad_field(noise.trans_A, 1),
-        rot_B=pad_field(noise.rot_B, 1),
-        trans_B=pad_field(noise.trans_B, 1),
-        cov_A=pad_field(noise.cov_A, 3),
-        cov_B=pad_field(noise.cov_B, 3),
-    )
-    return pad(A), pad(B), noise, jnp.concatenate([weights, jnp.zeros(m, weights.dtype)])
+_axxb_jit = jax.jit(axxb.solve, static_argnames="method")
+_axzb_jit = jax.jit(axzb.solve, static_argnames="method")
+_pairs_jit = jax.jit(axxb.solve_on_pairs, static_argnames="method")
+_z_from_x_jit = jax.jit(axzb.z_from_x)
 
 
 def _unpad(est: Estimate, n: int) -> Estimate:
@@ -243,6 +227,9 @@ def calibrate(
 
     # 3. start
     weights = jnp.ones(n, dtype)
+    # padded to a size bucket with zero-weight copies of the first measurement: one compiled
+    # program serves nearby numbers of poses; the estimate is that of the n real ones
+    Ap, Bp, noise_p, wp = pad_measurements(A, B, noise, np.ones(n, dtype))
     if start is not None:
         X0, Z0 = start if isinstance(start, tuple) else (start, None)
         if absolute and Z0 is None:
@@ -261,14 +248,14 @@ def calibrate(
         X0, Z0 = cons.X, (cons.Z if absolute else None)
         weights = jnp.asarray(cons.inliers, dtype)
         if degenerate is not None and not _finite(X0, Z0):  # no minimal set is determined
-            X0, Z0 = _closed_form(problem, "daniilidis")
+            X0, Z0 = _closed_form(problem, "daniilidis", Ap, Bp, wp)
             weights = jnp.ones(n, dtype)
     else:
-        X0, Z0 = _closed_form(problem, method)
+        X0, Z0 = _closed_form(problem, method, Ap, Bp, wp)
         if degenerate is not None and not _finite(X0, Z0):
             # Exactly degenerate motions leave most closed forms singular (their translation
             # normal equations); Daniilidis' dual-quaternion SVD still returns a finite start.
-            X0, Z0 = _closed_form(problem, "daniilidis")
+            X0, Z0 = _closed_form(problem, "daniilidis", Ap, Bp, wp)
     from .lie import check_poses
 
     X0 = jnp.asarray(check_poses(np.asarray(X0), "start X0"), dtype)
@@ -277,9 +264,7 @@ def calibrate(
     # 4. refinement
     kw = dict(solver=solver, backend=backend, max_steps=max_steps)
     if robust != "ransac":
-        # padded to a size bucket with zero-weight copies: one compiled program serves nearby
-        # numbers of poses (the estimate is that of the n real measurements)
-        Ap, Bp, noise_p, wp = pad_measurements(A, B, noise, weights)
+        Ap, Bp, wp = jnp.asarray(Ap), jnp.asarray(Bp), jnp.asarray(wp)
         if not refine:
             est = ml.evaluate(Ap, Bp, X0, Z0, noise_p, wp)
         else:

@@ -33,6 +33,7 @@ from .diagnostics import check_observability, suspect_poses
 from .lie import check_pose_pairs, inverse
 from .se3 import compose as _compose
 from .se3 import inverse_rt as _inv_rt
+from .se3 import numpy_inverse
 from .se3 import pose as _pose
 from .se3 import split as _split
 
@@ -74,14 +75,7 @@ def _is_numpy(*arrays) -> bool:
 
 def _inv(T):
     """Rigid inverse; numpy for numpy input, ``hecal.lie.inverse`` otherwise."""
-    if isinstance(T, np.ndarray):
-        R = np.swapaxes(T[..., :3, :3], -1, -2)
-        out = np.zeros_like(T)
-        out[..., :3, :3] = R
-        out[..., :3, 3] = -(R @ T[..., :3, 3:])[..., 0]  # matmul: much faster than einsum here
-        out[..., 3, 3] = 1.0
-        return out
-    return inverse(T)
+    return numpy_inverse(T) if isinstance(T, np.ndarray) else inverse(T)
 
 
 def _keep(T):

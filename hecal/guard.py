@@ -34,7 +34,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import axxb, axzb, losses
+from .padding import pad_measurements
 from .problem import ARGUMENTS, Problem, build
+from .se3 import numpy_inverse
 
 __all__ = ["Reading", "Diagnosis", "diagnose", "READINGS"]
 
@@ -91,61 +93,64 @@ class Diagnosis(NamedTuple):
         return "\n".join(rows)
 
 
-def _inv(T):
-    R = jnp.swapaxes(T[..., :3, :3], -1, -2)
-    t = -jnp.einsum("...ij,...j->...i", R, T[..., :3, 3])
-    return jnp.zeros_like(T).at[..., :3, :3].set(R).at[..., :3, 3].set(t).at[..., 3, 3].set(1.0)
-
-
 @jax.jit
-def _score_absolute(A, B, noise):
-    """Closed form (Shah) and residuals of ``A_i X = Z B_i`` for a stack of readings."""
+def _score_absolute(A, B, noise, w):
+    """Closed form (Shah) and residuals of ``A_i X = Z B_i`` for a stack of padded readings."""
 
     def one(A, B):
-        X, Z = axzb.solve(A, B, "shah")
+        X, Z = axzb.solve(A, B, "shah", weights=w)
         e = losses.absolute_residuals(X, Z, A, B)
         r = losses.whitened_residuals(jnp.zeros(12, A.dtype), X, Z, A, B, noise)
-        return jnp.sum(r**2), e
+        return jnp.sum(w * jnp.sum(r.reshape(-1, 6) ** 2, -1)), e
 
     return jax.vmap(one)(A, B)
 
 
 @jax.jit
-def _score_motions(A, B, noise):
+def _score_motions(A, B, noise, w):
     def one(A, B):
-        X = axxb.solve(A, B, "park")
+        X = axxb.solve(A, B, "park")  # the padding is identity motions: they add nothing
         e = losses.motion_residuals(X, A, B)
         r = losses.whitened_residuals(jnp.zeros(6, A.dtype), X, None, A, B, noise)
-        return jnp.sum(r**2), e
+        return jnp.sum(w * jnp.sum(r.reshape(-1, 6) ** 2, -1)), e
 
     return jax.vmap(one)(A, B)
 
 
 def _readings_of(problem: Problem):
-    """``(A, B)`` stacks ``(4, N, 4, 4)`` of the four readings, in the setup's own map."""
-    R, S = problem.T_robot, problem.T_sensor
+    """``(A, B)`` stacks ``(4, N, 4, 4)`` of the four readings, in the setup's own map (numpy:
+    no compilation per number of poses)."""
+    R, S = np.asarray(problem.T_robot), np.asarray(problem.T_sensor)
     As, Bs = [], []
     for _, ri, si in READINGS:
-        Rr = _inv(R) if ri else R
-        Sr = _inv(S) if si else S
+        Rr = numpy_inverse(R) if ri else R
+        Sr = numpy_inverse(S) if si else S
         if problem.setup in ("eye_to_hand", "motions"):
             A, B = Rr, Sr
         elif problem.setup == "eye_in_hand":
-            A, B = Rr, _inv(Sr)
+            A, B = Rr, numpy_inverse(Sr)
         else:
-            A, B = Sr, _inv(Rr)
+            A, B = Sr, numpy_inverse(Rr)
         As.append(A)
         Bs.append(B)
-    return jnp.stack(As), jnp.stack(Bs)
+    return np.stack(As), np.stack(Bs)
 
 
 def diagnose_problem(problem: Problem) -> Diagnosis:
     """:func:`diagnose` of a built problem (the noise model of its ``A``, ``B`` for every
     reading: the orders of magnitude between readings do not depend on propagating it exactly)."""
     A, B = _readings_of(problem)
+    n = problem.n
+    # padded to a size bucket (hecal.padding): one compiled score for nearby numbers of poses
+    padded = [
+        pad_measurements(a, b, problem.noise, np.ones(n, a.dtype), not problem.absolute)
+        for a, b in zip(A, B, strict=True)
+    ]
+    A, B = np.stack([q[0] for q in padded]), np.stack([q[1] for q in padded])
+    noise, w = padded[0][2], padded[0][3]
     score = _score_absolute if problem.absolute else _score_motions
-    chi2, e = score(A, B, problem.noise)
-    chi2, e = np.asarray(chi2, np.float64), np.asarray(e, np.float64)
+    chi2, e = score(jnp.asarray(A), jnp.asarray(B), noise, jnp.asarray(w))
+    chi2, e = np.asarray(chi2, np.float64), np.asarray(e, np.float64)[:, :n]
     p = 12 if problem.absolute else 6
     dof = max(6 * problem.n - p, 1)
     rot = np.rad2deg(np.sqrt(np.mean(np.sum(e[..., 3:] ** 2, -1), -1)))

@@ -253,6 +253,18 @@ def _coefficients_np(th: np.ndarray):
     return a, b, c, d
 
 
+def numpy_inverse(T: np.ndarray) -> np.ndarray:
+    """Rigid inverse ``[[R^T, -R^T t], [0, 1]]`` of numpy poses ``(..., 4, 4)`` (no dispatch or
+    compilation at the data boundary; matmul, much faster than einsum here)."""
+    T = np.asarray(T)
+    R = np.swapaxes(T[..., :3, :3], -1, -2)
+    out = np.zeros_like(T)
+    out[..., :3, :3] = R
+    out[..., :3, 3] = -(R @ T[..., :3, 3:])[..., 0]
+    out[..., 3, 3] = 1.0
+    return out
+
+
 def numpy_log(T: np.ndarray) -> np.ndarray:
     """The numpy form of :func:`log` (at the data boundary: no compilation for concrete arrays
     of any length): jaxlie's SE(3) log ``(rho, omega)``, ``rho = V(omega)^-1 t``."""

@@ -128,7 +128,8 @@ def test_bad_input_exits_2_with_a_message(rig, tmp_path, capsys):
     assert "no such file" in capsys.readouterr().err
     q = ["calibrate", "--robot", str(d / "robot.csv"), "--tracker", str(d / "tracker.csv")]
     assert main([*q, "--method", "nope", "--out", str(out), "--quiet"]) == 2
-    assert "unknown --method" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "method='nope'" in err and "use one of shah" in err and "Traceback" not in err
     assert main([*q, "--posterior", "100", "--out", str(out), "--quiet"]) == 2
     assert "needs the sensor noise" in capsys.readouterr().err
 

@@ -308,6 +308,41 @@ def test_padding_to_a_size_bucket_does_not_change_the_estimate():
     assert int(est.dof) == int(ref.dof) == 6 * N - 12 and est.inliers.shape == (N,)
 
 
+def test_nearby_numbers_of_poses_reuse_every_compiled_program():
+    """N = 12 and N = 14 (one size bucket, 16): the convention guard's score, the closed forms
+    (Shah, an AX=XB method on the absolute poses, one on motions), Z from X and the refinement
+    compile once for both; the estimate of N = 14 is that of its own poses (unpadded check)."""
+    from hecal import calibration, guard, ml
+
+    p, A, B = _rig(11, n=16)
+    noise = hecal.NoiseModel(**NOISE)
+    progs = [
+        guard._score_absolute,
+        guard._score_motions,
+        calibration._axzb_jit,
+        calibration._axxb_jit,
+        calibration._pairs_jit,
+        calibration._z_from_x_jit,
+        ml._solve_chart,
+        ml._laplace,
+    ]
+
+    def run(n):
+        hecal.calibrate(hecal.eye_to_hand(A[:n], B[:n], noise=noise))
+        hecal.calibrate(hecal.eye_to_hand(A[:n], B[:n], noise=noise), method="park")
+        motions = hecal.relative_motions(A[:n], B[:n])
+        return hecal.calibrate(hecal.from_motions(*motions))  # unknown noise: unit weights
+
+    run(12)
+    sizes = [f._cache_size() for f in progs]
+    est = run(14)
+    assert [f._cache_size() for f in progs] == sizes
+    ref = refine_arrays(
+        *map(jnp.asarray, hecal.relative_motions(A[:14], B[:14])), est.X, None, hecal.NoiseModel()
+    )
+    np.testing.assert_allclose(est.X, ref.X, atol=1e-10)
+
+
 def test_cli_reads_tum_files_with_anisotropic_camera_noise(tmp_path):
     """A peer benchmark's export: TUM files, depth noise 3x the lateral in the camera frame."""
     p, A, B = _rig(10)
