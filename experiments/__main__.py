@@ -44,7 +44,7 @@ def main(argv=None) -> int:
     jax.config.update("jax_enable_x64", True)
     from .engine import use_compilation_cache
 
-    use_compilation_cache()
+    use_compilation_cache(quiet=True)
     try:
         if args.command == "run":
             from .engine import run

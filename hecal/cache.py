@@ -26,18 +26,27 @@ def machine_tag() -> str:
     return hashlib.sha1(flags.encode()).hexdigest()[:12]
 
 
-def use_compilation_cache(path=None) -> str:
+def use_compilation_cache(path=None, quiet: bool = False) -> str:
     """Turn on JAX's persistent compilation cache (``path``, ``$ROBOCAL_JAX_CACHE`` or
     ``~/.cache/robocal/jax/<machine>``) and return its folder. A program run again, resumed, or
     run in another process with the same shapes loads its compiled functions instead of
     compiling them (minutes on 2 cores). The default folder is one per CPU feature set (a home
     directory shared between machines): XLA:CPU loads executables compiled for another
     instruction set with only a warning, and they can crash (SIGILL).
+
+    ``quiet=True`` (what the command lines pass) also sets ``jax_logging_level`` to
+    ``CRITICAL``: on current jaxlib the XLA:CPU loader logs two error lines for every program it
+    loads from the cache, because it records LLVM tuning flags (``+prefer-no-gather``) among the
+    machine's features and then does not find them on the same machine (jax-ml/jax#38445; the
+    program loads and runs). A library caller keeps JAX's logging as it set it.
     """
     import jax
+
+    if quiet:
+        jax.config.update("jax_logging_level", "CRITICAL")
 
     default = Path.home() / ".cache" / "robocal" / "jax" / machine_tag()
     path = str(path or os.environ.get("ROBOCAL_JAX_CACHE") or default)
     jax.config.update("jax_compilation_cache_dir", path)
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     return path

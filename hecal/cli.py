@@ -531,7 +531,7 @@ def main(argv: list[str] | None = None) -> int:
     if not jax.config.jax_compilation_cache_dir:  # unless the caller chose one (JAX's own env)
         from .cache import use_compilation_cache
 
-        use_compilation_cache()
+        use_compilation_cache(quiet=True)
     try:
         result, post = calibrate(args)
         args.out.write_text(json.dumps(result, indent=2), encoding="utf-8")
