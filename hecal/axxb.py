@@ -396,7 +396,7 @@ def pair_indices(n: int, pairs: str) -> tuple[np.ndarray, np.ndarray]:
 PAIR_BLOCK = 16384
 
 
-def _park_moments(qA, RA, tA, qB, RB, tB, q0, i, j):
+def _park_moments(qA, RA, tA, qB, RB, tB, q0, i, j, translation=True):
     """Sums over the pairs ``(i, j)`` of what Park-Martin and the translation step need.
 
     ``M = sum alpha beta^T`` (rotation logarithms of ``A_ij`` and ``B_ij``, signs aligned by
@@ -411,6 +411,8 @@ def _park_moments(qA, RA, tA, qB, RB, tB, q0, i, j):
     qa = qa * jnp.where(qa[:, :1] < 0, -1.0, 1.0).astype(qa.dtype)
     qb = align_signs(qa, quat_mul(quat_conj(qB[i]), qB[j]), q0)
     M = quat_rotvec(qa).T @ quat_rotvec(qb)
+    if not translation:
+        return M, None, None, None
     Ri = RA[i]
     # R_i^T R_j and R_i^T (t_j - t_i) as broadcast sums (batched 3x3 matmuls are slow on CPU)
     C = (Ri[:, :, :, None] * RA[j][:, :, None, :]).sum(1) - jnp.eye(3, dtype=RA.dtype)
@@ -423,7 +425,47 @@ def _park_moments(qA, RA, tA, qB, RB, tB, q0, i, j):
     return M, G, h, T
 
 
-def _park_pairs(A, B, i, j):
+def _all_pairs_translation(RA, tA, RB, tB, RX):
+    """``t_X`` of the translation equations of all pairs ``i < j``, in ``O(N)``.
+
+    With ``C_ij = R_i^T R_j - I``, ``t_Aij = R_i^T (t_j - t_i)``, ``t_Bij = S_i^T (u_j - u_i)``
+    (``S``, ``u`` of ``B``), every sum over the pairs separates into prefix sums over the poses:
+    ``C^T C = 2 I - R_j^T R_i - R_i^T R_j``, ``C^T t_A = (R_j^T - R_i^T)(t_j - t_i)`` and
+    ``C^T R_X t_B = R_j^T P_i (u_j - u_i) - R_X S_i^T (u_j - u_i)`` with ``P_i = R_i R_X S_i^T``.
+    The normal matrix then cancels to ``2 I K - sum (R^T R + ...)``: a relative error of
+    ``eps K / sum theta^2``, immaterial in float64 and, for rotations above a few degrees, in
+    float32 (``solve_on_pairs`` forms ``C`` pair by pair instead).
+    """
+    n = RA.shape[0]
+    dt = RA.dtype
+
+    def before(x):  # sum over i < j, for each j
+        return jnp.cumsum(x, axis=0) - x
+
+    I3 = jnp.eye(3, dtype=dt)
+    count_before = jnp.arange(n, dtype=dt)  # i < j
+    count_after = n - 1 - count_before  # j > i
+    k = n * (n - 1) / 2
+    Q = jnp.einsum("jab,jac->bc", before(RA), RA)  # sum_{i<j} R_i^T R_j
+    G = 2 * k * I3 - Q - Q.T
+    Rt_t = jnp.einsum("jab,ja->jb", RA, tA)  # R_j^T t_j
+    h = (
+        jnp.einsum("j,jb->b", count_before, Rt_t)
+        - jnp.einsum("jab,ja->b", RA, before(tA))
+        - jnp.einsum("jab,ja->b", before(RA), tA)
+        + jnp.einsum("i,ib->b", count_after, Rt_t)
+    )
+    P = jnp.einsum("iab,bc,idc->iad", RA, RX, RB)  # R_i R_X S_i^T
+    Pu = jnp.einsum("iab,ib->ia", P, tB)
+    g = jnp.einsum("jab,ja->b", RA, jnp.einsum("jab,jb->ja", before(P), tB) - before(Pu))
+    St_u = jnp.einsum("iab,ia->ib", RB, tB)  # S_i^T u_i
+    g = g - RX @ (
+        jnp.einsum("jab,ja->b", before(RB), tB) - jnp.einsum("i,ib->b", count_after, St_u)
+    )
+    return spd_solve(G, g - h)
+
+
+def _park_pairs(A, B, i, j, all_pairs: bool = False):
     RA, tA = A[:, :3, :3], A[:, :3, 3]
     RB, tB = B[:, :3, :3], B[:, :3, 3]
     qA = quat_from_matrix(RA)
@@ -435,8 +477,12 @@ def _park_pairs(A, B, i, j):
     args = (qA, RA, tA, qB, RB, tB, q0)
     i, j = jnp.asarray(i), jnp.asarray(j)
     k = i.shape[0]
+    if all_pairs:  # the rotation pass over the pairs, the translation from prefix sums
+        step = partial(_park_moments, translation=False)
+    else:
+        step = _park_moments
     if k <= PAIR_BLOCK:
-        M, G, h, T = _park_moments(*args, i, j)
+        M, G, h, T = step(*args, i, j)
     else:
         nb = -(-k // PAIR_BLOCK)
         pad = jnp.zeros(nb * PAIR_BLOCK - k, dtype=i.dtype)
@@ -444,17 +490,19 @@ def _park_pairs(A, B, i, j):
         jb = jnp.concatenate([j, pad]).reshape(nb, PAIR_BLOCK)
 
         def body(acc, ij):
-            return jax.tree.map(jnp.add, acc, _park_moments(*args, *ij)), None
+            return jax.tree.map(jnp.add, acc, step(*args, *ij)), None
 
         dt = A.dtype
         zero = (
             jnp.zeros((3, 3), dt),
-            jnp.zeros((3, 3), dt),
-            jnp.zeros(3, dt),
-            jnp.zeros((3,) * 3, dt),
+            None if all_pairs else jnp.zeros((3, 3), dt),
+            None if all_pairs else jnp.zeros(3, dt),
+            None if all_pairs else jnp.zeros((3,) * 3, dt),
         )
         (M, G, h, T), _ = jax.lax.scan(body, zero, (ib, jb))
     R = project_so3(M)
+    if all_pairs:
+        return _pose(R, _all_pairs_translation(RA, tA, RB, tB, R))
     return _pose(R, spd_solve(G, jnp.einsum("rac,rc->a", T, R) - h))
 
 
@@ -487,6 +535,8 @@ def solve_pairs(
     ``solve``. No validation (``hecal.solve_axxb(..., pairs=...)`` is the checked entry point).
     """
     i, j = pair_indices(A.shape[0], pairs)
+    if method == "park":
+        return _park_pairs(A, B, i, j, all_pairs=pairs == "all")
     return solve_on_pairs(A, B, i, j, method)
 
 

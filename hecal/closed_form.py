@@ -167,13 +167,16 @@ def _axzb_batched(A, B, index):
 
 def _as_jax(A: np.ndarray, B: np.ndarray):
     """Flatten the batch to ``P`` problems and pad it (repeating the last problem) to a multiple
-    of 8, or of ``CHUNK`` above ``CHUNK``, so that nearby batch sizes share one compiled kernel.
+    of 8, or of ``CHUNK`` above ``CHUNK``, so that nearby batch sizes share one compiled kernel
+    (``P = 1`` stays 1).
     Returns the padded jax arrays and ``P``."""
     n = A.shape[-3]
     A = A.reshape((-1, n, 4, 4))
     B = B.reshape((-1, n, 4, 4))
     p = A.shape[0]
-    pad = -p % (8 if p <= CHUNK else CHUNK)
+    # a single problem is not padded: with all N (N - 1) / 2 pairs of a large N, eight copies
+    # would cost eight times the work
+    pad = 0 if p == 1 else -p % (8 if p <= CHUNK else CHUNK)
     if pad:
         A = np.concatenate([A, np.repeat(A[-1:], pad, axis=0)])
         B = np.concatenate([B, np.repeat(B[-1:], pad, axis=0)])

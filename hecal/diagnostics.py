@@ -200,9 +200,16 @@ def suspect_poses(A, B, noise_factor: float = NOISE_FACTOR):
     def second_singular(w):
         # sqrt(sum |w_k x u|^2) with u the dominant axis lies in [s_2, sqrt(2) s_2]; formed from
         # cross products it keeps its accuracy (~eps |w|) for planar motion, where s_2 from the
-        # eigenvalues of w^T w would carry an error of sqrt(eps) |w|, the size of the threshold
+        # eigenvalues of w^T w would carry an error of sqrt(eps) |w|, the size of the threshold.
+        # u by power iteration on w^T w from the longest w_k: for any unit u the sum is at
+        # least s_2^2 + s_3^2 (so the screen never loosens), and for (nearly) planar motion,
+        # where it matters, w^T w is (nearly) rank one and the iteration converges at once
         w = jnp.where(informative[:, None], w, 0.0)
-        u = jnp.linalg.eigh(w.T @ w)[1][:, -1]
+        G = w.T @ w
+        u = w[jnp.argmax(jnp.sum(w * w, -1))]
+        for _ in range(4):
+            u = G @ u
+            u = u / jnp.maximum(jnp.linalg.norm(u), jnp.finfo(w.dtype).tiny)
         return jnp.sqrt(jnp.sum(jnp.cross(w, u) ** 2))
 
     perp = jnp.minimum(second_singular(wA), second_singular(wB)) / jnp.sqrt(jnp.maximum(count, 1))
