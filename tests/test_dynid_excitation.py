@@ -112,20 +112,34 @@ def test_criterion_gradient_matches_finite_differences():
 
 
 def test_gaz_trajectory_condition_number(shared_data):
-    """Gaz et al. report cond = 48.9 for the base regressor on this trajectory. Ours (43 base
-    inertial parameters, base columns = the first independent columns of the regressor in
-    parameter order, SI units, no column scaling) is 59.4 over the 20 s central phase; the figure
-    depends on which base set (which linear combinations) and on the column units, so we check
-    the neighbourhood, and that column scaling changes it a lot (so no single figure is
-    "the" condition number)."""
+    """Gaz et al. report cond = 48.9 for the base regressor on this trajectory; the figure
+    depends on which base set (which linear combinations) and on the column units, so it is not
+    a reference for ours (43 base inertial parameters, base columns = the first independent
+    columns of the regressor in parameter order, SI units, no column scaling: 59.4 over the
+    20 s central phase). Checked instead: the base set has Gaz's 43 parameters; the base
+    regressor is the full regressor's columns chosen independently here (in parameter order,
+    each column kept when it raises the numerical rank of those kept, SVD at the regressor's
+    rounding level); its condition number is that of those columns and that of the excitation
+    criterion; and column scaling changes it a lot (no single figure is "the" condition
+    number)."""
     robot = dynid.robot_from_urdf(shared_data / "robots" / "panda_gaz_nohand.urdf")
     base = dynid.base_parameters(robot)
     assert base.count == 43
     traj = dynid.load_gaz_trajectory(shared_data / "dynid" / "panda_gaz_trajectory1")
     t = traj.t0 + np.linspace(0.0, 20.0, 400, endpoint=False)
-    W = np.asarray(base.regressor(*traj.sample(t))).reshape(-1, 43)
+    x = traj.sample(t)
+    W = np.asarray(base.regressor(*x)).reshape(-1, 43)
     cond = np.linalg.cond(W)
-    assert 45 < cond < 65
+    full = np.asarray(dynid.regressor(robot, *x))
+    full = full.reshape(-1, full.shape[-1])[:, : 10 * robot.n_joints]  # inertial columns
+    tol = 1e-9 * np.linalg.norm(full, 2)
+    kept = []
+    for c in range(full.shape[1]):
+        trial = full[:, kept + [c]]
+        if np.linalg.svd(trial, compute_uv=False)[-1] > tol:
+            kept.append(c)
+    assert len(kept) == 43
+    np.testing.assert_allclose(cond, np.linalg.cond(full[:, kept]), rtol=1e-8)
     np.testing.assert_allclose(np.exp(excitation_criterion(jnp.asarray(W))), cond, rtol=1e-8)
     assert np.linalg.cond(W / np.linalg.norm(W, axis=0)) < 0.3 * cond
 

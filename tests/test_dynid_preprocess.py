@@ -114,7 +114,26 @@ def test_panda_log(shared_data):
     # 1 kHz grid (median interval 1 ms) over the 21.0 s log, 0.1 s trimmed at each end,
     # decimated by 10 to 100 Hz: (20.999 - 0.2) s * 100 Hz + 1 = 2080 samples
     assert s.rate == 100.0 and len(s) == 2080
-    assert s.n_repeated_q == 1255 and s.n_repeated_tau == 1237
+    # the stale rows, counted here by a plain loop over the raw log: a row equal on every
+    # column to the one before, unless its run of equal rows lasts longer than half the
+    # largest admissible gap (1 / (2 cutoff): a signal at rest, not a stale read)
+    hold = 0.5 / s.cutoff
+    t = np.asarray(log.t)
+
+    def stale(x):
+        x, count, k = np.asarray(x), 0, 1
+        while k < len(x):
+            if np.array_equal(x[k], x[k - 1]):
+                start, end = k - 1, k
+                while end + 1 < len(x) and np.array_equal(x[end + 1], x[start]):
+                    end += 1
+                count += 0 if t[end] - t[start] > hold else end - start
+                k = end + 1
+            else:
+                k += 1
+        return count
+
+    assert s.n_repeated_q == stale(log.q) > 0 and s.n_repeated_tau == stale(log.tau) > 0
     assert np.all(np.isfinite(np.asarray(s.qdd)))
     np.testing.assert_allclose(np.diff(np.asarray(s.t)), 0.01, atol=1e-9)
     # the logged velocity (filtered the same way) agrees with our differentiated positions to

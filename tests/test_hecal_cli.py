@@ -7,6 +7,7 @@ import sys
 import jax
 import numpy as np
 import pytest
+from scipy.stats import chi2
 
 from hecal import synthetic
 from hecal.cli import main
@@ -37,14 +38,21 @@ def rig(tmp_path_factory):
     return d, prob
 
 
-def _truth_inside(entry, T_true, k=4.0):
-    """Truth within k Laplace std of the estimate, per translation and rotation block."""
+def _truth_inside(entry, T_true):
+    """The truth inside the estimate's Laplace region, per translation and rotation block.
+
+    With ``delta = log(T_est^-1 T_true)`` (right perturbation, docs/conventions.md) and the
+    block's marginal std ``s_i`` per axis, ``|delta|^2 = sum s_i^2 z_i^2 <= max(s_i)^2 chi2(3)``
+    for any correlation: refused above ``max(s) sqrt(chi2_3(1 - 1e-6))`` (5.5 max std), a
+    false refusal of probability below 1e-6 per block. (The block's norm of the three stds,
+    the former threshold, was about seven standard deviations for the isotropic case.)
+    """
     T = np.asarray(entry["matrix"])
+    k = np.sqrt(chi2.ppf(1 - 1e-6, 3))
     dt = 1e3 * float(translation_error(T, T_true))
     dr = np.rad2deg(float(rotation_error(T, T_true)))
-    return dt < k * np.linalg.norm(entry["std_translation_mm"]) and dr < k * np.linalg.norm(
-        entry["std_rotation_deg"]
-    )
+    st, sr = np.max(entry["std_translation_mm"]), np.max(entry["std_rotation_deg"])
+    return dt < k * st and dr < k * sr
 
 
 def test_calibrate_writes_estimates_with_uncertainty_and_report(rig, tmp_path):

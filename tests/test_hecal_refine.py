@@ -7,6 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from _hecal import refine
+from scipy.stats import chi2
 
 import hecal
 from hecal import lie, se3, synthetic
@@ -76,7 +77,16 @@ def test_closed_form_initialisation_and_unknown_noise_scale():
     # sigma2 = 2 cost / (6N - 12) with unit weights: a positive, finite factor.
     np.testing.assert_allclose(est.sigma2, 2 * est.cost / (6 * N - 12), rtol=1e-12)
     known = refine(p.A, p.B, est.X, est.Z, noise=hecal.NoiseModel(**NOISE))
-    assert lie.rotation_error(known.X, p.X) < 0.05 and lie.translation_error(known.X, p.X) < 0.05
+    # the truth inside the estimate's Laplace region: delta = (log(X^-1 X_true),
+    # log(Z^-1 Z_true)) (T_true = T_est exp(delta), docs/conventions.md) has
+    # delta^T Sigma^-1 delta ~ chi2(12); refused above its 1 - 1e-6 quantile
+    delta = np.concatenate(
+        [
+            np.asarray(se3.log(jnp.asarray(np.linalg.inv(known.X) @ p.X))),
+            np.asarray(se3.log(jnp.asarray(np.linalg.inv(known.Z) @ p.Z))),
+        ]
+    )
+    assert delta @ np.linalg.solve(np.asarray(known.covariance), delta) < chi2.ppf(1 - 1e-6, 12)
 
 
 def test_vmap_matches_loop():
