@@ -87,6 +87,7 @@ from ._quat import (
     quat_to_matrix,
     spd_solve,
 )
+from .pairs import PAIR_SCHEMES, pair_indices
 
 __all__ = [
     "METHODS",
@@ -101,8 +102,6 @@ __all__ = [
 ]
 
 METHODS: tuple[str, ...] = ("tsai", "park", "horaud", "andreff", "daniilidis", "chou", "screw")
-#: pair schemes of motions ``(A_i^-1 A_j, B_i^-1 B_j)`` built from absolute poses
-PAIR_SCHEMES: tuple[str, ...] = ("consecutive", "all", "star")
 
 
 def _pose(R: Float[Array, "3 3"], t: Float[Array, "3"]) -> Float[Array, "4 4"]:
@@ -372,23 +371,6 @@ def solve_indexed(
 
 
 # --- motion pairs formed inside the kernel ----------------------------------------------------
-
-
-def pair_indices(n: int, pairs: str) -> tuple[np.ndarray, np.ndarray]:
-    """Indices ``(i, j)`` of the motions ``A_i^-1 A_j`` of a pair scheme over ``n`` poses.
-
-    ``"consecutive"``: ``(k, k + 1)``; ``"star"``: ``(0, k)``; ``"all"``: every ``i < j`` in
-    row-major order (``N (N - 1) / 2`` pairs, OpenCV's scheme).
-    """
-    if pairs == "consecutive":
-        i = np.arange(n - 1)
-        return i, i + 1
-    if pairs == "star":
-        j = np.arange(1, n)
-        return np.zeros_like(j), j
-    if pairs == "all":
-        return np.triu_indices(n, k=1)
-    raise ValueError(f"unknown pair scheme {pairs!r}; expected one of {', '.join(PAIR_SCHEMES)}.")
 
 
 #: pairs per block of the Park-Martin accumulation: a block's per-pair arrays (a few hundred

@@ -50,6 +50,7 @@ from jaxtyping import Array, Float
 
 from . import lie
 from .noise import NoiseModel, inverted
+from .se3 import numpy_inverse
 
 __all__ = [
     "SETUPS",
@@ -256,15 +257,6 @@ def _propagate(setup: str, T_robot: np.ndarray, T_sensor: np.ndarray, noise: Noi
 # ------------------------------------------------------------------------------------ builders
 
 
-def _inv_np(T: np.ndarray) -> np.ndarray:
-    R = np.swapaxes(T[..., :3, :3], -1, -2)
-    out = np.zeros_like(T)
-    out[..., :3, :3] = R
-    out[..., :3, 3] = -(R @ T[..., :3, 3:])[..., 0]
-    out[..., 3, 3] = 1.0
-    return out
-
-
 def build(setup, T_robot, T_sensor, noise=None, t=None, time_offset=None) -> Problem:
     """The :class:`Problem` of ``setup`` from the poses and noise as measured (validated)."""
     if setup not in SETUPS:
@@ -287,9 +279,9 @@ def build(setup, T_robot, T_sensor, noise=None, t=None, time_offset=None) -> Pro
     if setup in ("eye_to_hand", "motions"):
         A, B = T_robot, T_sensor
     elif setup == "eye_in_hand":
-        A, B = T_robot, _inv_np(T_sensor)
+        A, B = T_robot, numpy_inverse(T_sensor)
     else:
-        A, B = T_sensor, _inv_np(T_robot)
+        A, B = T_sensor, numpy_inverse(T_robot)
     prop = _propagate(setup, T_robot, T_sensor, noise) if T_robot.ndim == 3 else noise
     return Problem(
         A=jnp.asarray(A),

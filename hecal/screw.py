@@ -93,6 +93,7 @@ from jaxtyping import Array, Float, Int
 
 from . import se3
 from ._quat import det3, project_so3, skew, spd_solve
+from .pairs import pair_indices
 from .problem import Problem
 
 __all__ = [
@@ -103,7 +104,6 @@ __all__ = [
     "ScrewConsistency",
     "twist_jacobian",
     "decompose",
-    "pair_indices",
     "pair_motions",
     "solve",
     "solve_axzb",
@@ -221,20 +221,6 @@ def decompose(T: Float[Array, "K 4 4"], cov: Float[Array, "K 6 6"] | None = None
 # --------------------------------------------------------------------------------------------
 # Pairs of poses
 # --------------------------------------------------------------------------------------------
-
-
-def pair_indices(n: int, pairs: str = "all") -> tuple[np.ndarray, np.ndarray]:
-    """``(i, j)`` of the motions ``T_i^-1 T_j``: ``"all"`` (every ``i < j``), ``"consecutive"``
-    or ``"star"`` (as ``hecal.relative_motions``)."""
-    if pairs == "all":
-        return np.triu_indices(n, k=1)
-    if pairs == "consecutive":
-        i = np.arange(n - 1)
-        return i, i + 1
-    if pairs == "star":
-        j = np.arange(1, n)
-        return np.zeros_like(j), j
-    raise ValueError(f"unknown pair scheme {pairs!r}; expected 'all', 'consecutive' or 'star'.")
 
 
 def pair_motions(
