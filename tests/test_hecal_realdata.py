@@ -161,3 +161,26 @@ def test_sim_data_weak_direction_is_the_one_diagnostics_name(paired):
     # across that direction the estimates agree to a few millimetres
     across = ts - np.outer((ts - ts.mean(0)) @ scatter_dir, scatter_dir)
     assert 1e3 * np.abs(across - across.mean(0)).max() < 10.0
+
+
+def test_the_convention_guard_finds_the_reading_by_itself(paired):
+    """On the real recording, given the files' poses in the wrong setup (camera poses taken for
+    OpenCV's T_cam_target, i.e. ``eye_in_hand``), ``calibrate`` refuses and names the reading
+    the test above established by hand: the sensor poses as read in ``eye_to_hand`` (within
+    ``eye_in_hand``, "sensor poses inverted"; "robot poses inverted" is the same equation with
+    both sides inverted, ``A^-1 Z = X B^-1``, and fits equally: either may be named first, and
+    the message names ``hecal.eye_to_hand``). ``diagnose`` ranks that pair first, and the right
+    setup calibrates without complaint."""
+    same = {"sensor poses inverted", "robot poses inverted"}
+    _, p = paired["real"]
+    A, B = subsets(p)[0]
+    with pytest.raises(hecal.InconsistentDataError) as e:
+        hecal.calibrate(hecal.eye_in_hand(A, B))
+    assert e.value.reading in same and "hecal.eye_to_hand" in str(e.value), str(e.value)
+    table = hecal.diagnose(A, B, setup="eye_in_hand")
+    assert {r.name for r in table.readings[:2]} == same and table.inverted_fits()
+    assert table.readings[1].chi2_dof < 1e-2 * table.given().chi2_dof
+    right = hecal.diagnose(A, B, setup="eye_to_hand")
+    assert right.best.name in ("as given", "both inverted") and not right.inverted_fits()
+    est = hecal.calibrate(hecal.eye_to_hand(A, B))
+    assert bool(est.converged) and bool(est.identifiable)
