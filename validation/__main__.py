@@ -11,6 +11,7 @@ SCRIPTS = {
     "hecal_coverage": "Laplace / posterior coverage",
     "hecal_screw_evidence": "screw-axis solver vs the bound, speed, consistency",
     "dynid_panda": "real Panda log, held-out torques",
+    "dynid_residual_evidence": "Panda log with and without the high-order residual",
     "dynid_tx90_crlb": "simulated TX90 vs the bound",
     "dynid_sampling": "effect of each sampling impairment",
 }
