@@ -116,16 +116,34 @@ def draw(key, v, n: int, outliers: bool = True):
     return prob._replace(B=B), outlier.sum()
 
 
-def _closed_forms(A, B, axxb: tuple[str, ...], axzb: tuple[str, ...]):
-    """``[(X, Z or None)]`` of every closed form, in the order ``axxb + axzb``."""
+def _closed_forms(A, B, axxb: tuple[str, ...], axzb: tuple[str, ...], noise):
+    """``[(X, Z or None)]`` of every closed form, in the order ``axxb + axzb``. The screw
+    registration is weighted by the trial's noise model, as ``hecal.calibrate(problem,
+    method="screw")`` weights it by the problem's; the classic methods take no weights."""
     from hecal import axxb as axxb_mod
     from hecal import axzb as axzb_mod
+    from hecal import screw
 
     out = []
+    cov = None
+    if screw.METHOD in axxb or screw.METHOD_AXZB in axzb:
+        # a noise-free cell has no weights to give: identity covariances (unit weights) then
+        cA, cB = noise.covariances(A.shape[0], A.dtype)
+        free = (
+            jnp.trace(cA, axis1=-2, axis2=-1).sum() + jnp.trace(cB, axis1=-2, axis2=-1).sum() == 0
+        )
+        eye = jnp.eye(6, dtype=A.dtype)
+        cov = (jnp.where(free, eye, cA), jnp.where(free, eye, cB))
     for m in axxb:  # all pairs, formed in the kernel (Park never forms them)
-        out.append((axxb_mod.solve_pairs(A, B, m, "all"), None))
+        if m == screw.METHOD:
+            out.append((screw.solve_axzb(A, B, *cov)[0], None))
+        else:
+            out.append((axxb_mod.solve_pairs(A, B, m, "all"), None))
     for m in axzb:
-        out.append(tuple(axzb_mod.solve(A, B, m)))
+        if m == screw.METHOD_AXZB:
+            out.append(tuple(screw.solve_axzb(A, B, *cov)))
+        else:
+            out.append(tuple(axzb_mod.solve(A, B, m)))
     return out
 
 
@@ -163,7 +181,7 @@ def batched_trial(
     def start(seed_key, cell, trial, v):
         key = jax.random.fold_in(jax.random.fold_in(seed_key, cell), trial)
         prob, n_out = draw(key, v, n, outliers)
-        ests = _closed_forms(prob.A, prob.B, axxb, axzb)
+        ests = _closed_forms(prob.A, prob.B, axxb, axzb, _noise(v))
         if ests:
             X0 = jnp.stack([X for X, _ in ests])  # (M, 4, 4)
             Z0 = jnp.stack([z_from_x(prob.A, prob.B, X) if Z is None else Z for X, Z in ests])
