@@ -75,6 +75,28 @@ CELLS = [
     ),
     md(
         """
+        ## The screw registration: near the bound without iterating
+
+        `method="screw"` registers the screw axes of the motions (Chen 1991, Fassi & Legnani
+        2005), each weighted by its covariance under the problem's noise: a small rotation
+        leaves its axis poorly determined and gets little weight, where the classic closed forms
+        weight every motion alike. `hecal.screw_consistency` compares the angle and the
+        displacement of each motion pair on both sides, which no X can change, before any
+        solver runs.
+        """
+    ),
+    code(
+        """
+        screw = hecal.calibrate(problem, method="screw", refine=False)
+        park = hecal.calibrate(problem, method="park", refine=False)
+        print("closed form (screw):", errors(screw.X, screw.Z))
+        print("closed form (Park): ", errors(park.X, park.Z))
+        check = hecal.screw_consistency(problem)
+        print("X-free consistency:", "no pose flagged" if check.ok else check)
+        """
+    ),
+    md(
+        """
         ## Robustness: 20 % gross outliers
 
         Four of the twenty tracker poses are moved by about 5 cm and 10 degrees (a marker swap,

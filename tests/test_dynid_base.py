@@ -12,9 +12,14 @@ COUNTS = {
 }
 
 
-@pytest.fixture(scope="module", params=sorted(COUNTS))
-def robot(request, shared_data):
-    return request.param, dynid.robot_from_urdf(shared_data / "robots" / request.param)
+@pytest.fixture(scope="module", params=[*sorted(COUNTS), "tx90()"])
+def robot(request):
+    """The robots of the shared URDFs, and the shipped TX90 (no recorded data needed), which
+    has the TX90 URDF's counts."""
+    if request.param == "tx90()":
+        return "staubli_tx90.urdf", dynid.models.tx90()
+    path = request.getfixturevalue("shared_data") / "robots" / request.param
+    return request.param, dynid.robot_from_urdf(path)
 
 
 def test_counts(robot):

@@ -28,15 +28,14 @@ def _states(n, seed=0):
 
 
 @pytest.fixture(scope="module", params=["staubli_tx90.urdf", "panda_gaz_nohand.urdf", "tx90()"])
-def case(request, shared_data):
-    """(dynid robot, pinocchio model) on the same description."""
-    urdf = (
-        shared_data
-        / "robots"
-        / ("staubli_tx90.urdf" if request.param == "tx90()" else request.param)
-    )
-    robot = dynid.models.tx90() if request.param == "tx90()" else dynid.robot_from_urdf(urdf)
-    return robot, pin.buildModelFromUrdf(str(urdf))
+def case(request):
+    """(dynid robot, pinocchio model) on the same description. ``tx90()``: the shipped model,
+    given to Pinocchio through dynid's URDF export (no recorded data needed)."""
+    if request.param == "tx90()":
+        robot = dynid.models.tx90()
+        return robot, pin.buildModelFromXML(dynid.urdf.robot_to_urdf(robot))
+    urdf = request.getfixturevalue("shared_data") / "robots" / request.param
+    return dynid.robot_from_urdf(urdf), pin.buildModelFromUrdf(str(urdf))
 
 
 def _pin_rnea(model, q, qd, qdd):

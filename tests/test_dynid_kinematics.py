@@ -17,7 +17,20 @@ pk = pytest.importorskip("pytorch_kinematics")
 
 N = 4
 TOL = 1e-9
-CASES = [("staubli_tx90.urdf", "tool0"), ("panda_gaz_nohand.urdf", "panda_link8")]
+CASES = [
+    ("staubli_tx90.urdf", "tool0"),
+    ("panda_gaz_nohand.urdf", "panda_link8"),
+    ("tx90()", "tool0"),  # the shipped model through dynid's URDF export: no recorded data
+]
+
+
+def _robot_and_urdf(request, fname):
+    """(dynid robot, URDF bytes for pytorch-kinematics) of a case."""
+    if fname == "tx90()":
+        robot = dynid.models.tx90()
+        return robot, dynid.urdf.robot_to_urdf(robot).encode()
+    path = request.getfixturevalue("shared_data") / "robots" / fname
+    return dynid.robot_from_urdf(path), path.read_bytes()
 
 
 @pytest.fixture()
@@ -57,10 +70,8 @@ def _q(robot, seed=0):
 
 
 @pytest.mark.parametrize("fname,end", CASES)
-def test_forward_kinematics_matches_pytorch_kinematics(shared_data, pk64, fname, end):
-    path = shared_data / "robots" / fname
-    data = path.read_bytes()
-    robot = dynid.robot_from_urdf(path)
+def test_forward_kinematics_matches_pytorch_kinematics(request, pk64, fname, end):
+    robot, data = _robot_and_urdf(request, fname)
     chain = pk64.build_chain_from_urdf(data).to(dtype=torch.float64)
     assert chain.get_joint_parameter_names() == list(robot.joint_names)
     q = _q(robot)
@@ -79,12 +90,11 @@ def test_forward_kinematics_matches_pytorch_kinematics(shared_data, pk64, fname,
 
 
 @pytest.mark.parametrize("fname,end", CASES)
-def test_jacobian_matches_pytorch_kinematics(shared_data, pk64, fname, end):
-    path = shared_data / "robots" / fname
-    robot = dynid.robot_from_urdf(path)
+def test_jacobian_matches_pytorch_kinematics(request, pk64, fname, end):
+    robot, data = _robot_and_urdf(request, fname)
     q = _q(robot, seed=1)
     for target in (end, robot.link_names[-2]):
-        serial = pk64.build_serial_chain_from_urdf(path.read_bytes(), target).to(
+        serial = pk64.build_serial_chain_from_urdf(data, target).to(
             dtype=torch.float64
         )
         n_chain = len(serial.get_joint_parameter_names())

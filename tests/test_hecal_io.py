@@ -215,8 +215,10 @@ def test_csv_errors_are_clear(tmp_path):
         hecal.read_pose_csv(write(tmp_path, ok + "0.1, nan, 2, 3, 0, 0, 0, 1\n"))
     with pytest.raises(ValueError, match="norm 2.*not 1.*quat_order"):
         hecal.read_pose_csv(write(tmp_path, "0.0, 1, 2, 3, 0, 0, 0, 2\n"))
-    with pytest.raises(ValueError, match="not a number.*'#'"):
-        hecal.read_pose_csv(write(tmp_path, "t, x, y, z, qx, qy, qz, qw\n" + ok))
+    with pytest.raises(ValueError, match="not a number.*'#' or name the columns"):
+        hecal.read_pose_csv(write(tmp_path, "a, b, c, d, e, f, g, h\n" + ok))
+    with pytest.raises(ValueError, match=":2: a field is not a number"):
+        hecal.read_pose_csv(write(tmp_path, ok + "0.1, 1, 2, x3, 0, 0, 0, 1\n"))
     with pytest.raises(ValueError, match="does not increase strictly.*sort=True"):
         hecal.read_pose_csv(write(tmp_path, ok + ok.replace("0.0,", "-1.0,")))
     with pytest.raises(ValueError, match="no pose rows"):
