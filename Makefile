@@ -19,10 +19,9 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(BIN)/python -m experiments default
 
-# One persistent XLA compilation cache for every test process and notebook kernel of the run:
-# the same solvers compile once, not once per process (compile time dominates on 2 cores).
-test: export JAX_COMPILATION_CACHE_DIR ?= $(CURDIR)/.jax_cache
-test: export JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS ?= 0.5
+# No persistent XLA compilation cache for the tests: on jaxlib 0.9.2 a cache write occasionally
+# aborts a worker (Fatal Python error in compilation_cache.put_executable_and_time, seen twice
+# in two full runs), which fails the run; compiling in each process costs minutes, not a crash.
 test: $(STAMP)
 	$(BIN)/ruff check hecal dynid experiments benchmarks validation tests
 	$(BIN)/python -m pytest -q -n 2 --durations=20 tests --nbmake notebooks

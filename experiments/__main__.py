@@ -42,9 +42,14 @@ def main(argv=None) -> int:
     import jax
 
     jax.config.update("jax_enable_x64", True)
-    from .engine import use_compilation_cache
+    import os
 
-    use_compilation_cache(quiet=True)
+    # opt-in ($ROBOCAL_JAX_CACHE): a cache write occasionally aborts the process on current
+    # jaxlib (0.9.2); a sweep resumes after that, but the default study should not risk it
+    if os.environ.get("ROBOCAL_JAX_CACHE") and not jax.config.jax_compilation_cache_dir:
+        from .engine import use_compilation_cache
+
+        use_compilation_cache(quiet=True)
     try:
         if args.command == "run":
             from .engine import run

@@ -46,6 +46,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import warnings
 from pathlib import Path
@@ -528,7 +529,11 @@ def main(argv: list[str] | None = None) -> int:
     # An application, not a library call: calibrate in double precision (the library itself
     # follows the dtype of its inputs).
     jax.config.update("jax_enable_x64", True)
-    if not jax.config.jax_compilation_cache_dir:  # unless the caller chose one (JAX's own env)
+    # The persistent compilation cache is opt-in ($ROBOCAL_JAX_CACHE, or JAX's own
+    # JAX_COMPILATION_CACHE_DIR): on current jaxlib (0.9.2) a cache write occasionally aborts
+    # the process (seen twice in ~6000 compilations of the test suite), which a calibration
+    # must not risk by default.
+    if os.environ.get("ROBOCAL_JAX_CACHE") and not jax.config.jax_compilation_cache_dir:
         from .cache import use_compilation_cache
 
         use_compilation_cache(quiet=True)
