@@ -235,7 +235,7 @@ def _axxb_on_poses(A, B, method: str, pairs: str, invert: tuple[bool, bool], nam
     if bool(np.asarray(suspect[:p]).any()):
         A, B = check_pose_pairs(A, B, min_count=3, names=names)
         A, B = (_inv(T) if inv else T for T, inv in zip((A, B), invert, strict=True))
-        check_observability(*_star_rotations(A, B))
+        check_observability(*relative_motions(A, B, "star"))
     return np.asarray(X[:p]).reshape(A.shape[:-3] + (4, 4))
 
 
@@ -260,19 +260,6 @@ def _stacks(A, B, names) -> tuple[np.ndarray, np.ndarray]:
             "(with rotations about non-parallel axes). Record more poses."
         )
     return A, B
-
-
-def _star_rotations(A: np.ndarray, B: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The star motions ``A_0^-1 A_k``, ``B_0^-1 B_k`` with their rotations only (zero
-    translation): all that ``check_observability`` reads."""
-
-    def star(T):
-        out = np.zeros(T.shape[:-3] + (T.shape[-3] - 1, 4, 4), dtype=T.dtype)
-        out[..., :3, :3] = np.swapaxes(T[..., :1, :3, :3], -1, -2) @ T[..., 1:, :3, :3]
-        out[..., 3, 3] = 1.0
-        return out
-
-    return star(A), star(B)
 
 
 def solve_axzb(
