@@ -2,7 +2,8 @@
 
 Compiling the refinement takes tens of seconds on a small CPU; with the cache a command line
 call or a notebook that has seen the same shapes before loads the compiled program instead.
-``hecal calibrate`` turns it on by default, ``python -m experiments`` too.
+``hecal calibrate`` and ``python -m experiments`` turn it on when ``$ROBOCAL_JAX_CACHE`` is set
+(opt-in: on jaxlib 0.9.2 a cache write occasionally aborts the process).
 """
 
 from __future__ import annotations
@@ -12,7 +13,7 @@ import os
 import platform
 from pathlib import Path
 
-__all__ = ["machine_tag", "use_compilation_cache"]
+__all__ = ["cache_folder", "machine_tag", "use_compilation_cache"]
 
 
 def machine_tag() -> str:
@@ -24,6 +25,13 @@ def machine_tag() -> str:
         flags = ""
     flags = flags or platform.machine() + platform.processor()
     return hashlib.sha1(flags.encode()).hexdigest()[:12]
+
+
+def cache_folder(path=None) -> str:
+    """The cache folder :func:`use_compilation_cache` would use: ``path``, else
+    ``$ROBOCAL_JAX_CACHE``, else ``~/.cache/robocal/jax/<machine_tag()>``. Touches nothing."""
+    default = Path.home() / ".cache" / "robocal" / "jax" / machine_tag()
+    return str(path or os.environ.get("ROBOCAL_JAX_CACHE") or default)
 
 
 def use_compilation_cache(path=None, quiet: bool = False) -> str:
@@ -45,8 +53,7 @@ def use_compilation_cache(path=None, quiet: bool = False) -> str:
     if quiet:
         jax.config.update("jax_logging_level", "CRITICAL")
 
-    default = Path.home() / ".cache" / "robocal" / "jax" / machine_tag()
-    path = str(path or os.environ.get("ROBOCAL_JAX_CACHE") or default)
+    path = cache_folder(path)
     jax.config.update("jax_compilation_cache_dir", path)
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     return path

@@ -94,9 +94,7 @@ def test_jacobian_matches_pytorch_kinematics(request, pk64, fname, end):
     robot, data = _robot_and_urdf(request, fname)
     q = _q(robot, seed=1)
     for target in (end, robot.link_names[-2]):
-        serial = pk64.build_serial_chain_from_urdf(data, target).to(
-            dtype=torch.float64
-        )
+        serial = pk64.build_serial_chain_from_urdf(data, target).to(dtype=torch.float64)
         n_chain = len(serial.get_joint_parameter_names())
         J_ref = serial.jacobian(torch.tensor(q[:, :n_chain])).numpy()
         J = np.asarray(robot.jacobian(q, target))

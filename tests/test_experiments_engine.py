@@ -319,21 +319,15 @@ def test_packaged_default_study_is_valid():
 
 def test_default_compilation_cache_is_per_machine(monkeypatch, tmp_path):
     """The default cache folder is keyed by the CPU's feature set (executables compiled for
-    another instruction set load with a warning and can crash)."""
-    import jax
+    another instruction set load with a warning and can crash). Only the folder is computed:
+    turning the cache on in a test worker would make it write every later compilation there
+    (JAX initialises the cache once per process)."""
+    from hecal.cache import cache_folder, machine_tag
 
-    from hecal.cache import machine_tag as _machine_tag
-    from hecal.cache import use_compilation_cache
-
-    before = jax.config.jax_compilation_cache_dir
-    min_time = jax.config.jax_persistent_cache_min_compile_time_secs
     monkeypatch.delenv("ROBOCAL_JAX_CACHE", raising=False)
     monkeypatch.setenv("HOME", str(tmp_path))
-    try:
-        path = use_compilation_cache()
-        assert path == str(tmp_path / ".cache" / "robocal" / "jax" / _machine_tag())
-        assert len(_machine_tag()) == 12 and _machine_tag() == _machine_tag()
-        assert use_compilation_cache(tmp_path / "mine") == str(tmp_path / "mine")
-    finally:
-        jax.config.update("jax_compilation_cache_dir", before)
-        jax.config.update("jax_persistent_cache_min_compile_time_secs", min_time)
+    assert cache_folder() == str(tmp_path / ".cache" / "robocal" / "jax" / machine_tag())
+    assert len(machine_tag()) == 12 and machine_tag() == machine_tag()
+    assert cache_folder(tmp_path / "mine") == str(tmp_path / "mine")
+    monkeypatch.setenv("ROBOCAL_JAX_CACHE", str(tmp_path / "env"))
+    assert cache_folder() == str(tmp_path / "env")
