@@ -144,10 +144,13 @@ def posterior_case(spec: SweepSpec, path, quick: bool = False) -> xr.Dataset:
 
 def dynid_case(spec: SweepSpec, path, quick: bool = False) -> xr.Dataset:
     """Identify the TX90 base parameters from a simulated controller log; write to ``path``."""
+    import warnings
+
     import jax
     import jax.numpy as jnp
 
-    from dynid import identify, preprocess  # public names: independent of dynid's module layout
+    # public names: independent of dynid's module layout
+    from dynid import HighOrderResidual, ResidualNotHelpfulWarning, identify, preprocess
     from dynid.log import simulate_controller_log
 
     from .dynid_task import IMPAIRMENTS, design, true_base
@@ -177,7 +180,15 @@ def dynid_case(spec: SweepSpec, path, quick: bool = False) -> xr.Dataset:
     samples = preprocess(log, torque_delay=d["torque_delay"])
     val = preprocess(val_log, torque_delay=d["torque_delay"])
     ident = identify(robot, samples, method="wls", setup=setup)
-    pred = np.asarray(ident.predict(jnp.asarray(val.q), jnp.asarray(val.qd), jnp.asarray(val.qdd)))
+    states = (jnp.asarray(val.q), jnp.asarray(val.qd), jnp.asarray(val.qdd))
+    pred = np.asarray(ident.predict(*states))
+    # The same samples with the high-order neural residual beside the rigid body: its guard
+    # (blocked cross-validation on the identification samples) decides whether it is used; the
+    # warning it gives when not is reported in the section, not on the console.
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ResidualNotHelpfulWarning)
+        gray = identify(robot, samples, method="wls", setup=setup, residual=HighOrderResidual())
+    fit = gray.residual
     names = [str(n) for n in ident.base_names]
     est = np.asarray(ident.base_parameters)
     true = true_base(robot, ident.setup)
@@ -190,6 +201,9 @@ def dynid_case(spec: SweepSpec, path, quick: bool = False) -> xr.Dataset:
             "true": ("parameter", true),
             "tau_measured": (("time", "joint"), np.asarray(val.tau)),
             "tau_predicted": (("time", "joint"), pred),
+            "tau_std": (("time", "joint"), np.asarray(ident.predict_std(*states))),
+            "tau_predicted_residual": (("time", "joint"), np.asarray(gray.predict(*states))),
+            "tau_std_residual": (("time", "joint"), np.asarray(gray.predict_std(*states))),
             "t": ("time", t_val),
         },
         coords={"parameter": names, "joint": joints},
@@ -201,6 +215,11 @@ def dynid_case(spec: SweepSpec, path, quick: bool = False) -> xr.Dataset:
             "n_samples_log": int(len(log.t)),
             "n_samples_identification": int(len(samples.q)),
             "impairments": json.dumps(imp),
+            "residual_model": json.dumps(fit.model.to_dict()),
+            "residual_used": int(bool(gray.uses_residual)),
+            "residual_held_in_improvement": float(fit.held_in_improvement),
+            "residual_cv_improvement": float(fit.cv_improvement),
+            "residual_dof": float(fit.dof),
         },
     )
     _write(ds, path, key)

@@ -397,7 +397,49 @@ def _dynid_section(dyn: xr.Dataset) -> str:
             + [["relative error (all joints)", rel]],
         )
     )
+    if "tau_predicted_residual" in dyn:
+        parts.append(_residual_table(dyn))
     return "\n".join(parts)
+
+
+def _residual_table(dyn: xr.Dataset) -> str:
+    """The rigid body against the rigid body plus the high-order neural residual on the
+    held-out log: relative error, coverage of the 95 % predictive interval, and the guard's
+    figures on the identification samples (held-in and blocked cross-validated improvement of
+    the whitened squared error; the residual is used only when the latter is positive enough)."""
+    meas = dyn.tau_measured.values
+    rows = []
+    for label, pred, std in (
+        ("rigid body", dyn.tau_predicted.values, dyn.tau_std.values),
+        ("rigid body + residual", dyn.tau_predicted_residual.values, dyn.tau_std_residual.values),
+    ):
+        rel = float(np.linalg.norm(meas - pred) / np.linalg.norm(meas))
+        cover = float(np.mean(np.abs(meas - pred) <= 1.959964 * std))
+        rows.append([label, 100 * rel, 100 * cover])
+    used = bool(dyn.attrs["residual_used"])
+    model = json.loads(dyn.attrs["residual_model"])
+    note = (
+        f"<p>High-order neural residual ({html.escape(json.dumps(model))}): on the "
+        f"identification samples it improves the squared error by "
+        f"{100 * dyn.attrs['residual_held_in_improvement']:.2f} % held in and "
+        f"{100 * dyn.attrs['residual_cv_improvement']:.2f} % in blocked cross-validation "
+        f"({dyn.attrs['residual_dof']:.0f} effective weights); "
+        + (
+            "it is used."
+            if used
+            else "the guard leaves the rigid body alone (the simulated log holds no torque the "
+            "rigid body cannot express, so this is the expected outcome), and both rows predict "
+            "the same torques."
+        )
+        + " Predictive intervals assume independent errors; filtered, resampled logs have "
+        "correlated ones.</p>"
+    )
+    return note + _table(
+        "table-dynid-residual",
+        "Held-out torques: rigid body against rigid body + high-order neural residual",
+        ["model", "relative error (%)", "95 % interval coverage (%)"],
+        rows,
+    )
 
 
 def dynid_summary(ds: xr.Dataset) -> dict[str, np.ndarray]:

@@ -29,6 +29,7 @@ TABLES = (
     "table-dynid-parameters",
     "table-torque-rmse",
     "table-dynid-impairments",
+    "table-dynid-residual",
 )
 
 
@@ -102,6 +103,19 @@ def test_report_numbers_come_from_the_results_on_disk(quick_study):
     assert len(rows) == dyn.sizes["parameter"]
     assert rows[0][0] == str(dyn.parameter.values[0])
     assert float(rows[0][1]) == pytest.approx(float(dyn.estimate.values[0]), rel=1e-3)
+    # Rigid body against rigid body + residual, recomputed from the store; the guard's choice
+    # decides whether the two predictions differ (not used: the rigid body's, unchanged).
+    rows = {r[0]: r for r in _table(text, "table-dynid-residual")[1:]}
+    meas = dyn.tau_measured.values
+    for label, v in (("rigid body", ""), ("rigid body + residual", "_residual")):
+        err = meas - dyn[f"tau_predicted{v}"].values
+        assert float(rows[label][1]) == pytest.approx(
+            100 * np.linalg.norm(err) / np.linalg.norm(meas), rel=1e-3
+        )
+        cover = np.mean(np.abs(err) <= 1.959964 * dyn[f"tau_std{v}"].values)
+        assert float(rows[label][2]) == pytest.approx(100 * cover, rel=1e-3)
+    if not dyn.attrs["residual_used"]:
+        np.testing.assert_array_equal(dyn.tau_predicted_residual, dyn.tau_predicted)
     # The dynid impairment sweep: one row per cell, its medians recomputed from its zarr store;
     # more torque noise, larger parameter error.
     dsw = open_results(out / "dynid_sweep")
