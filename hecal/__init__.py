@@ -59,6 +59,10 @@ from .ml import refine_arrays, refine_batch, refine_fast
 from .mcmc import ChainTooShortWarning
 from .sampling import Posterior, posterior
 
+# --- pose planning and online calibration ----------------------------------------------------
+from . import planning
+from .planning import Plan, plan_poses
+
 __all__ = [
     "lie",
     "se3",
@@ -133,4 +137,8 @@ __all__ = [
     "ml",
     "sampling",
     "ChainTooShortWarning",
+    # --- pose planning and online calibration
+    "planning",
+    "Plan",
+    "plan_poses",
 ]

@@ -45,6 +45,7 @@ __all__ = [
     "Covariance",
     "covariance_from_information",
     "fisher_information",
+    "information_factors",
     "crlb",
     "crlb_arrays",
     "laplace_covariance",
@@ -102,14 +103,16 @@ def _constraint(theta, a, b, X, Z, Ak, Bk):
     return ((Zs @ Bs).inverse() @ (As @ Xs)).log()
 
 
-def fisher_information(
+def information_factors(
     A: Float[Array, "N 4 4"],
     B: Float[Array, "N 4 4"],
     X: Float[Array, "4 4"],
     Z: Float[Array, "4 4"] | None,
     noise: NoiseModel,
-) -> Float[Array, "p p"]:
-    """Fisher information of ``theta`` (pure JAX; A, B the true poses). See the module docstring."""
+) -> Float[Array, "N 6 p"]:
+    """Whitened constraint Jacobians ``W_k = L_k^-1 J_theta,k`` of each measurement, with
+    ``S_k = L_k L_k^T``, so that measurement ``k`` adds the rank-6 term ``W_k^T W_k`` to the
+    Fisher information (pure JAX; A, B the true poses). See the module docstring."""
     p = 6 if Z is None else 12
     n = A.shape[0]
     dtype = A.dtype
@@ -122,10 +125,21 @@ def fisher_information(
         Jt, Ja, Jb = jax.jacfwd(f, argnums=(0, 1, 2))(zt, zeros6, zeros6)
         S = Ja @ SAk @ Ja.T + Jb @ SBk @ Jb.T
         L = jnp.linalg.cholesky(S)
-        W = jax.scipy.linalg.solve_triangular(L, Jt, lower=True)
-        return W.T @ W
+        return jax.scipy.linalg.solve_triangular(L, Jt, lower=True)
 
-    return jnp.sum(jax.vmap(one)(A, B, SA, SB), axis=0)
+    return jax.vmap(one)(A, B, SA, SB)
+
+
+def fisher_information(
+    A: Float[Array, "N 4 4"],
+    B: Float[Array, "N 4 4"],
+    X: Float[Array, "4 4"],
+    Z: Float[Array, "4 4"] | None,
+    noise: NoiseModel,
+) -> Float[Array, "p p"]:
+    """Fisher information of ``theta`` (pure JAX; A, B the true poses). See the module docstring."""
+    W = information_factors(A, B, X, Z, noise)
+    return jnp.einsum("nki,nkj->ij", W, W)
 
 
 def crlb_arrays(A, B, X, Z, noise, rtol=None) -> Covariance:
