@@ -60,8 +60,10 @@ from .mcmc import ChainTooShortWarning
 from .sampling import Posterior, posterior
 
 # --- pose planning and online calibration ----------------------------------------------------
-from . import planning
+from . import online, planning, workspace
+from .online import OnlineCalibration
 from .planning import Plan, plan_poses
+from .workspace import Candidates, TrackerView, Workspace, candidate_poses
 
 __all__ = [
     "lie",
@@ -139,6 +141,13 @@ __all__ = [
     "ChainTooShortWarning",
     # --- pose planning and online calibration
     "planning",
+    "online",
+    "workspace",
     "Plan",
     "plan_poses",
+    "OnlineCalibration",
+    "Workspace",
+    "TrackerView",
+    "Candidates",
+    "candidate_poses",
 ]
