@@ -42,6 +42,8 @@ TOLERANCE = 1e-6
 DAMPING = 1e-3
 #: the largest joint step of one iteration (rad)
 MAX_STEP = 0.2
+#: targets solved per compiled call
+CHUNK = 64
 
 
 class IKResult(NamedTuple):
@@ -126,7 +128,14 @@ def inverse_kinematics(
     if link < 0:
         raise ValueError(f"frame {frame!r} is fixed to the base: it cannot be moved.")
     T_lf = jnp.eye(4) if T_lf is None else jnp.asarray(T_lf, jnp.float64)
-    q, e_t, e_r = _solve(robot, jnp.asarray(T), jnp.asarray(q0), link, T_lf, steps)
+    # fixed chunks of CHUNK targets (the last padded with copies): one compiled program for any M
+    M = T.shape[0]
+    Tp = np.concatenate([T, np.repeat(T[:1], -M % CHUNK, axis=0)])
+    parts = [
+        _solve(robot, jnp.asarray(Tp[i : i + CHUNK]), jnp.asarray(q0), link, T_lf, steps)
+        for i in range(0, len(Tp), CHUNK)
+    ]
+    q, e_t, e_r = (np.concatenate([np.asarray(p[k]) for p in parts])[:M] for k in range(3))
     q = np.array(q)
     lower, upper = np.asarray(robot.lower), np.asarray(robot.upper)
     revolute = ~np.asarray(robot.prismatic)

@@ -1,4 +1,5 @@
-"""``hecal calibrate``: hand-eye calibration with uncertainties, from two pose files.
+"""``hecal calibrate``: hand-eye calibration with uncertainties, from two pose files
+(``hecal plan``, the poses to take, is ``hecal.plan_command``).
 
     hecal calibrate --robot robot.csv --tracker tracker.csv --setup eye_in_hand \\
         --noise-rot-A 1e-3 --noise-trans-A 1e-3 --noise-rot-B 2e-3 --noise-trans-B 5e-4 \\
@@ -212,6 +213,9 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--out", required=True, type=Path, help="result JSON file")
     c.add_argument("--report", type=Path, default=None, help="HTML uncertainty report")
     c.add_argument("--quiet", action="store_true", help="no progress messages")
+    from .plan_command import add_parser as add_plan_parser
+
+    add_plan_parser(sub)
     return p
 
 
@@ -538,6 +542,13 @@ def main(argv: list[str] | None = None) -> int:
 
         use_compilation_cache(quiet=True)
     try:
+        if args.command == "plan":
+            from .plan_command import run as run_plan
+
+            result = run_plan(args, read_poses, lambda msg: _log(args.quiet, msg))
+            args.out.write_text(json.dumps(result, indent=2), encoding="utf-8")
+            _log(args.quiet, f"wrote {args.out}: {result['message']}")
+            return 0
         result, post = calibrate(args)
         args.out.write_text(json.dumps(result, indent=2), encoding="utf-8")
         _log(args.quiet, f"wrote {args.out}")

@@ -41,7 +41,14 @@ from jaxtyping import Bool, Float
 from . import lie
 from .se3 import numpy_inverse
 
-__all__ = ["Workspace", "TrackerView", "Candidates", "candidate_poses", "vertex_rotations"]
+__all__ = [
+    "Workspace",
+    "TrackerView",
+    "Candidates",
+    "candidate_poses",
+    "vertex_rotations",
+    "workspace_from_dict",
+]
 
 #: a reachability filter: robot poses (M, 4, 4) -> one reason per pose ("" = reachable)
 Reachability = Callable[[np.ndarray], Sequence[str]]
@@ -280,3 +287,54 @@ def candidate_poses(
     joined = tuple("; ".join(r) for r in reasons)
     accepted = np.array([not r for r in joined])
     return Candidates(T_base_gripper=T[accepted], generated=T, accepted=accepted, reasons=joined)
+
+
+def workspace_from_dict(doc: dict, T_gripper_target=None, T_base_cam=None):
+    """The workspace file of ``hecal plan`` / ``dynid candidates`` (JSON; m, deg, mm as named):
+
+    ``{"T_base_nominal": 4x4 (m), "max_angle_deg": 10, "half_extent_mm": 50 or [x, y, z],
+    "tracker": {"near_m": 0.95, "far_m": 2.4, "half_angle_deg": 25, "max_facing_deg": 60,
+    "view_axis": [0, 0, 1], "normal": [0, 0, 1]}, "n_random": 400, "seed": 0}``
+
+    ``"tracker"`` is optional (no visibility check without it) and needs the prior ``X``
+    (``T_gripper_target``) and ``Z`` (``T_base_cam``). ``T_base_nominal`` may be missing when
+    the caller computes it (``dynid candidates`` from ``"q_nominal"``): pass it in ``doc``.
+
+    Returns ``(Workspace, TrackerView or None, {"n_random": ..., "seed": ...})``.
+    """
+    known = {"T_base_nominal", "q_nominal", "max_angle_deg", "half_extent_mm", "tracker"}
+    known |= {"n_random", "seed", "frame"}
+    unknown = sorted(set(doc) - known)
+    if unknown:
+        raise ValueError(f"workspace: unknown keys {unknown}; expected some of {sorted(known)}.")
+    for key in ("T_base_nominal", "max_angle_deg", "half_extent_mm"):
+        if key not in doc:
+            raise ValueError(
+                f"workspace: {key!r} is missing (T_base_nominal: the nominal gripper pose, 4x4 "
+                "in m; max_angle_deg: the cone's half-angle; half_extent_mm: the box)."
+            )
+    ws = Workspace(
+        np.asarray(doc["T_base_nominal"], float),
+        np.deg2rad(float(doc["max_angle_deg"])),
+        np.asarray(doc["half_extent_mm"], float) / 1e3,
+    )
+    view = None
+    if "tracker" in doc:
+        tr = dict(doc["tracker"])
+        if T_gripper_target is None or T_base_cam is None:
+            raise ValueError("workspace: the tracker's visibility needs the prior X and Z.")
+        keys = {"near_m", "far_m", "half_angle_deg", "max_facing_deg", "view_axis", "normal"}
+        if set(tr) - keys:
+            raise ValueError(f"workspace.tracker: unknown keys {sorted(set(tr) - keys)}.")
+        base = TrackerView.polaris_like(T_base_cam, T_gripper_target)
+        view = TrackerView(
+            T_base_cam,
+            T_gripper_target,
+            near=tr.get("near_m", base.near),
+            far=tr.get("far_m", base.far),
+            half_angle=np.deg2rad(tr.get("half_angle_deg", np.rad2deg(base.half_angle))),
+            max_facing=np.deg2rad(tr.get("max_facing_deg", np.rad2deg(base.max_facing))),
+            view_axis=tr.get("view_axis", (0.0, 0.0, 1.0)),
+            normal=tr.get("normal", (0.0, 0.0, 1.0)),
+        )
+    return ws, view, {"n_random": int(doc.get("n_random", 400)), "seed": int(doc.get("seed", 0))}
