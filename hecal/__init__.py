@@ -65,6 +65,12 @@ from .online import OnlineCalibration
 from .planning import Plan, plan_poses
 from .workspace import Candidates, TrackerView, Workspace, candidate_poses
 
+# --- the time model between two streams -----------------------------------------------------
+from . import timing
+from .errors import TimingNotObservableError
+from .pairing import PoseSpline
+from .timing import TIME_MODELS, TimeModel
+
 __all__ = [
     "lie",
     "se3",
@@ -150,4 +156,10 @@ __all__ = [
     "TrackerView",
     "Candidates",
     "candidate_poses",
+    # --- the time model between two streams
+    "timing",
+    "TimeModel",
+    "TIME_MODELS",
+    "PoseSpline",
+    "TimingNotObservableError",
 ]

@@ -19,6 +19,15 @@ and ``crlb = F^-1`` bounds the covariance of any unbiased estimator of ``theta``
 the noise). Reference: e.g. Kay, *Fundamentals of Statistical Signal Processing I*, ch. 3;
 for the hand-eye case, Strobl & Hirzinger 2006.
 
+Time parameters
+---------------
+For a problem paired by a time model (``hecal.timing``) the pairs move with the time parameters
+``phi``: ``A_k(phi + d) = A_k exp(G_A,k d)``, ``B_k(phi + d) = B_k exp(G_B,k d)`` with ``G`` the
+body velocities times the derivatives of the paired instants (``hecal.timing.TimeModel.rates``).
+They enter the constraint as the perturbations ``a_k``, ``b_k`` do, so their columns of the
+Jacobian are ``J_a,k G_A,k + J_b,k G_B,k`` and ``theta`` extends to ``(X, Z, phi)``: the bound on
+the offset and drift, and their correlation with X and Z, in the same Fisher matrix.
+
 Singular information
 --------------------
 Data that do not determine a direction (planar motion, pure translation, too few poses) give an
@@ -109,10 +118,12 @@ def information_factors(
     X: Float[Array, "4 4"],
     Z: Float[Array, "4 4"] | None,
     noise: NoiseModel,
+    rates=None,
 ) -> Float[Array, "N 6 p"]:
     """Whitened constraint Jacobians ``W_k = L_k^-1 J_theta,k`` of each measurement, with
     ``S_k = L_k L_k^T``, so that measurement ``k`` adds the rank-6 term ``W_k^T W_k`` to the
-    Fisher information (pure JAX; A, B the true poses). See the module docstring."""
+    Fisher information (pure JAX; A, B the true poses). See the module docstring; ``rates``
+    ``(G_A, G_B)``, ``(N, 6, q)`` each, appends the ``q`` time parameters' columns."""
     p = 6 if Z is None else 12
     n = A.shape[0]
     dtype = A.dtype
@@ -120,14 +131,17 @@ def information_factors(
     zeros6 = jnp.zeros(6, dtype)
     zt = jnp.zeros(p, dtype)
 
-    def one(Ak, Bk, SAk, SBk):
+    def one(Ak, Bk, SAk, SBk, GAk, GBk):
         f = lambda t, a, b: _constraint(t, a, b, X, Z, Ak, Bk)  # noqa: E731
         Jt, Ja, Jb = jax.jacfwd(f, argnums=(0, 1, 2))(zt, zeros6, zeros6)
+        if GAk is not None:
+            Jt = jnp.concatenate([Jt, Ja @ GAk + Jb @ GBk], -1)
         S = Ja @ SAk @ Ja.T + Jb @ SBk @ Jb.T
         L = jnp.linalg.cholesky(S)
         return jax.scipy.linalg.solve_triangular(L, Jt, lower=True)
 
-    return jax.vmap(one)(A, B, SA, SB)
+    GA, GB = (None, None) if rates is None else rates
+    return jax.vmap(one)(A, B, SA, SB, GA, GB)
 
 
 def fisher_information(
@@ -136,15 +150,17 @@ def fisher_information(
     X: Float[Array, "4 4"],
     Z: Float[Array, "4 4"] | None,
     noise: NoiseModel,
+    rates=None,
 ) -> Float[Array, "p p"]:
-    """Fisher information of ``theta`` (pure JAX; A, B the true poses). See the module docstring."""
-    W = information_factors(A, B, X, Z, noise)
+    """Fisher information of ``theta`` (pure JAX; A, B the true poses; ``rates`` as in
+    :func:`information_factors`). See the module docstring."""
+    W = information_factors(A, B, X, Z, noise, rates)
     return jnp.einsum("nki,nkj->ij", W, W)
 
 
-def crlb_arrays(A, B, X, Z, noise, rtol=None) -> Covariance:
+def crlb_arrays(A, B, X, Z, noise, rtol=None, rates=None) -> Covariance:
     """Pure-array CRLB (jit / vmap friendly): inverse Fisher information with null handling."""
-    return covariance_from_information(fisher_information(A, B, X, Z, noise), rtol)
+    return covariance_from_information(fisher_information(A, B, X, Z, noise, rates), rtol)
 
 
 _crlb_jit = jax.jit(crlb_arrays, static_argnames=("rtol",))
@@ -162,13 +178,21 @@ def crlb(A, B, X=None, Z=None, noise: NoiseModel | None = None) -> Float[Array, 
 
     Returns the bound in the layout of ``Estimate.covariance``, with ``+inf`` along directions the
     data do not determine (see the module docstring); use ``crlb_arrays`` for rank and null space.
+
+    A problem with a time model (``hecal.from_streams(..., time_model=...)``, built from the true
+    streams at the true offset and drift: its ``timing.start``) gives the bound of the joint
+    estimate in the layout of ``Estimate.joint_covariance``: ``(X, Z, time_offset [s],
+    clock_drift)``, 13x13 or 14x14.
     """
     from .problem import Problem
 
+    timing = None
     if isinstance(A, Problem):  # crlb(problem, X, Z): its poses and propagated noise
         problem, X, Z = A, B, X
         A, B = problem.A, problem.B
         noise = problem.noise if noise is None else noise
+        if problem.timing is not None and problem.timing.n_params:
+            timing = problem.timing
     if noise is None:
         raise ValueError("crlb needs the noise model: pass noise=hecal.NoiseModel(...).")
     A, B = check_pose_pairs(A, B, min_count=1)
@@ -182,7 +206,14 @@ def crlb(A, B, X=None, Z=None, noise: NoiseModel | None = None) -> Float[Array, 
             "crlb: the noise model is all zero, so the bound is zero / undefined. Give the "
             "standard deviations (rad, m) of the robot and tracker poses."
         )
-    return _crlb_jit(A, B, X, Z, noise).covariance
+    if timing is None:
+        return _crlb_jit(A, B, X, Z, noise).covariance
+    # on phi = (tau, delta D), whose entries share one scale (hecal.timing), then in (s, 1)
+    rates = timing.rates(problem.setup, timing.params(*timing.start))
+    cov = _crlb_jit(A, B, X, Z, noise, rates=rates).covariance
+    k = timing.n_params
+    s = jnp.concatenate([jnp.ones(cov.shape[0] - k, cov.dtype), timing.scale(cov.dtype)[:k]])
+    return cov * (s[:, None] * s[None, :])
 
 
 def laplace_covariance(J: Float[Array, "M p"], sigma2=1.0, rtol=None) -> Covariance:

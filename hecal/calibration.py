@@ -21,13 +21,19 @@ The steps, each of which refuses or flags what it cannot vouch for:
    Laplace covariance at it. The measurements are padded to a size bucket (16, 32, 64, ...) with
    zero-weight copies, so one compiled program serves every number of poses in a bucket
    (``robust="ransac"`` runs on the measurements as they are).
-5. **Fit**: ``Estimate.chi2`` against ``Estimate.dof``; a p-value below 1e-6 under a stated noise
+5. **Time model** (problems of ``hecal.from_streams(..., time_model=...)``): the joint ML of
+   ``X``, ``Z`` and the clock offset (and drift), ``hecal.ml.refine_time``, started from step 4's
+   estimate on the pairs at the start offset, with the joint Laplace covariance; a singular joint
+   information along a time direction raises ``hecal.TimingNotObservableError`` (or warns, with
+   ``on_degenerate="warn"``). A fixed offset (``on_unobservable="fix"``) is carried as given.
+6. **Fit**: ``Estimate.chi2`` against ``Estimate.dof``; a p-value below 1e-6 under a stated noise
    model is reported by a ``hecal.ModelMismatchWarning`` (the noise is understated, or outliers:
    try ``robust=``).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import warnings
 
 import jax
@@ -38,7 +44,12 @@ from . import axxb, axzb, ml, screw
 from . import robust as robust_mod
 from .closed_form import relative_motions
 from .diagnostics import check_observability
-from .errors import DegenerateMotionError, InconsistentDataError, NotIdentifiableWarning
+from .errors import (
+    DegenerateMotionError,
+    InconsistentDataError,
+    NotIdentifiableWarning,
+    TimingNotObservableError,
+)
 from .estimate import Estimate, describe_directions
 from .guard import convention_message, diagnose_problem
 from .padding import bucket, pad_measurements, pad_pairs
@@ -288,7 +299,12 @@ def calibrate(
             )
         est = ml.refine_arrays(A, B, est.X, est.Z, noise, weights, **kw)
 
-    # 5. identifiability of the result, one policy for every path
+    # 5. the time model, from the estimate on the start's pairs
+    if problem.timing is not None:
+        est = _with_time(est, problem, refine, robust, kw, on_degenerate)
+        p = 12 + problem.timing.n_params
+
+    # 6. identifiability of the result, one policy for every path
     if not bool(est.identifiable) or degenerate is not None:
         if on_degenerate == "raise":
             raise _degenerate_error(est, p)
@@ -325,6 +341,44 @@ def calibrate(
     return est
 
 
+def _with_time(est: Estimate, problem: Problem, refine, robust, kw, on_degenerate) -> Estimate:
+    """The joint estimate of X, Z and the time parameters (step 5 of the module docstring)."""
+    timing = problem.timing
+    if timing.n_params == 0:  # fixed by the user: carried, not estimated
+        return dataclasses.replace(
+            est,
+            time_offset=timing.start[0],
+            clock_drift=timing.start[1],
+            time_model=timing.kind,
+        )
+    joint = ml.refine_time(
+        timing,
+        problem.setup,
+        est.X,
+        est.Z,
+        problem.noise,
+        jnp.asarray(est.inliers, est.X.dtype),
+        robust=None if robust == "ransac" else robust,
+        iterate=refine,
+        **kw,
+    )
+    p = 12 + timing.n_params
+    n_null = p - int(joint.rank)
+    null = np.asarray(joint.null_space)[:, :n_null]
+    if n_null and np.abs(null[12:]).max() > 0.1:
+        words = describe_directions(np.asarray(joint.null_space), n_null, p)
+        message = (
+            f"the data do not determine the time parameters: the joint information of X, Z and "
+            f"the clock is singular along {words} (a shift in time is taken up by X: motion "
+            "with a constant body twist). Record motion whose rotation axis or speed changes, "
+            "or fix the offset: hecal.from_streams(..., time_offset=<seconds>, "
+            "on_unobservable='fix')."
+        )
+        if on_degenerate == "raise":
+            raise TimingNotObservableError("hecal.calibrate: " + message, kind="rank")
+    return joint
+
+
 def est_null_words(est: Estimate, p: int) -> str:
     """The null directions of ``est`` in words."""
     return describe_directions(np.asarray(est.null_space), p - int(est.rank), p)
@@ -333,18 +387,4 @@ def est_null_words(est: Estimate, p: int) -> str:
 def _mark_unidentifiable(est: Estimate) -> Estimate:
     """Flag an estimate the motion test refused although its information has full rank (the
     motions are degenerate to within the noise): ``identifiable=False``, covariance kept."""
-    return Estimate(
-        X=est.X,
-        Z=est.Z,
-        converged=est.converged,
-        identifiable=jnp.zeros((), bool),
-        rank=est.rank,
-        cost=est.cost,
-        num_steps=est.num_steps,
-        dof=est.dof,
-        sigma2=est.sigma2,
-        covariance=est.covariance,
-        null_space=est.null_space,
-        residuals=est.residuals,
-        inliers=est.inliers,
-    )
+    return dataclasses.replace(est, identifiable=jnp.zeros((), bool))

@@ -6,7 +6,12 @@ keeps working, and each carries the facts its message states as attributes.
 
 from __future__ import annotations
 
-__all__ = ["DegenerateMotionError", "InconsistentDataError", "NotIdentifiableWarning"]
+__all__ = [
+    "DegenerateMotionError",
+    "InconsistentDataError",
+    "NotIdentifiableWarning",
+    "TimingNotObservableError",
+]
 
 
 class DegenerateMotionError(ValueError):
@@ -40,3 +45,18 @@ class InconsistentDataError(ValueError):
 class NotIdentifiableWarning(UserWarning):
     """An estimate is returned although the data leave some direction undetermined
     (``on_degenerate="warn"``); its variance along that direction is infinite."""
+
+
+class TimingNotObservableError(ValueError):
+    """The data do not determine the time offset between the two streams (``hecal.timing``).
+
+    ``kind``: ``"stop_and_go"`` (the robot is still at every sample of the slower stream),
+    ``"constant_speed"`` (the angular speed has no feature to align) or ``"rank"`` (the joint
+    information of X, Z and the time parameters is singular along a time direction). Raised by
+    ``hecal.from_streams`` / ``hecal.calibrate`` unless the offset is fixed at a given value
+    (``from_streams(..., time_offset=seconds, on_unobservable="fix")``).
+    """
+
+    def __init__(self, message: str, kind: str = "rank"):
+        super().__init__(message)
+        self.kind = kind

@@ -16,7 +16,13 @@ field means the same everywhere:
   (``hecal.bound``'s rank test on the information matrix);
 * ``cost`` ``= 0.5 |r|^2`` of the whitened residuals ``r`` (``residuals``, ``(6 N,)``);
 * ``sigma2``: the variance factor applied to the covariance (1 for a known noise model);
-* ``inliers``: the measurements used; ``num_steps``: solver iterations.
+* ``inliers``: the measurements used; ``num_steps``: solver iterations;
+* ``time_offset`` (s), ``clock_drift`` (dimensionless) for a problem built from two streams with
+  a time model (``hecal.timing``: the sensor stamps an event at robot time ``t`` as
+  ``t + time_offset + clock_drift (t - t_robot[0])``), with ``joint_covariance`` of
+  ``(delta, time_offset, clock_drift)`` (14x14, or 13x13 for the offset alone) and ``time_model``;
+  ``covariance`` is then its ``(X, Z)`` block, the marginal that includes the timing's
+  uncertainty. ``None`` on problems without a time model.
 
 ``chi2`` (``= |r|^2``) against ``dof = 6 n_inliers - p`` degrees of freedom is the consistency
 of the data with the stated noise: under the model it is chi-square distributed, so
@@ -30,15 +36,18 @@ import equinox as eqx
 import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
-__all__ = ["Estimate", "describe_directions"]
+__all__ = ["Estimate", "describe_directions", "TIME_NAMES"]
 
 _NAMES = ("t_x", "t_y", "t_z", "r_x", "r_y", "r_z")
+#: the time parameters after X and Z in a joint null space or covariance
+TIME_NAMES = ("time_offset", "clock_drift")
 
 
 def describe_directions(null_space: np.ndarray, n_null: int, p: int) -> str:
-    """The first ``n_null`` columns of ``null_space`` in words (``"+1.00 X.t_z, ..."``)."""
+    """The first ``n_null`` columns of ``null_space`` in words (``"+1.00 X.t_z, ..."``); ``p``
+    above 12 appends the time parameters (:data:`TIME_NAMES`) after X and Z."""
     blocks = ["X"] if p == 6 else ["X", "Z"]
-    labels = [f"{b}.{nm}" for b in blocks for nm in _NAMES]
+    labels = [f"{b}.{nm}" for b in blocks for nm in _NAMES] + list(TIME_NAMES[: max(p - 12, 0)])
     out = []
     for j in range(n_null):
         v = np.asarray(null_space)[:, j]
@@ -63,6 +72,10 @@ class Estimate(eqx.Module):
     null_space: Float[Array, "*batch p p"] | None = None
     residuals: Float[Array, "*batch M"] | None = None
     inliers: Bool[Array, "*batch N"] | None = None
+    time_offset: Float[Array, "*batch"] | None = None
+    clock_drift: Float[Array, "*batch"] | None = None
+    joint_covariance: Float[Array, "*batch q q"] | None = None
+    time_model: str | None = eqx.field(static=True, default=None)
 
     @property
     def chi2(self) -> Float[Array, "*batch"]:
@@ -88,3 +101,27 @@ class Estimate(eqx.Module):
         if self.covariance is None:
             raise ValueError("this estimate has no covariance (the batched path skips it).")
         return np.sqrt(np.diagonal(np.asarray(self.covariance), axis1=-2, axis2=-1))
+
+    @property
+    def time_offset_std(self) -> np.ndarray:
+        """Standard deviation of ``time_offset`` (s); 0 where the model fixes it."""
+        return self._time_std(0)
+
+    @property
+    def clock_drift_std(self) -> np.ndarray:
+        """Standard deviation of ``clock_drift`` (dimensionless); 0 where the model fixes it."""
+        return self._time_std(1)
+
+    def _time_std(self, j: int) -> np.ndarray:
+        if self.time_model is None:
+            raise ValueError(
+                "this estimate has no time model: build the problem with "
+                "hecal.from_streams(..., time_model='offset+drift')."
+            )
+        if self.joint_covariance is None:
+            return np.zeros(np.shape(self.cost))
+        C = np.asarray(self.joint_covariance)
+        p = 12 if self.Z is not None else 6
+        if p + j >= C.shape[-1]:
+            return np.zeros(np.shape(self.cost))
+        return np.sqrt(C[..., p + j, p + j])

@@ -26,6 +26,17 @@ jit-compiled once per shape and static options, vmappable, differentiable w.r.t.
 measurements), ``refine_fast`` (a chord iteration to the same optimum for batches) and
 ``refine_batch`` (``refine_fast`` over problems and starts, with its Gauss-Newton fallback).
 All return ``hecal.Estimate``.
+
+Time model. ``refine_time`` adds the clock offset and drift of a problem built from two
+streams (``hecal.timing``) to the unknowns: ``y = (delta_X, delta_Z, d phi)`` with the pairs
+``(A_i(phi), B_i(phi))`` re-interpolated at every evaluation (``hecal.pairing.PoseSpline``, C1, so
+the residuals are differentiable in ``phi``); the same solvers, and the Laplace covariance of the
+joint ``J`` (``hecal.bound.covariance_from_information`` on ``phi = (tau, delta D)``, whose
+entries carry information of one scale, then returned in ``(s, dimensionless)``). The noise of
+the pairs is the problem's, propagated at the start's pairing: the interpolated poses move by
+the timing's correction only (milliseconds of motion), far below what changes their
+covariance. Reference: Furgale, Rehder & Siegwart, IROS 2013 (Kalibr: the temporal offset inside
+the batch ML).
 """
 
 from __future__ import annotations
@@ -43,11 +54,13 @@ from . import robust as robust_mod
 from .bound import default_rtol, laplace_covariance
 from .estimate import Estimate
 from .noise import NoiseModel
+from .timing import TimeModel
 
 __all__ = [
     "refine_arrays",
     "refine_fast",
     "refine_batch",
+    "refine_time",
     "evaluate",
     "first_order_stationary",
     "SOLVERS",
@@ -423,3 +436,124 @@ def refine_batch(A, B, X0, Z0, noise: NoiseModel, noise_axis: int | None = 0) ->
         )
 
     return jax.lax.cond(jnp.all(keep), lambda _: first, fallback, None)
+
+
+# ------------------------------------------------------------------------- with a time model
+
+
+class _TimedResidual(eqx.Module):
+    """Whitened residuals of ``A_i(phi) X = Z B_i(phi)`` in the chart at ``(X0, Z0, phi0)``."""
+
+    setup: str = eqx.field(static=True)
+    robust: str | None = eqx.field(static=True)
+
+    def __call__(self, y, args):
+        X0, Z0, timing, phi0, noise, w, c2 = args
+        k = timing.n_params
+        phi = phi0.at[:k].add(y[12 : 12 + k])
+        A, B = timing.pairs(self.setup, phi)
+        r = losses.whitened_residuals(y[:12], X0, Z0, A, B, noise).reshape(-1, 6)
+        if self.robust is not None:
+            r = robust_mod.robust_residuals(r, self.robust, c2)
+        return (r * jnp.sqrt(w)[:, None]).reshape(-1)
+
+
+@partial(jax.jit, static_argnames=("setup", "solver", "backend", "max_steps", "robust", "iterate"))
+def _refine_time(timing, X0, Z0, noise, w, c2, setup, solver, backend, max_steps, robust, iterate):
+    k = timing.n_params
+    dtype = X0.dtype
+    phi0 = timing.params(timing.start[0], timing.start[1]).astype(dtype)
+    res = _TimedResidual(setup, robust)
+    steps = jnp.zeros((), jnp.int32)
+    X, Z, phi = X0, Z0, phi0
+    if iterate:
+        rtol, atol = _tolerances(dtype, None, None)
+        y, _, steps = _solve(
+            res,
+            jnp.zeros(12 + k, dtype),
+            (X0, Z0, timing, phi0, noise, w, c2),
+            solver,
+            backend,
+            max_steps,
+            rtol,
+            atol,
+        )
+        X, Z, phi = losses.retract(X0, y[:6]), losses.retract(Z0, y[6:12]), phi0.at[:k].add(y[12:])
+    args = (X, Z, timing, phi, noise, w, c2)
+    zero = jnp.zeros(12 + k, dtype)
+    r = res(zero, args)
+    J = jax.jacfwd(lambda d: res(d, args))(zero)
+    cost = 0.5 * jnp.sum(r**2)
+    dof = jnp.maximum(6 * jnp.sum(w > 0) - 12 - k, 1)
+    sigma2 = jnp.where(noise.is_unspecified, 2 * cost / dof, jnp.ones((), dtype))
+    delta = jnp.linalg.lstsq(J, r)[0]
+    dec = 0.5 * jnp.sum((J @ delta) ** 2)
+    stationary = first_order_stationary(cost, delta, dec, dtype) | (not iterate)
+    cov = laplace_covariance(J, sigma2)
+    s = jnp.concatenate([jnp.ones(12, dtype), timing.scale(dtype)[:k]])
+    joint = cov.covariance * (s[:, None] * s[None, :])
+    return X, Z, phi * timing.scale(dtype), r, cost, sigma2, cov, joint, stationary, dof, steps
+
+
+def refine_time(
+    timing: TimeModel,
+    setup: str,
+    X0: Float[Array, "4 4"],
+    Z0: Float[Array, "4 4"],
+    noise: NoiseModel,
+    weights: Float[Array, " N"] | None = None,
+    c2=robust_mod.CHI2_6[0.95],
+    *,
+    solver: str = "lm",
+    backend: str = "optimistix",
+    max_steps: int = 100,
+    robust: str | None = None,
+    iterate: bool = True,
+) -> Estimate:
+    """Joint ML of ``X``, ``Z`` and the time parameters of ``timing`` (module docstring).
+
+    ``setup`` is the problem's (absolute poses: ``eye_in_hand``, ``eye_to_hand`` or
+    ``robot_world``); ``(X0, Z0)`` and ``timing.start`` the start, ``noise`` the problem's
+    (propagated) noise, ``weights`` 0/1 per pair. ``iterate=False`` evaluates the residuals and
+    the Laplace covariance at the start. Returns an :class:`~hecal.estimate.Estimate` with
+    ``time_offset`` (s), ``clock_drift``, ``joint_covariance`` (``12 + k`` square: X, Z, then the
+    offset in s and the drift) and ``covariance`` its ``(X, Z)`` block; ``rank``,
+    ``identifiable`` and ``null_space`` are the joint ones (``p = 12 + k``,
+    ``hecal.estimate.describe_directions`` names them). No validation (the array layer).
+    """
+    n = timing.n
+    dtype = X0.dtype
+    w = jnp.ones(n, dtype) if weights is None else jnp.asarray(weights, dtype)
+    X, Z, theta, r, cost, sigma2, cov, joint, stationary, dof, steps = _refine_time(
+        timing,
+        X0,
+        Z0,
+        noise,
+        w,
+        jnp.asarray(c2, dtype),
+        setup,
+        solver,
+        backend,
+        max_steps,
+        robust,
+        iterate,
+    )
+    return Estimate(
+        X=X,
+        Z=Z,
+        covariance=joint[:12, :12],
+        converged=stationary & jnp.isfinite(cost),
+        cost=cost,
+        num_steps=steps,
+        dof=dof.astype(jnp.int32),
+        residuals=r,
+        sigma2=sigma2,
+        rank=cov.rank,
+        identifiable=cov.identifiable,
+        null_space=cov.null_space,
+        inliers=w > 0,
+        time_offset=theta[0],
+        clock_drift=theta[1],
+        joint_covariance=joint,
+        time_model=timing.kind,
+    )

@@ -16,6 +16,10 @@ cost seconds of compilation per process for no gain (the tests check it against 
 Instants outside the stream, or inside a gap between two samples longer than ``max_gap``, are
 not interpolated.
 
+:class:`PoseSpline` is the smooth interpolant of the time model (``hecal.timing``): a cumulative
+cubic Hermite curve on SE(3), C1 in time, whose derivative JAX takes, so that residuals built on
+it are differentiable in the instants where it is evaluated.
+
 Time offsets follow one convention everywhere here: ``time_offset`` is added to the time stamps of
 stream ``b`` to express them on the clock of stream ``a``: the ``b`` sample stamped ``t_b`` was
 taken at ``t_b + time_offset`` on ``a``'s clock.
@@ -25,11 +29,13 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+import equinox as eqx
+import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Float
+from jaxtyping import Array, Float
 
 from .lie import check_poses
-from .se3 import numpy_exp, numpy_log, rotation_vectors
+from .se3 import compose, exp_rt, numpy_exp, numpy_inverse, numpy_log, pose, rotation_vectors
 
 __all__ = [
     "PairedPoses",
@@ -38,6 +44,8 @@ __all__ = [
     "pair_streams",
     "angular_speed",
     "estimate_time_offset",
+    "PoseSpline",
+    "check_stream",
 ]
 
 #: default gap threshold, as a multiple of the stream's median sampling interval
@@ -54,7 +62,9 @@ def _geodesic_np(T0: np.ndarray, T1: np.ndarray, s: np.ndarray) -> np.ndarray:
     return T0 @ numpy_exp(s[..., None] * numpy_log(D))
 
 
-def _check_stream(t, poses, name: str):
+def check_stream(t, poses, name: str):
+    """Validate a timestamped pose stream (boundary): times ``(N,)`` strictly increasing and
+    finite, ``N >= 2`` poses ``(N, 4, 4)``; returns them as numpy arrays."""
     t = np.asarray(t, dtype=np.float64)
     T = check_poses(poses, name)
     if t.ndim != 1 or T.ndim != 3 or T.shape[0] != t.shape[0]:
@@ -101,7 +111,7 @@ def interpolate_poses(
         False (outside ``[t[0], t[-1]]`` or inside a longer gap) the pose is the identity and must
         not be used.
     """
-    t, T = _check_stream(t, poses, "poses")
+    t, T = check_stream(t, poses, "poses")
     tq = np.asarray(t_query, dtype=np.float64).reshape(-1)
     gap = _max_gap(t, max_gap)
     k = np.clip(np.searchsorted(t, tq, side="right") - 1, 0, t.shape[0] - 2)
@@ -143,8 +153,8 @@ def pair_streams(
     Returns:
         :class:`PairedPoses` ``(t, A, B)``, ``A`` from stream ``a``, ``B`` from stream ``b``.
     """
-    t_a, T_a = _check_stream(t_a, poses_a, "stream a")
-    t_b, T_b = _check_stream(t_b, poses_b, "stream b")
+    t_a, T_a = check_stream(t_a, poses_a, "stream a")
+    t_b, T_b = check_stream(t_b, poses_b, "stream b")
     if not np.isfinite(time_offset):
         raise ValueError(f"time_offset must be finite, got {time_offset}.")
     tq = t_b + float(time_offset)
@@ -176,7 +186,7 @@ def angular_speed(t, poses, dt: float, horizon: float | None = None):
 
     Returns ``(tau, speed)``, both ``(M,)``; grid points across gaps are NaN.
     """
-    t, T = _check_stream(t, poses, "poses")
+    t, T = check_stream(t, poses, "poses")
     h = 6.0 * dt if horizon is None else float(horizon)
     tau = np.arange(t[0], t[-1] - h, dt)
     P0, v0 = interpolate_poses(t, T, tau)
@@ -237,8 +247,8 @@ def estimate_time_offset(
     Returns:
         :class:`TimeOffsetEstimate`.
     """
-    t_a, T_a = _check_stream(t_a, poses_a, "stream a")
-    t_b, T_b = _check_stream(t_b, poses_b, "stream b")
+    t_a, T_a = check_stream(t_a, poses_a, "stream a")
+    t_b, T_b = check_stream(t_b, poses_b, "stream b")
     if dt is None:
         dt = float(max(np.median(np.diff(t_a)), np.median(np.diff(t_b))))
     tau_a, w_a = angular_speed(t_a, T_a, dt, horizon)
@@ -273,3 +283,117 @@ def estimate_time_offset(
     return TimeOffsetEstimate(
         offset=best, correlation=float(corr[k]), offsets=offsets, correlations=corr
     )
+
+
+class PoseSpline(eqx.Module):
+    r"""A C1 interpolant of a pose stream on SE(3): cumulative cubic Hermite segments.
+
+    Between samples ``T_k`` at ``t_k`` and ``T_{k+1}`` at ``t_{k+1}`` (``h = t_{k+1} - t_k``,
+    ``s = (t - t_k) / h``), the cubic Bezier curve in the cumulative form of Kim, Kim & Shin
+    (SIGGRAPH 1995, "A general construction scheme for unit quaternion curves"),
+
+        T(t) = T_k exp(b1(s) w1) exp(b2(s) w2) exp(b3(s) w3),
+        b1 = 1 - (1 - s)^3,  b2 = 3 s^2 - 2 s^3,  b3 = s^3,
+
+    with the control twists ``w1 = h v_k / 3``, ``w3 = h v_{k+1} / 3`` and
+    ``w2 = log(exp(w1)^-1 T_k^-1 T_{k+1} exp(w3)^-1)``. ``b1 = b2 = b3 = 1`` at ``s = 1`` makes
+    ``T(t_{k+1}) = T_{k+1}``; at ``s = 0`` only ``b1' = 3`` and at ``s = 1`` only ``b3' = 3`` are
+    nonzero, so the body velocity ``T^-1 dT/dt`` is ``v_k`` at ``t_k`` and ``v_{k+1}`` at
+    ``t_{k+1}``, the same on both sides of a sample: the curve interpolates the samples and is
+    C1. The knot velocities ``v_k`` are the three-point derivative of the body-frame chart,
+    ``xi_+- = log(T_k^-1 T_{k+-1})`` at ``+h_k`` and ``-h_{k-1}``:
+    ``v_k = (h_{k-1}^2 xi_+ - h_k^2 xi_-) / (h_{k-1} h_k (h_{k-1} + h_k))`` (exact for a constant
+    twist, second order otherwise; one-sided at the two ends), so a smooth trajectory is
+    reproduced to ``O(h^3)``. Cumulative B-splines on SE(3) (Lovegrove et al. 2013; Kalibr,
+    Furgale et al. 2013) are C2 but approximate the samples instead of passing through them.
+
+    A noisy fast stream can be smoothed first (:meth:`fit` with ``window > 1``: a local
+    quadratic fit per knot, then the same curve through the smoothed knots).
+
+    The segments are built once in numpy (:meth:`fit`); evaluation (``spline(t)``) is pure JAX,
+    jit / vmap / grad friendly. Instants outside ``[t_0, t_last]`` are clamped to the ends.
+
+    Attributes:
+        t: ``(K,)`` segment start times (s); ``h``: ``(K,)`` segment lengths (s).
+        T0: ``(K, 4, 4)`` pose at each segment start; ``w``: ``(K, 3, 6)`` control twists
+            ``w1, w2, w3`` (jaxlie order: m, rad).
+    """
+
+    t: Float[Array, " K"]
+    h: Float[Array, " K"]
+    T0: Float[Array, "K 4 4"]
+    w: Float[Array, "K 3 6"]
+
+    @classmethod
+    def fit(
+        cls,
+        t: Float[np.ndarray, " N"],
+        poses: Float[np.ndarray, "N 4 4"],
+        window: int = 1,
+    ) -> PoseSpline:
+        """The spline of the samples ``poses`` at strictly increasing times ``t`` (s).
+
+        ``window = 1`` passes through the samples, with the three-point knot velocities of the
+        class docstring. ``window = m > 1`` first smooths each knot by a local quadratic fit
+        (Savitzky-Golay, in the chart ``log(T_k^-1 T_j)`` of the knot) over the ``2m + 1``
+        samples around it: knot pose ``T_k exp(c0)``, velocity ``c1``. For a stream sampled much
+        faster than it moves, with independent noise per sample (a robot controller's log), the
+        finite-difference velocity of noisy samples is mostly noise (``sigma / h``); the
+        quadratic fit cuts its standard deviation by about ``m^1.5 / 1.7`` and leaves motion
+        below ``1 / (m h)`` Hz untouched to ``O((m h)^4)``.
+        """
+        t, T = check_stream(t, poses, "poses")
+        if not isinstance(window, int | np.integer) or window < 1:
+            raise ValueError(f"window must be an int >= 1 (samples each side), got {window!r}.")
+        h = np.diff(t)
+        n = T.shape[0]
+        Tinv = numpy_inverse(T)
+        if window == 1 or n < 3:
+            fwd = numpy_log(Tinv[:-1] @ T[1:])  # xi_+ of knot k (k < N - 1)
+            bwd = numpy_log(Tinv[1:] @ T[:-1])  # xi_- of knot k (k > 0)
+            v = np.empty((n, 6), dtype=T.dtype)
+            v[0], v[-1] = fwd[0] / h[0], -bwd[-1] / h[-1]
+            a, b = h[:-1, None], h[1:, None]  # h_{k-1}, h_k of the inner knots
+            v[1:-1] = (a**2 * fwd[1:] - b**2 * bwd[:-1]) / (a * b * (a + b))
+        else:
+            # normal equations of the weighted quadratic fit per knot, over the offsets d
+            G = np.zeros((n, 3, 3))
+            rhs = np.zeros((n, 3, 6))
+            k = np.arange(n)
+            for d in range(-window, window + 1):
+                j = k + d
+                ok = (j >= 0) & (j < n)
+                kk, jj = k[ok], j[ok]
+                tau = t[jj] - t[kk]
+                basis = np.stack([np.ones_like(tau), tau, tau * tau], -1)  # (m, 3)
+                G[kk] += basis[:, :, None] * basis[:, None, :]
+                xi = np.zeros((kk.shape[0], 6)) if d == 0 else numpy_log(Tinv[kk] @ T[jj])
+                rhs[kk] += basis[:, :, None] * xi[:, None, :]
+            c = np.linalg.solve(G, rhs)  # (n, 3, 6): c0, c1, c2 per knot
+            T = T @ numpy_exp(c[:, 0])
+            Tinv = numpy_inverse(T)
+            v = c[:, 1]
+        w1 = h[:, None] * v[:-1] / 3.0
+        w3 = h[:, None] * v[1:] / 3.0
+        mid = numpy_inverse(numpy_exp(w1)) @ Tinv[:-1] @ T[1:] @ numpy_exp(-w3)
+        w = np.stack([w1, numpy_log(mid), w3], axis=1)
+        return cls(
+            t=jnp.asarray(t[:-1]), h=jnp.asarray(h), T0=jnp.asarray(T[:-1]), w=jnp.asarray(w)
+        )
+
+    @property
+    def span(self) -> tuple[float, float]:
+        """``(t_0, t_last)`` of the samples (s)."""
+        return float(self.t[0]), float(self.t[-1] + self.h[-1])
+
+    def __call__(self, tq: Float[Array, " M"]) -> Float[Array, "M 4 4"]:
+        """The poses at the instants ``tq`` (s, the stream's clock); differentiable in ``tq``."""
+        tq = jnp.clip(tq, self.t[0], self.t[-1] + self.h[-1])
+        k = jnp.clip(jnp.searchsorted(self.t, tq, side="right") - 1, 0, self.t.shape[0] - 1)
+        s = (tq - self.t[k]) / self.h[k]
+        b = jnp.stack([1 - (1 - s) ** 3, s * s * (3 - 2 * s), s**3], -1)  # (M, 3)
+        w = self.w[k]
+        R, p = self.T0[k, :3, :3], self.T0[k, :3, 3]
+        for j in range(3):
+            R, p = compose(R, p, *exp_rt(b[:, j, None] * w[:, j]))
+        return pose(R, p)

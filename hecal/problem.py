@@ -51,6 +51,7 @@ from jaxtyping import Array, Float
 from . import lie
 from .noise import NoiseModel, inverted
 from .se3 import numpy_inverse
+from .timing import TIME_MODELS, TimeModel, build_time_model, setup_poses, unobservable_reason
 
 __all__ = [
     "SETUPS",
@@ -102,6 +103,8 @@ class Problem(eqx.Module):
         setup: one of ``SETUPS`` (static).
         t: ``(N,)`` robot-clock time of each pair (s) when built from streams, else ``None``.
         time_offset: sensor clock minus robot clock (s) used to pair streams, else ``None``.
+        timing: the ``hecal.timing.TimeModel`` of a problem built with a time model (its
+            ``A``, ``B`` are the pairs at the model's start), else ``None``.
     """
 
     A: Float[Array, "N 4 4"]
@@ -113,6 +116,7 @@ class Problem(eqx.Module):
     setup: str = eqx.field(static=True)
     t: Float[Array, " N"] | None = None
     time_offset: float | None = eqx.field(static=True, default=None)
+    timing: TimeModel | None = None
 
     def __check_init__(self):
         if self.setup not in SETUPS:
@@ -159,12 +163,19 @@ class Problem(eqx.Module):
             _subset_noise(self.stated_noise, idx, self.n),
             t=None if self.t is None else np.asarray(self.t)[idx],
             time_offset=self.time_offset,
+            timing=None if self.timing is None else self.timing.subset(idx),
         )
 
     def with_noise(self, noise: NoiseModel | None) -> Problem:
         """The same poses under another stated noise model."""
         return build(
-            self.setup, self.T_robot, self.T_sensor, noise, t=self.t, time_offset=self.time_offset
+            self.setup,
+            self.T_robot,
+            self.T_sensor,
+            noise,
+            t=self.t,
+            time_offset=self.time_offset,
+            timing=self.timing,
         )
 
 
@@ -257,7 +268,7 @@ def _propagate(setup: str, T_robot: np.ndarray, T_sensor: np.ndarray, noise: Noi
 # ------------------------------------------------------------------------------------ builders
 
 
-def build(setup, T_robot, T_sensor, noise=None, t=None, time_offset=None) -> Problem:
+def build(setup, T_robot, T_sensor, noise=None, t=None, time_offset=None, timing=None) -> Problem:
     """The :class:`Problem` of ``setup`` from the poses and noise as measured (validated)."""
     if setup not in SETUPS:
         raise ValueError(f"unknown setup {setup!r}; expected one of {', '.join(SETUPS)}.")
@@ -276,12 +287,7 @@ def build(setup, T_robot, T_sensor, noise=None, t=None, time_offset=None) -> Pro
         )
     if T_robot.ndim == 3:
         noise.check(T_robot.shape[0], need_full_rank=False)
-    if setup in ("eye_to_hand", "motions"):
-        A, B = T_robot, T_sensor
-    elif setup == "eye_in_hand":
-        A, B = T_robot, numpy_inverse(T_sensor)
-    else:
-        A, B = T_sensor, numpy_inverse(T_robot)
+    A, B = setup_poses(setup, T_robot, T_sensor, numpy_inverse)
     prop = _propagate(setup, T_robot, T_sensor, noise) if T_robot.ndim == 3 else noise
     return Problem(
         A=jnp.asarray(A),
@@ -293,6 +299,7 @@ def build(setup, T_robot, T_sensor, noise=None, t=None, time_offset=None) -> Pro
         setup=setup,
         t=None if t is None else jnp.asarray(t),
         time_offset=time_offset,
+        timing=timing,
     )
 
 
@@ -371,12 +378,19 @@ def from_streams(
     T_sensor,
     setup: str = "eye_to_hand",
     noise: NoiseModel | None = None,
-    time_offset: float | str = 0.0,
+    time_offset: float | str | None = None,
     max_gap: float | None = None,
+    *,
+    time_model: str | None = None,
+    on_unobservable: str = "raise",
 ) -> Problem:
     """Pair two timestamped pose streams and build the problem of ``setup``.
 
-    The robot stream (usually the faster) is interpolated on SE(3) at each sensor sample.
+    Without ``time_model`` the robot stream is interpolated on SE(3) (geodesic,
+    ``hecal.pairing.pair_streams``) at each sensor sample with ``time_offset`` taken as known.
+    With ``time_model="offset"`` or ``"offset+drift"`` the faster stream is interpolated by a C1
+    spline at the slower stream's corrected instants and ``hecal.calibrate`` estimates the offset
+    (and the drift) with X and Z (``hecal.timing``); ``time_offset`` is then the start.
 
     Args:
         t_robot, T_base_gripper: robot times (s, robot clock) and forward kinematics.
@@ -386,24 +400,120 @@ def from_streams(
             stamped ``t + time_offset`` by the sensor, so sensor sample ``t_s`` is paired with
             the robot at ``t_s - time_offset``. ``"auto"`` estimates it by cross-correlating
             angular speeds (``hecal.pairing.estimate_time_offset``, whose own offset has the
-            opposite sign: it is what is added to sensor stamps).
+            opposite sign: it is what is added to sensor stamps). Default: 0 without a time
+            model, ``"auto"`` with one.
         max_gap: robot gaps longer than this (s) are not interpolated across.
+        time_model: ``None`` (the offset is known), ``"offset"`` or ``"offset+drift"``
+            (``hecal.timing.TIME_MODELS``): estimated by ``hecal.calibrate``, whose ``Estimate``
+            carries ``time_offset``, ``clock_drift`` and their standard deviations. The sensor
+            stamps an event at robot time ``t`` as ``t + offset + drift (t - t_robot[0])``.
+        on_unobservable: with a time model, data that cannot determine the offset (stop-and-go,
+            constant angular speed: ``hecal.timing.unobservable_reason``) raise
+            ``hecal.TimingNotObservableError`` naming the reason (``"raise"``), or, with
+            ``"fix"`` and a numeric ``time_offset``, are paired at that offset, kept fixed
+            (``time_model`` of the estimate ``"fixed"``), with a ``hecal.NotIdentifiableWarning``.
     """
+    from .errors import NotIdentifiableWarning, TimingNotObservableError
     from .pairing import estimate_time_offset, pair_streams
 
-    if isinstance(time_offset, str):
-        if time_offset != "auto":
-            raise ValueError(f"time_offset={time_offset!r}: give seconds or 'auto'.")
-        # estimate_time_offset's offset is added to the sensor stamps: minus ours
-        time_offset = -float(
-            estimate_time_offset(t_robot, T_base_gripper, t_sensor, T_sensor).offset
+    if time_model is None:
+        time_offset = 0.0 if time_offset is None else time_offset
+    elif time_offset is None:
+        time_offset = "auto"
+    if isinstance(time_offset, str) and time_offset != "auto":
+        raise ValueError(f"time_offset={time_offset!r}: give seconds or 'auto'.")
+    if time_model is None:
+        if time_offset == "auto":
+            # estimate_time_offset's offset is added to the sensor stamps: minus ours
+            time_offset = -float(
+                estimate_time_offset(t_robot, T_base_gripper, t_sensor, T_sensor).offset
+            )
+        paired = pair_streams(
+            t_robot,
+            T_base_gripper,
+            t_sensor,
+            T_sensor,
+            time_offset=-float(time_offset),
+            max_gap=max_gap,
         )
-    paired = pair_streams(
-        t_robot,
-        T_base_gripper,
-        t_sensor,
-        T_sensor,
-        time_offset=-float(time_offset),
-        max_gap=max_gap,
+        return build(setup, paired.A, paired.B, noise, t=paired.t, time_offset=float(time_offset))
+
+    if time_model not in TIME_MODELS:
+        raise ValueError(f"time_model={time_model!r}; use None or one of {', '.join(TIME_MODELS)}.")
+    if setup not in SETUPS or setup == "motions":
+        raise ValueError(
+            f"setup={setup!r} with a time model: the time model pairs absolute poses; use one of "
+            "eye_in_hand, eye_to_hand, robot_world."
+        )
+    if on_unobservable not in ("raise", "fix"):
+        raise ValueError(f"on_unobservable={on_unobservable!r}; use 'raise' or 'fix'.")
+    auto = time_offset == "auto"
+    if on_unobservable == "fix" and auto:
+        raise ValueError(
+            "on_unobservable='fix' needs the offset to fix: pass time_offset=<seconds> (sensor "
+            "clock minus robot clock) instead of 'auto'."
+        )
+    noise_for_test = NoiseModel() if noise is None else noise
+    reason = None
+    if auto:
+        # A flat angular speed leaves the cross-correlation nothing to align; the sensor stamps
+        # stand for the pair instants here (the offset is what is not known yet).
+        reason = unobservable_reason(t_robot, T_base_gripper, t_sensor, noise_for_test)
+        if reason is None or reason[0] != "constant_speed":
+            reason = None
+            time_offset = -float(
+                estimate_time_offset(t_robot, T_base_gripper, t_sensor, T_sensor).offset
+            )
+    if reason is None:
+        model = build_time_model(
+            t_robot,
+            T_base_gripper,
+            t_sensor,
+            T_sensor,
+            time_model,
+            float(time_offset),
+            max_gap=max_gap,
+            noise=noise,
+        )
+        t_pairs = np.asarray(model.robot_times(model.params(*model.start)))
+        reason = unobservable_reason(
+            t_robot, T_base_gripper, t_pairs, noise_for_test, check_speed=False
+        )
+    if reason is not None:
+        kind, why = reason
+        if on_unobservable == "raise":
+            raise TimingNotObservableError(
+                f"hecal.from_streams: {why}. Record motion that speeds up and slows down while "
+                "both streams sample it, or fix the offset at a known value: "
+                "time_offset=<seconds>, on_unobservable='fix'.",
+                kind=kind,
+            )
+        import warnings
+
+        warnings.warn(
+            f"hecal.from_streams: {why}; the time offset is fixed at the given "
+            f"{1e3 * float(time_offset):.3f} ms (not estimated).",
+            NotIdentifiableWarning,
+            stacklevel=2,
+        )
+        model = build_time_model(
+            t_robot,
+            T_base_gripper,
+            t_sensor,
+            T_sensor,
+            "fixed",
+            float(time_offset),
+            max_gap=max_gap,
+            noise=noise,
+        ).fixed(why)
+    phi = model.params(*model.start)
+    T_r, T_s = (np.asarray(T) for T in model.streams(phi))
+    return build(
+        setup,
+        T_r,
+        T_s,
+        noise,
+        t=np.asarray(model.robot_times(phi)),
+        time_offset=float(time_offset),
+        timing=model,
     )
-    return build(setup, paired.A, paired.B, noise, t=paired.t, time_offset=float(time_offset))

@@ -18,13 +18,22 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Float, PRNGKeyArray
 
 from .lie import inverse
 from .se3 import exp  # the lean matrix forms: fuse under vmap (same maps as jaxlie)
 from .se3 import mm as _mm
 
-__all__ = ["SyntheticProblem", "random_pose", "perturb", "sample_problem"]
+__all__ = [
+    "SyntheticProblem",
+    "random_pose",
+    "perturb",
+    "sample_problem",
+    "SyntheticStreams",
+    "STREAM_MOTIONS",
+    "sample_streams",
+]
 
 
 class SyntheticProblem(NamedTuple):
@@ -111,3 +120,137 @@ def sample_problem(
     A = perturb(kA, A_true, rot_A, trans_A)
     B = perturb(kB, B_true, rot_B, trans_B)
     return SyntheticProblem(A=A, B=B, X=X, Z=Z, A_true=A_true, B_true=B_true)
+
+
+# ------------------------------------------------------------------------ timestamped streams
+
+
+class SyntheticStreams(NamedTuple):
+    """Two timestamped pose streams of the seed's rig with a known clock relation.
+
+    ``t_robot (M,)``, ``T_base_gripper (M, 4, 4)``: the robot stream (robot clock);
+    ``t_sensor (N,)``, ``T_sensor (N, 4, 4)``: the tracker's ``T_cam_target`` stamped on its own
+    clock, ``t_sensor = t + time_offset + clock_drift (t - t_robot[0])`` for the robot-clock
+    instant ``t`` (``t_true``) at which each was taken; ``X = T_gripper_target``,
+    ``Z = T_base_cam`` (eye-to-hand).
+    """
+
+    t_robot: np.ndarray
+    T_base_gripper: np.ndarray
+    t_sensor: np.ndarray
+    T_sensor: np.ndarray
+    t_true: np.ndarray
+    X: np.ndarray
+    Z: np.ndarray
+    time_offset: float
+    clock_drift: float
+
+
+#: the motions :func:`sample_streams` simulates
+STREAM_MOTIONS = ("varying", "stop_and_go", "constant_speed")
+
+
+def sample_streams(
+    seed: int,
+    duration: float = 30.0,
+    robot_rate: float = 250.0,
+    sensor_rate: float = 20.0,
+    sensor_jitter: float = 0.002,
+    time_offset: float = 0.05,
+    clock_drift: float = 0.0,
+    rot_A: float = 0.0,
+    trans_A: float = 0.0,
+    rot_B: float = 0.0,
+    trans_B: float = 0.0,
+    rot_range: float = 0.1745,
+    trans_range: float = 0.05,
+    motion: str = "varying",
+    margin: float = 1.0,
+) -> SyntheticStreams:
+    """Simulated robot and tracker streams of the knee rig (numpy, for the time model's studies).
+
+    The flange moves about the nominal pose of :func:`sample_problem` by
+    ``exp(xi(t))``; ``motion``:
+
+    * ``"varying"``: each of the six tangent components a sum of three sines of random phase at
+      0.05-0.4 Hz, scaled to ``rot_range`` (rad) and ``trans_range`` (m): the angular speed
+      speeds up and slows down;
+    * ``"stop_and_go"``: rests of 1.5 s at random poses of that range, joined by 1.5 s smoothstep
+      moves; the tracker keeps only the samples taken at rest (0.2 s clear of each move);
+    * ``"constant_speed"``: a constant body twist (0.3 rad/s, 0.02 m/s).
+
+    The robot samples at ``robot_rate`` (Hz) over ``[-margin, duration + margin]`` s of its
+    clock; the tracker at ``sensor_rate`` over ``(0, duration)``, each instant off its nominal
+    grid point by ``N(0, sensor_jitter^2)`` (s; the instants are irregular, their stamps exact on
+    the tracker's clock), stamped by the clock relation of :class:`SyntheticStreams`. Noise: right
+    perturbations of std ``rot_*`` (rad) and ``trans_*`` (m) per axis, A on the robot poses, B on
+    the tracker's, as ``hecal.NoiseModel`` states them.
+    """
+    if motion not in STREAM_MOTIONS:
+        raise ValueError(f"motion={motion!r}; use one of {', '.join(STREAM_MOTIONS)}.")
+    from .se3 import numpy_exp, numpy_inverse
+
+    rng = np.random.default_rng(seed)
+    key = jax.random.PRNGKey(seed)
+    kX, kZ = jax.random.split(key)
+    X = np.array(random_pose(kX, jnp.pi, 0.1), np.float64)
+    Z = np.array(random_pose(kZ, jnp.pi, 0.0), np.float64)
+    Z[:3, 3] = [1.5, 0.3, 0.4]
+    nominal = np.eye(4)
+    nominal[:3, 3] = [0.7, 0.0, 0.5]
+    scale = np.array([trans_range] * 3 + [rot_range] * 3)
+
+    if motion == "varying":
+        f = rng.uniform(0.05, 0.4, (3, 6))
+        ph = rng.uniform(0, 2 * np.pi, (3, 6))
+        amp = scale / 3.0
+
+        def xi(t):
+            return (amp * np.sin(2 * np.pi * f * t[:, None, None] + ph)).sum(1)
+
+    elif motion == "stop_and_go":
+        n_st = int(np.ceil((duration + 2 * margin) / 3.0)) + 2
+        stations = rng.uniform(-1, 1, (n_st, 6)) * scale
+        t_st = -margin + 3.0 * np.arange(n_st)  # each rest starts here, its move 1.5 s later
+
+        def xi(t):
+            k = np.clip(np.floor((t - t_st[0]) / 3.0).astype(int), 0, n_st - 2)
+            u = np.clip((t - t_st[k] - 1.5) / 1.5, 0.0, 1.0)
+            u = u * u * (3 - 2 * u)
+            return stations[k] + u[:, None] * (stations[k + 1] - stations[k])
+
+    else:
+        twist = np.array([0.02, 0.0, 0.0, 0.0, 0.3, 0.0])
+
+        def xi(t):
+            return t[:, None] * twist
+
+    def trajectory(t):
+        return nominal @ numpy_exp(xi(t))
+
+    t_robot = np.arange(-margin, duration + margin, 1.0 / robot_rate)
+    t0 = t_robot[0]
+    n_s = int(round(duration * sensor_rate))
+    # a fixed count for a given duration and rate (the shapes of a Monte Carlo stay the same)
+    t_true = np.sort(np.arange(1, n_s) / sensor_rate + rng.normal(0, sensor_jitter, n_s - 1))
+    if motion == "stop_and_go":
+        phase = np.mod(t_true - t_st[0], 3.0)
+        t_true = t_true[(phase > 0.2) & (phase < 1.3)]
+    A_true = trajectory(t_robot)
+    B_true = numpy_inverse(Z) @ trajectory(t_true) @ X
+
+    def noisy(T, rot, trans):
+        sd = np.array([trans] * 3 + [rot] * 3)
+        return T @ numpy_exp(rng.normal(size=(T.shape[0], 6)) * sd)
+
+    return SyntheticStreams(
+        t_robot=t_robot,
+        T_base_gripper=noisy(A_true, rot_A, trans_A),
+        t_sensor=t_true + time_offset + clock_drift * (t_true - t0),
+        T_sensor=noisy(B_true, rot_B, trans_B),
+        t_true=t_true,
+        X=X,
+        Z=Z,
+        time_offset=float(time_offset),
+        clock_drift=float(clock_drift),
+    )
