@@ -17,6 +17,10 @@ Four parts, each written under ``OUT`` (default ``results/default``) and each re
    errors of the base parameters and of the predicted torques grow with each impairment, on the
    very excitation of part 3.
 
+5. ``OUT/planning.zarr``: pose planning on the seed's rig (:mod:`experiments.pose_planning`):
+   planned against random and star poses, the poses needed for 0.1 deg / 0.5 mm, realised
+   against predicted error over Monte Carlo trials (rewritten on every run: about a minute).
+
 Then ``OUT/report.html`` (:func:`experiments.report.write_report`).
 """
 
@@ -267,21 +271,33 @@ def run_default(out=None, quick: bool = False, scheduler=None, progress: bool = 
     spec = load_spec(DEFAULT_SPEC)
     if quick:
         spec = spec.quick()
-    print(f"[1/5] sweep: {len(spec.cells())} cells x {spec.trials} trials -> {out / 'sweep'}")
+    print(f"[1/6] sweep: {len(spec.cells())} cells x {spec.trials} trials -> {out / 'sweep'}")
     run(spec, out / "sweep", scheduler=scheduler, progress=progress)
-    print(f"[2/5] posterior of the typical case -> {out / 'posterior.zarr'}")
+    print(f"[2/6] posterior of the typical case -> {out / 'posterior.zarr'}")
     posterior_case(spec, out / "posterior.zarr", quick=quick)
-    print(f"[3/5] TX90 identification from a simulated controller log -> {out / 'dynid.zarr'}")
+    print(f"[3/6] TX90 identification from a simulated controller log -> {out / 'dynid.zarr'}")
     dynid_case(spec, out / "dynid.zarr", quick=quick)
     dyn = spec.dynid_sweep_spec()
     if dyn is not None:
         print(
-            f"[4/5] TX90 impairment sweep: {len(dyn.cells())} cells x {dyn.trials} trials -> "
+            f"[4/6] TX90 impairment sweep: {len(dyn.cells())} cells x {dyn.trials} trials -> "
             f"{out / 'dynid_sweep'}"
         )
         t0 = time.perf_counter()
         run(dyn, out / "dynid_sweep", scheduler=scheduler, progress=progress)
         print(f"      ({time.perf_counter() - t0:.0f} s)")
+    print(f"[5/6] pose planning on the seed's rig -> {out / 'planning.zarr'}")
+    from .pose_planning import planning_case
+
+    t0 = time.perf_counter()
+    ds = planning_case(out / "planning.zarr", quick=quick)
+    tr = ds["trace_rotation_deg2"].values
+    print(
+        f"      predicted trace of X's rotation covariance, planned / random median / star: "
+        f"{tr[0]:.3g} / {tr[1]:.3g} / {tr[2]:.3g} deg^2; realised / predicted MSE "
+        f"{ds.attrs['mc_rotation_ratio']:.2f} (rotation), {ds.attrs['mc_translation_ratio']:.2f} "
+        f"(translation) over {ds.attrs['mc_trials']} trials ({time.perf_counter() - t0:.0f} s)"
+    )
     path = write_report(out)
-    print(f"[5/5] report -> {path}")
+    print(f"[6/6] report -> {path}")
     return path

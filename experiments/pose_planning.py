@@ -198,7 +198,7 @@ def planning_case(path, quick: bool = False, n: int = 12):
     import xarray as xr
 
     rig = seed_rig()
-    cand = seed_candidates(rig, n_random=150 if quick else 400)
+    cand = seed_candidates(rig, n_random=0 if quick else 400)
     T = cand.T_base_gripper
     X, Z, nz = rig["X"], rig["Z"], rig["noise"]
     plan = hecal.plan_poses(T, X, Z, nz, n, exchange=True)
@@ -222,7 +222,7 @@ def planning_case(path, quick: bool = False, n: int = 12):
     F_star = np.einsum("mki,mkj->ij", Ws, Ws)
     target_plan = hecal.plan_poses(T, X, Z, nz, min(len(T), 200), target_std=TARGET_STD)
     needed_random = [random_poses_needed(G, np.random.default_rng(100 + k)) for k in range(draws)]
-    mc = monte_carlo_ratio(T[plan.indices], rig, trials=100 if quick else 200)
+    mc = monte_carlo_ratio(T[plan.indices], rig, trials=50 if quick else 200, chunk=50)
     planned_tr = traces(plan.information)
     ds = xr.Dataset(
         {
