@@ -14,7 +14,7 @@ GENERATORS = sorted(NOTEBOOKS.glob("_make_*.py"))
 def test_every_notebook_has_a_generator():
     built = {p.stem.removeprefix("_make_") for p in GENERATORS}
     committed = {p.stem for p in NOTEBOOKS.glob("*.ipynb")}
-    assert built == committed and len(built) == 5
+    assert built == committed and len(built) == 7
 
 
 @pytest.mark.parametrize("generator", GENERATORS, ids=lambda p: p.stem)
