@@ -30,7 +30,7 @@ from jaxtyping import Array, Float
 
 from . import axxb, axzb
 from .diagnostics import check_observability, suspect_poses
-from .lie import check_pose_pairs, inverse
+from .lie import check_pose_pair_shapes, check_pose_pairs, inverse
 from .se3 import compose as _compose
 from .se3 import inverse_rt as _inv_rt
 from .se3 import numpy_inverse
@@ -229,7 +229,7 @@ def _axxb_on_poses(A, B, method: str, pairs: str, invert: tuple[bool, bool], nam
     star motions would, at the cost of one fused pass: the compiled solver flags the problems
     those checks might refuse (``hecal.diagnostics.suspect_poses``), and only when it flags one
     do the numpy checks run, to decide and to name the cause."""
-    A, B = _stacks(A, B, names)
+    A, B = check_pose_pair_shapes(A, B, 3, names)
     Aj, Bj, p = _as_jax(A, B)
     X, suspect = _axxb_pairs_batched(Aj, Bj, method, pairs, invert)
     if bool(np.asarray(suspect[:p]).any()):
@@ -237,29 +237,6 @@ def _axxb_on_poses(A, B, method: str, pairs: str, invert: tuple[bool, bool], nam
         A, B = (_inv(T) if inv else T for T, inv in zip((A, B), invert, strict=True))
         check_observability(*relative_motions(A, B, "star"))
     return np.asarray(X[:p]).reshape(A.shape[:-3] + (4, 4))
-
-
-def _stacks(A, B, names) -> tuple[np.ndarray, np.ndarray]:
-    """Shapes and dtypes of two matched pose stacks (the values are checked by the solver)."""
-    A, B = np.asarray(A), np.asarray(B)
-    A, B = (T if np.issubdtype(T.dtype, np.floating) else T.astype(np.float64) for T in (A, B))
-    for name, T in zip(names, (A, B), strict=True):
-        if T.ndim < 3 or T.shape[-2:] != (4, 4):
-            raise ValueError(
-                f"{name}: expected a stack of homogeneous transforms of shape (..., N, 4, 4), "
-                f"got shape {T.shape}. Stack the poses as an array of 4x4 matrices."
-            )
-    if A.shape != B.shape:
-        raise ValueError(
-            f"{names[0]} has shape {A.shape} but {names[1]} has shape {B.shape}: the two pose "
-            "lists must be matched one to one (same number of poses, same batch shape)."
-        )
-    if A.shape[-3] < 3:
-        raise ValueError(
-            f"{A.shape[-3]} pose pairs given, at least 3 are needed "
-            "(with rotations about non-parallel axes). Record more poses."
-        )
-    return A, B
 
 
 def solve_axzb(
@@ -313,7 +290,9 @@ def calibrate_hand_eye(
     _check_choice(setup, SETUPS, "setup")
     _check_choice(method, AXXB_METHODS, "AX=XB method")
     _check_choice(pairs, PAIR_SCHEMES, "pair scheme")
-    Tbg, Tct = _stacks(T_base_gripper, T_cam_target, ("T_base_gripper", "T_cam_target"))
+    Tbg, Tct = check_pose_pair_shapes(
+        T_base_gripper, T_cam_target, 3, ("T_base_gripper", "T_cam_target")
+    )
     # eye in hand: A = T_base_gripper, B = T_cam_target^-1 (hecal.eye_in_hand); eye to hand:
     # Z = T_base_cam is the X of the inverted poses, A_i^-1 Z = X B_i^-1. OpenCV's pair (i < j)
     # is the motion A_j^-1 A_i: the "i < j" pairs of the reversed sequence.

@@ -32,7 +32,7 @@ import numpy as np
 
 from ._quat import quat_conj, quat_from_matrix, quat_mul, quat_rotvec
 from .errors import DegenerateMotionError
-from .lie import check_pose_pairs
+from .lie import check_pose_pairs, pose_tolerance
 from .se3 import rotation_vectors
 
 __all__ = ["MotionDiagnostics", "motion_diagnostics", "check_observability", "suspect_poses"]
@@ -173,7 +173,7 @@ def suspect_poses(A, B, noise_factor: float = NOISE_FACTOR):
     name the cause; a flag alone refuses nothing.
     """
     dt = A.dtype
-    tol = 1e-6 if dt == jnp.float64 else 1e-4
+    tol = pose_tolerance(dt)
 
     def bad_pose(T):
         finite = jnp.isfinite(T).all(axis=(-2, -1))

@@ -116,7 +116,10 @@ def translation_error(
 # --------------------------------------------------------------------------------------------
 
 
-def _tolerance(dtype) -> float:
+def pose_tolerance(dtype) -> float:
+    """The tolerance of the pose checks: the largest deviation of the bottom row from
+    ``[0, 0, 0, 1]`` (and a tenth of that of ``R^T R`` from the identity) that a pose of this
+    dtype may have: 1e-6 in float64, 1e-4 in float32 (poses read from files of a few digits)."""
     return 1e-6 if np.dtype(dtype) == np.float64 else 1e-4
 
 
@@ -147,7 +150,7 @@ def check_poses(T, name: str = "poses", min_count: int | None = None) -> np.ndar
         raise ValueError(
             f"{name}: pose {idx} contains NaN or infinity. Remove or re-measure that pose."
         )
-    tol = _tolerance(arr.dtype)
+    tol = pose_tolerance(arr.dtype)
     bottom = arr[..., 3, :]
     bad = np.abs(bottom - np.array([0.0, 0.0, 0.0, 1.0])).max(axis=-1) > tol
     if bad.any():
@@ -177,14 +180,26 @@ def check_poses(T, name: str = "poses", min_count: int | None = None) -> np.ndar
 
 
 def check_pose_pairs(A, B, min_count: int = 2, names=("A", "B")) -> tuple[np.ndarray, np.ndarray]:
-    """Validate two matched pose stacks of shape ``(..., N, 4, 4)`` with equal shapes."""
-    A = check_poses(A, names[0])
-    B = check_poses(B, names[1])
-    if A.ndim < 3 or B.ndim < 3:
-        raise ValueError(
-            f"{names[0]} and {names[1]} must be stacks of poses of shape (..., N, 4, 4); "
-            f"got {A.shape} and {B.shape}."
-        )
+    """Validate two matched pose stacks of shape ``(..., N, 4, 4)`` with equal shapes: the
+    shapes (:func:`check_pose_pair_shapes`) and every pose's values (:func:`check_poses`)."""
+    A, B = check_pose_pair_shapes(A, B, min_count, names)
+    return check_poses(A, names[0]), check_poses(B, names[1])
+
+
+def check_pose_pair_shapes(
+    A, B, min_count: int = 2, names=("A", "B")
+) -> tuple[np.ndarray, np.ndarray]:
+    """The shape part of :func:`check_pose_pairs`: two stacks ``(..., N, 4, 4)`` of equal
+    shape with ``N >= min_count``, returned as floating numpy arrays. The values are not looked
+    at: the fused solvers screen them in their kernel (``hecal.diagnostics.suspect_poses``)."""
+    A, B = np.asarray(A), np.asarray(B)
+    A, B = (T if np.issubdtype(T.dtype, np.floating) else T.astype(np.float64) for T in (A, B))
+    for name, T in zip(names, (A, B), strict=True):
+        if T.ndim < 3 or T.shape[-2:] != (4, 4):
+            raise ValueError(
+                f"{name}: expected a stack of homogeneous transforms of shape (..., N, 4, 4), "
+                f"got shape {T.shape}. Stack the poses as an array of 4x4 matrices."
+            )
     if A.shape != B.shape:
         raise ValueError(
             f"{names[0]} has shape {A.shape} but {names[1]} has shape {B.shape}: the two pose "

@@ -265,7 +265,7 @@ def test_malformed_input_is_refused_at_every_entry_point():
     with pytest.raises(ValueError, match="at least 3"):
         hecal.calibrate_hand_eye(Tbg[:2], Tct[:2])
     # wrong shapes
-    with pytest.raises(ValueError, match=r"\(\.\.\., 4, 4\)"):
+    with pytest.raises(ValueError, match=r"\(\.\.\., (N, )?4, 4\)"):
         hecal.solve_axxb(Am[..., :3, :], Bm[..., :3, :])
 
 
