@@ -9,7 +9,8 @@ Modules, bottom layer first (each imports only modules of its own or earlier bul
 later ones; tests/test_layers.py checks that the imports form no cycle):
 
 * :mod:`dynid.inertia` inertial algebra and poses (numpy); :mod:`dynid.physical` log-Cholesky
-  coordinates; :mod:`dynid.friction` friction columns; :mod:`dynid.lsq` normal equations and
+  coordinates; :mod:`dynid.transmission` gear ratios and coupling of the motors;
+  :mod:`dynid.friction` friction columns; :mod:`dynid.lsq` normal equations and
   (weighted) least squares;
 * :mod:`dynid.kernels` single-sample kernels, :mod:`dynid.chain` the serial-chain fast path,
   :mod:`dynid.dynamics` the batched functions; :mod:`dynid.robot` the model (:class:`Robot`);
@@ -73,6 +74,7 @@ from dynid.residual import (
     online_step,
 )
 from dynid.samples import Samples, estimate_torque_delay, preprocess
+from dynid.transmission import Transmission
 
 __all__ = [
     # --- issue 4
@@ -128,4 +130,6 @@ __all__ = [
     "OnlineResidual",
     "online_residual",
     "online_step",
+    # --- motors, gears and coupled wrists
+    "Transmission",
 ]

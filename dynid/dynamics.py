@@ -32,6 +32,7 @@ from dynid.chain import (
 )
 from dynid.kernels import (
     coriolis_matrix_single,
+    coulomb_term,
     forward_kinematics_single,
     jacobian_single,
     mass_matrix_single,
@@ -39,6 +40,7 @@ from dynid.kernels import (
     rnea_single,
 )
 from dynid.lsq import NormalEquations
+from dynid.transmission import motor_columns
 
 __all__ = [
     "check_state",
@@ -54,6 +56,7 @@ __all__ = [
     "coriolis_matrix",
     "forward_dynamics",
     "regressor_normal_equations",
+    "motor_terms",
 ]
 
 
@@ -124,18 +127,53 @@ def jacobian(robot, q: Float[Array, "N n"], link: int) -> Float[Array, "N 6 n"]:
     return frame_jacobian(robot, q, jnp.asarray(link), jnp.eye(4, dtype=robot.T_parent_joint.dtype))
 
 
+def motor_terms(robot, qd, qdd) -> tuple[Array, Array]:
+    """Per-motor basis ``(N, n, 4)`` of the joint parameters ``[Ia, fv, fc, fo]``: the motor's
+    acceleration and velocity ``(T qdd)_k``, ``(T qd)_k``, the Coulomb factor of its joint-side
+    speed ``(C qd)_k`` and ``1`` (:mod:`dynid.transmission`; motor = joint without one), and
+    the coefficients ``(n, 4)``. Joint torque: ``T^T`` of their product (``motor_columns``)."""
+    tx = robot.transmission
+    if tx is None:
+        acc, vel, speed = qdd, qd, qd
+    else:
+        acc, vel, speed = tx.motor_motion(qdd), tx.motor_motion(qd), tx.joint_side_speed(qd)
+    basis = jnp.stack([acc, vel, coulomb_term(robot, speed), jnp.ones_like(qd)], axis=-1)
+    coef = jnp.stack([robot.armature, robot.viscous, robot.coulomb, robot.offset], axis=-1)
+    return basis, coef
+
+
 @jax.jit
 def inverse_dynamics(robot, q, qd, qdd) -> Float[Array, "N n"]:
-    """Batched RNEA torques including armature, friction and offset.
+    """Batched RNEA torques including armature, friction and offset (of the motors, through
+    ``T^T``, when the robot has a transmission).
 
     Serial chains: batch-minor kernels over chunks of samples; trees: the vmapped single-sample
     kernel.
     """
+    if robot.transmission is not None:
+        basis, coef = motor_terms(robot, qd, qdd)
+        tau_m = jnp.sum(basis * coef, axis=-1)
+        return _joint_side_inverse_dynamics(_rigid(robot), q, qd, qdd) + (
+            robot.transmission.joint_torque(tau_m)
+        )
+    return _joint_side_inverse_dynamics(robot, q, qd, qdd)
+
+
+def _joint_side_inverse_dynamics(robot, q, qd, qdd):
     if robot.is_chain:
         return map_chunks(functools.partial(chain_inverse_dynamics, robot), q, qd, qdd)
     return jax.vmap(rnea_single, in_axes=(None, 0, 0, 0, None))(
         robot, q, qd, qdd, robot.gravity_vector
     )
+
+
+def _with_motor_columns(robot, W, qd, qdd):
+    # the joint-side [qdd, qd, sgn, 1] columns of the kernels become the motors' through T^T
+    if robot.transmission is None:
+        return W
+    n = robot.n_joints
+    basis, _ = motor_terms(robot, qd, qdd)
+    return jnp.concatenate([W[..., : 10 * n], motor_columns(basis, robot.transmission)], -1)
 
 
 @jax.jit
@@ -144,17 +182,25 @@ def regressor(robot, q, qd, qdd) -> Float[Array, "N n p"]:
 
     The stacked regressor is large (8 * 14 n^2 bytes a sample: 0.4 GB for 100,000 TX90 samples)
     and writing it is most of the cost; least squares needs only
-    :func:`regressor_normal_equations`.
+    :func:`regressor_normal_equations`. With a transmission the last ``4 n`` columns are the
+    motors' (``T^T e_k e_k^T T qdd`` for rotor inertia ``k``, :mod:`dynid.transmission`).
     """
     if robot.is_chain:
-        return map_chunks(functools.partial(chain_regressor, robot), q, qd, qdd)
-    return jax.vmap(regressor_single, in_axes=(None, 0, 0, 0))(robot, q, qd, qdd)
+        W = map_chunks(functools.partial(chain_regressor, robot), q, qd, qdd)
+    else:
+        W = jax.vmap(regressor_single, in_axes=(None, 0, 0, 0))(robot, q, qd, qdd)
+    return _with_motor_columns(robot, W, qd, qdd)
 
 
 @jax.jit
 def mass_matrix(robot, q) -> Float[Array, "N n n"]:
-    """Batched joint-space inertia ``M(q)``, armature on the diagonal."""
-    return jax.vmap(mass_matrix_single, in_axes=(None, 0))(robot, q)
+    """Batched joint-space inertia ``M(q)``, armature on the diagonal (with a transmission:
+    ``+ T^T diag(J_m) T``, the rotor inertias)."""
+    if robot.transmission is None:
+        return jax.vmap(mass_matrix_single, in_axes=(None, 0))(robot, q)
+    M = jax.vmap(mass_matrix_single, in_axes=(None, 0))(_rigid(robot), q)
+    T = robot.transmission.matrix
+    return M + (T.T * robot.armature[None, :]) @ T
 
 
 def _rigid(robot):
@@ -206,6 +252,7 @@ def coriolis_matrix(robot, q, qd) -> Float[Array, "N n n"]:
 def _vmap_normal_equations_chunk(robot, q, qd, qdd, tau, wv):
     P = robot.n_parameters
     W = jax.vmap(regressor_single, in_axes=(None, 0, 0, 0))(robot, q, qd, qdd)
+    W = _with_motor_columns(robot, W, qd, qdd)
     Wt = jnp.concatenate([W, tau[:, :, None]], axis=2) * wv.T[:, :, None]
     Wf = Wt.reshape(-1, P + 1)
     return [Wf.T @ Wf]
@@ -216,7 +263,8 @@ def _normal_equations(robot, q, qd, qdd, tau, w, chunk):
     N, n = q.shape
     n_chunks = -(-N // chunk)
     pad = n_chunks * chunk - N
-    chain = robot.is_chain
+    # the chain's row blocks hold each joint's own 4 columns only: a coupling breaks that
+    chain = robot.is_chain and robot.transmission is None
 
     def padded(x):
         x = jnp.concatenate([x, jnp.zeros((pad,) + x.shape[1:], x.dtype)])

@@ -26,6 +26,8 @@ from typing import NamedTuple
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
+from dynid.transmission import Transmission, motor_columns
+
 __all__ = ["FrictionModel", "friction_model", "friction_regressor", "gaz_friction"]
 
 _TERMS = ("viscous", "coulomb", "stribeck")
@@ -78,28 +80,36 @@ def friction_model(
     return FrictionModel(ordered, float(eps), bool(offset))
 
 
-def friction_regressor(qd: Float[Array, "T n"], model: FrictionModel) -> Float[Array, "T n k"]:
-    """Friction columns: ``out[s, j, j * m + c]`` is basis ``c`` of joint ``j`` at sample ``s``,
-    with ``m = len(model.columns)`` (joint-major: all coefficients of joint 1, then joint 2...)."""
+def friction_regressor(
+    qd: Float[Array, "T n"], model: FrictionModel, transmission: Transmission | None = None
+) -> Float[Array, "T n k"]:
+    """Friction columns: ``out[s, j, k * m + c]`` is basis ``c`` of joint (or motor) ``k`` at
+    sample ``s`` acting on joint ``j``, with ``m = len(model.columns)`` (joint-major: all
+    coefficients of joint 1, then joint 2...).
+
+    With a ``transmission`` the friction is the motors' (:mod:`dynid.transmission`): the viscous
+    basis is motor ``k``'s velocity ``(T qd)_k``, the Coulomb (and Stribeck) smoothing acts on its
+    speed seen from its joint, ``(C qd)_k`` (so ``eps`` stays in joint rad/s), and each motor's
+    torque reaches the joints through ``T^T`` (:func:`dynid.transmission.motor_columns`); the
+    coefficients are motor-side (N m s/rad, N m). Without one, motor = joint."""
     qd = jnp.asarray(qd)
+    if transmission is None:
+        v = speed = qd
+    else:
+        v, speed = transmission.motor_motion(qd), transmission.joint_side_speed(qd)
     basis = []
     for term in model.terms:
         if term == "viscous":
-            basis.append(qd)
+            basis.append(v)
         elif term == "coulomb":
-            basis.append(jnp.tanh(qd / model.eps))
+            basis.append(jnp.tanh(speed / model.eps))
         elif term == "stribeck":
-            basis.append(jnp.tanh(qd / (10.0 * model.eps)) - jnp.tanh(qd / model.eps))
+            basis.append(jnp.tanh(speed / (10.0 * model.eps)) - jnp.tanh(speed / model.eps))
     if model.offset:
         basis.append(jnp.ones_like(qd))
-    n = qd.shape[-1]
-    m = len(basis)
-    if m == 0:
+    if not basis:
         return jnp.zeros((*qd.shape, 0), qd.dtype)
-    B = jnp.stack(basis, -1)  # (T, n, m)
-    eye = jnp.eye(n, dtype=qd.dtype)
-    # out[s, j, k, c] = eye[j, k] * B[s, j, c]  ->  columns (k, c) joint-major
-    return (eye[None, :, :, None] * B[:, :, None, :]).reshape(*qd.shape[:-1], n, n * m)
+    return motor_columns(jnp.stack(basis, -1), transmission)
 
 
 def gaz_friction(

@@ -31,6 +31,8 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float, PRNGKeyArray
 
+from dynid.transmission import Transmission
+
 __all__ = [
     "JointLog",
     "SamplingModel",
@@ -97,6 +99,57 @@ class JointLog(eqx.Module):
         return self.between(t_max=t_split), self.between(t_min=t_split)
 
     # --- readers and writers ---------------------------------------------------------------
+
+    @classmethod
+    def from_motor(
+        cls,
+        t,
+        q_motor,
+        tau_motor,
+        transmission: Transmission,
+        *,
+        motor_zero,
+        qd_motor=None,
+    ) -> JointLog:
+        """A joint log from a motor-side one (motor angles and motor torques, as a Staubli CS8
+        or any drive reports them), through ``transmission`` (:mod:`dynid.transmission`):
+
+            q = T^-1 (q_m - motor_zero),   qd = T^-1 qd_m,   tau = T^T tau_m.
+
+        ``q_motor`` ``(T, n)`` (rad at the motor), ``tau_motor`` ``(T, n)`` (N m at the motor),
+        ``motor_zero`` ``(n,)`` (rad): the motor angles at which every joint is at zero. It has
+        no default on purpose: a wrong zero shifts every joint angle (and, through the coupling,
+        the coupled joints' too), so pass the controller's calibration, or ``np.zeros(n)`` when
+        the angles are already zeroed. For motor currents instead of torques, scale them by the
+        drive gains first (``tau_m = gains * current``).
+        """
+        if not isinstance(transmission, Transmission):
+            raise TypeError(
+                "transmission must be a dynid.Transmission (e.g. "
+                "dynid.models.tx90(coupled_wrist=True).transmission), got "
+                f"{type(transmission).__name__}"
+            )
+        q_m = np.asarray(q_motor, dtype=np.float64)
+        n = transmission.n_motors
+        zero = np.asarray(motor_zero, dtype=np.float64).reshape(-1)
+        if q_m.ndim != 2 or q_m.shape[1] != n:
+            raise ValueError(
+                f"q_motor has shape {q_m.shape}, expected (T, {n}): one column per motor of the "
+                "transmission"
+            )
+        if zero.shape != (n,):
+            raise ValueError(f"motor_zero has shape {zero.shape}, expected ({n},) (rad)")
+        tau_m = np.asarray(tau_motor, dtype=np.float64)
+        if tau_m.shape != q_m.shape:
+            raise ValueError(f"tau_motor {tau_m.shape} must have the shape of q_motor {q_m.shape}")
+        qd = None if qd_motor is None else transmission.joint_motion(qd_motor)
+        return cls(t, transmission.joint_motion(q_m - zero), transmission.joint_torque(tau_m), qd)
+
+    def to_motor(self, transmission: Transmission, *, motor_zero) -> tuple[Array, Array]:
+        """``(q_m, tau_m)``, the motor angles and torques of this joint log (inverse of
+        :meth:`from_motor`; ``motor_zero`` ``(n,)`` rad)."""
+        q_m = transmission.motor_motion(self.q) + jnp.asarray(motor_zero, self.q.dtype)
+        return q_m, transmission.motor_torque(self.tau)
 
     @classmethod
     def from_csv(cls, path: str | Path) -> JointLog:

@@ -25,7 +25,6 @@ samples, and :class:`NotExcitedError` (a ``ValueError``) names them.
 
 from __future__ import annotations
 
-import functools
 import math
 from typing import Any
 
@@ -46,6 +45,7 @@ __all__ = [
     "identification_setup",
     "identification_regressor",
     "rigid_body_columns",
+    "full_regressor_rows",
     "base_selection",
     "condition_number",
     "check_excitation",
@@ -80,9 +80,10 @@ class IdentificationSetup(eqx.Module):
 
     @property
     def friction_names(self) -> tuple[str, ...]:
-        """Names of the friction parameters, per joint then per friction column."""
+        """Names of the friction parameters, per joint (per motor when the robot has a
+        transmission: ``"motor_6.coulomb"``) then per friction column."""
         cols = self.friction.columns
-        return tuple(f"{jn}.{c}" for jn in self.robot.joint_names for c in cols)
+        return tuple(f"{jn}.{c}" for jn in self.robot.motor_names for c in cols)
 
     @property
     def names(self) -> tuple[str, ...]:
@@ -142,12 +143,17 @@ def identification_setup(
     )
 
 
-@functools.partial(jax.jit, static_argnames=("model",))
-def _phi_chunk(robot, q, qd, qdd, model):
+def full_regressor_rows(robot: Robot, q, qd, qdd, model: FrictionModel) -> Array:
+    """``[W_rb, F] (N, n, 11 n + n m)`` of states ``(N, n)``: the rigid-body and rotor-inertia
+    columns of the robot's regressor and the friction columns of ``model`` (both the motors'
+    when the robot has a transmission). Unchecked, traceable."""
     n = q.shape[-1]
     W = regressor(robot, q, qd, qdd)
-    F = friction_regressor(qd, model)
+    F = friction_regressor(qd, model, robot.transmission)
     return jnp.concatenate([W[..., jnp.asarray(rigid_body_columns(n))], F], axis=-1)
+
+
+_phi_chunk = jax.jit(full_regressor_rows, static_argnames=("model",))
 
 
 def _padded_length(T: int) -> int:

@@ -88,15 +88,13 @@ import scipy.linalg
 import scipy.optimize
 from jaxtyping import Array, Float
 
-from dynid.dynamics import regressor
-from dynid.friction import friction_regressor
 from dynid.lsq import NormalEquations, normal_equations
 from dynid.problem import (
     IdentificationSetup,
     base_selection,
     check_sample_states,
+    full_regressor_rows,
     identification_regressor,
-    rigid_body_columns,
 )
 
 __all__ = [
@@ -671,10 +669,7 @@ def online_step(state: OnlineResidual, q, qd, qdd, tau) -> tuple[OnlineResidual,
     """One step of the online law (module docstring) on one sample ``q, qd, qdd, tau`` ``(n,)``.
     Returns the new state and the a-priori prediction error ``tau_hat - tau`` (N m)."""
     s = state.setup
-    n = q.shape[-1]
-    W = regressor(s.robot, q[None], qd[None], qdd[None])
-    F = friction_regressor(qd[None], s.friction)
-    Phi = jnp.concatenate([W[..., jnp.asarray(rigid_body_columns(n))], F], axis=-1)
+    Phi = full_regressor_rows(s.robot, q[None], qd[None], qdd[None], s.friction)
     Phi = Phi[0][:, jnp.asarray(base_selection(s))]
     Z = _features(state.centres, state.slopes, np.asarray(state.terms), state.inputs,
                   q[None], qd[None])[0]  # fmt: skip

@@ -33,6 +33,10 @@ The joint torque is
     tau = RNEA(q, qd, qdd; pi) + Ia * qdd + fv * qd + fc * sgn(qd) + fo
 
 where ``sgn`` is ``sign`` or, with ``friction_eps = eps`` set, the smooth ``tanh(qd / eps)``.
+With a transmission (:meth:`Robot.with_transmission`, :mod:`dynid.transmission`: motor
+velocities ``qd_m = T qd``) the four joint entries are each *motor's*, and
+
+    tau = RNEA(q, qd, qdd; pi) + T^T (Ia * T qdd + fv * T qd + fc * sgn(C qd) + fo).
 
 Layers
 ------
@@ -47,9 +51,11 @@ accept one state ``(n,)`` or a batch ``(N, n)``.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
@@ -66,6 +72,7 @@ from dynid.dynamics import (
     mass_matrix,
     regressor,
 )
+from dynid.transmission import Transmission
 
 __all__ = ["Robot", "INERTIAL_NAMES", "JOINT_PARAMETER_NAMES", "REVOLUTE", "PRISMATIC"]
 
@@ -99,6 +106,10 @@ class Robot(eqx.Module):
       frames) rigidly attached to link ``frame_parent[k]`` (``-1``: the base).
     * ``friction_eps ()``: ``0``: Coulomb term ``sign(qd)``; ``eps > 0``: ``tanh(qd / eps)``. A
       leaf, so that changing it (even under ``jit``) reuses the compiled functions.
+    * ``transmission``: ``None`` (motor = joint), or a :class:`dynid.transmission.Transmission`
+      (:meth:`with_transmission`): then ``armature``, ``viscous``, ``coulomb`` and ``offset`` are
+      the motors' (motor side: kg m^2, N m s/rad, N m), acting through ``T^T``, and the joint
+      parameters are named after the motors.
 
     Static fields (part of the tree structure): ``parent``, ``joint_types`` (``"revolute"`` or
     ``"prismatic"``), ``joint_names``, ``link_names``, ``base_name``, ``frame_names``,
@@ -128,6 +139,7 @@ class Robot(eqx.Module):
     frame_parent: tuple[int, ...] = eqx.field(static=True, default=())
     friction_eps: Float[Array, ""] = eqx.field(default_factory=lambda: jnp.asarray(0.0))
     name: str = eqx.field(static=True, default="robot")
+    transmission: Transmission | None = None
 
     # ---------------------------------------------------------------- construction
     @classmethod
@@ -271,6 +283,12 @@ class Robot(eqx.Module):
         return all(pa == i - 1 for i, pa in enumerate(self.parent))
 
     @property
+    def motor_names(self) -> tuple[str, ...]:
+        """Who carries the rotor inertia and friction: the transmission's motors, else the
+        joints (their names)."""
+        return self.joint_names if self.transmission is None else self.transmission.motor_names
+
+    @property
     def parameters(self) -> Float[Array, " p"]:
         """Full parameter vector ``[pi_1..pi_n (10 each), (Ia, fv, fc, fo) per joint]``."""
         joint = jnp.stack([self.armature, self.viscous, self.coulomb, self.offset], axis=-1)
@@ -278,9 +296,10 @@ class Robot(eqx.Module):
 
     @property
     def parameter_names(self) -> tuple[str, ...]:
-        """Name of every entry of :attr:`parameters` (``"link_3.m_cx"``, ``"joint_2.fv"``)."""
+        """Name of every entry of :attr:`parameters` (``"link_3.m_cx"``, ``"joint_2.fv"``; with a
+        transmission ``"motor_6.Ia"``: :attr:`motor_names`)."""
         inert = [f"{ln}.{k}" for ln in self.link_names for k in INERTIAL_NAMES]
-        joint = [f"{jn}.{k}" for jn in self.joint_names for k in JOINT_PARAMETER_NAMES]
+        joint = [f"{jn}.{k}" for jn in self.motor_names for k in JOINT_PARAMETER_NAMES]
         return tuple(inert + joint)
 
     def parameter_kinds(self) -> np.ndarray:
@@ -306,6 +325,55 @@ class Robot(eqx.Module):
             self,
             (inert, joint[:, 0], joint[:, 1], joint[:, 2], joint[:, 3]),
         )
+
+    def with_transmission(
+        self, transmission: Transmission | None, armature=None, viscous=None, coulomb=None,
+        offset=None,
+    ) -> Robot:  # fmt: skip
+        """A copy driven through ``transmission`` (``None``: motor = joint again).
+
+        The rotor inertia and friction become the motors' (motor side, module docstring of
+        :mod:`dynid.transmission`): ``armature``, ``viscous``, ``coulomb``, ``offset`` ``(n,)``
+        give them (kg m^2, N m s/rad, N m, N m; default: zero, since joint-side values do not
+        carry over to motors).
+        """
+        n = self.n_joints
+        if transmission is not None:
+            if not isinstance(transmission, Transmission):
+                raise TypeError(
+                    "transmission must be a dynid.Transmission (dynid.Transmission.create("
+                    f"ratios, coupling)), got {type(transmission).__name__}"
+                )
+            if transmission.n_motors != n:
+                raise ValueError(
+                    f"the transmission has {transmission.n_motors} motors but {self.name!r} has "
+                    f"{n} joints: one motor per joint"
+                )
+            transmission = jax.tree_util.tree_map(
+                lambda x: jnp.asarray(x, self.gravity_vector.dtype), transmission
+            )
+        dt = self.gravity_vector.dtype
+
+        def vec(x, name):
+            if x is None:
+                return jnp.zeros(n, dt)
+            x = jnp.asarray(x, dt).reshape(-1)
+            if x.shape != (n,):
+                raise ValueError(f"{name} has shape {x.shape}, expected ({n},): one per motor")
+            return x
+
+        out = dataclasses.replace(self, transmission=transmission)
+        return eqx.tree_at(
+            lambda r: (r.armature, r.viscous, r.coulomb, r.offset),
+            out,
+            tuple(
+                vec(x, k)
+                for x, k in (
+                    (armature, "armature"), (viscous, "viscous"), (coulomb, "coulomb"),
+                    (offset, "offset"),
+                )
+            ),
+        )  # fmt: skip
 
     def with_friction_eps(self, eps: float | None) -> Robot:
         """A copy whose Coulomb term is ``tanh(qd / eps)`` (``None``: ``sign(qd)``)."""
