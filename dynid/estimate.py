@@ -28,11 +28,12 @@ and the rigid-body estimate is returned unchanged (with the fit's figures in ``.
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Literal, NamedTuple
 
 import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
+from jaxtyping import Array
 
 from dynid.friction import FrictionModel
 from dynid.identification import Identification
@@ -50,6 +51,7 @@ from dynid.problem import (
 )
 from dynid.residual import warn_not_helpful
 from dynid.robot import Robot
+from dynid.transmission import motor_columns
 
 __all__ = ["identify", "rmse", "relative_error"]
 
@@ -71,6 +73,10 @@ def identify(
     max_steps: int = 100,
     progress: bool = False,
     residual=None,
+    log_offsets: bool = False,
+    currents: bool = False,
+    gains=None,
+    payloads=None,
 ) -> Identification:
     """Identify the base parameters of ``robot`` from ``samples`` (see the module docstring).
 
@@ -84,6 +90,20 @@ def identify(
     estimate), ``prior_std`` the prior's width in log-Cholesky coordinates, ``max_steps`` the
     Levenberg-Marquardt budget. ``residual``: a residual model (``dynid.HighOrderResidual()``)
     identified jointly with the base parameters of ``"ols"``/``"wls"`` (module docstring).
+    Several logs: ``samples`` a list ``[samples_1, samples_2, ...]`` (different trajectories,
+    days, payloads) of the same robot, identified together (:func:`_identify_logs`): one set of
+    base parameters; for ``"wls"``/``"physical"`` each log's rows weighted by its own noise per
+    joint, estimated from the OLS residuals (``Identification.log_noise_std``); with
+    ``log_offsets=True`` a torque offset per log and joint (a sensor or current offset that
+    drifts between sessions; ``Identification.log_offsets``).
+    Currents (:func:`_identify_drive_gains`): with ``currents=True`` the ``tau`` arrays of the
+    samples hold motor currents (A, one per motor: the joints' without a transmission) and the
+    motor torques are ``gains * current``. Known ``gains (n,)`` (N m / A at the motor) convert
+    them; without them the gains are identified with the base parameters from several logs of
+    which at least one carries a known payload: ``payloads`` (one entry per log: ``None`` or
+    the payload's 10 inertial parameters on the last link, about its frame origin, Pinocchio's
+    order). ``payloads`` with torque logs subtracts the payloads' known torques.
+    ``Identification.drive_gains``/``drive_gains_std`` report the gains.
     Raises ``ValueError`` for wrong shapes, NaN, and :class:`NotExcitedError` for data that
     leave base parameters unexcited.
     """
@@ -104,6 +124,53 @@ def identify(
         setup = identification_setup(robot, friction, eps=eps, offsets=offsets, base=base)
     elif setup.robot.n_joints != robot.n_joints:
         raise ValueError("setup was built for another robot")
+    if currents or payloads is not None:
+        logs = list(samples) if isinstance(samples, list | tuple) else [samples]
+        payloads = _check_payloads(payloads, len(logs), robot.n_joints)
+        if currents and gains is None:
+            if method == "physical" or residual is not None or log_offsets:
+                raise ValueError(
+                    "identifying drive gains works with method='ols'/'wls' alone (no residual=, "
+                    "no log_offsets): identify them first, then pass gains= to the others"
+                )
+            return _identify_drive_gains(robot, setup, logs, payloads, method, rcond)
+        g = None
+        if currents:
+            g = np.asarray(gains, dtype=np.float64).reshape(-1)
+            if g.shape != (robot.n_joints,) or not np.all(np.isfinite(g)) or np.any(g == 0):
+                raise ValueError(
+                    f"gains must be {robot.n_joints} finite non-zero drive gains (N m / A at the "
+                    f"motor), got {np.asarray(gains).tolist()}"
+                )
+        logs = [
+            _joint_torques(robot, setup, smp, g, pl) for smp, pl in zip(logs, payloads, strict=True)
+        ]
+        samples = logs if isinstance(samples, list | tuple) else logs[0]
+        est = identify(
+            robot, samples, method, setup=setup, initial=initial, prior_std=prior_std,
+            rcond=rcond, max_steps=max_steps, progress=progress, residual=residual,
+            log_offsets=log_offsets,
+        )  # fmt: skip
+        if g is None:
+            return est
+        dt = est.base_parameters.dtype
+        return eqx.tree_at(
+            lambda e: (e.drive_gains, e.drive_gains_std),
+            est,
+            (jnp.asarray(g, dt), jnp.zeros(g.shape, dt)),
+            is_leaf=lambda x: x is None,
+        )
+    if isinstance(samples, list | tuple):
+        if residual is not None:
+            raise ValueError(
+                "residual= takes one log; identify several logs without it, or concatenate them"
+            )
+        return _identify_logs(
+            robot, list(samples), method, setup, log_offsets, initial, prior_std, rcond,
+            max_steps, _progress(progress, 4 if method == "physical" else 3),
+        )  # fmt: skip
+    if log_offsets:
+        raise ValueError("log_offsets=True needs several logs: pass samples as a list")
     q, qd, qdd, tau = check_sample_states(
         robot, **dict(zip(("q", "qd", "qdd", "tau"), sample_arrays(samples), strict=True))
     )
@@ -138,6 +205,236 @@ def identify(
         )  # fmt: skip
         return est if residual is None else _with_residual(est, residual, Phi, tau, q, qd)
     return identify_physical(setup, Phi_full, tau, w, wls, cond, initial, prior_std, max_steps, bar)
+
+
+def _identify_logs(robot, logs, method, setup, log_offsets, initial, prior_std, rcond, steps, bar):
+    """Identification from ``L`` logs (Gautier's WLS with a noise level per log and joint).
+
+    The logs' regressors are stacked, ``[Phi_1; ...; Phi_L] beta = [tau_1; ...; tau_L]``; OLS,
+    then every row of log ``l`` and joint ``j`` weighted by ``1 / sigma_lj`` with
+    ``sigma_lj^2`` its log's residual sum of squares over its share of the degrees of freedom
+    (:func:`dynid.lsq.group_noise_std`). With ``log_offsets`` each offset column ``c`` is split
+    into ``L`` columns ``c 1[row in log l]``: the base parameters keep log 1's offsets, the
+    others are in ``log_offsets``."""
+    if not logs:
+        raise ValueError("samples is an empty list: pass one or more logs")
+    arrays = []
+    for k, smp in enumerate(logs):
+        try:
+            arrays.append(
+                check_sample_states(
+                    robot, **dict(zip(("q", "qd", "qdd", "tau"), sample_arrays(smp), strict=True))
+                )
+            )
+        except (TypeError, ValueError) as e:
+            raise type(e)(f"log {k + 1} of {len(logs)}: {e}") from None
+    L = len(arrays)
+    q, qd, qdd, tau = (jnp.concatenate([a[i] for a in arrays]) for i in range(4))
+    groups = np.concatenate([np.full(a[0].shape[0], k) for k, a in enumerate(arrays)])
+    T, n = q.shape
+    P = setup.n_base
+    Phi_full = identification_regressor(setup, q, qd, qdd, full=True)
+    Phi = Phi_full[..., jnp.asarray(base_selection(setup))]
+    bar("regressor")
+    names = setup.names
+    off = [k for k, nm in enumerate(names) if nm.endswith(".offset")]
+    if log_offsets:
+        if not off:
+            raise ValueError("log_offsets=True needs offset columns: identify with offsets=True")
+        if method == "physical":
+            raise ValueError(
+                "log_offsets=True works with method='ols' or 'wls'; the physical estimate has "
+                "one offset per joint"
+            )
+        member = jnp.asarray(groups[:, None, None] == np.arange(L)[None, None, :], Phi.dtype)
+        own = Phi.at[..., jnp.asarray(off)].multiply(member[..., 0:1])
+        extra = [Phi[..., jnp.asarray(off)] * member[..., l : l + 1] for l in range(1, L)]
+        Phi = jnp.concatenate([own, *extra], axis=-1)
+        names = names + tuple(f"{names[k]}[log {l + 1}]" for l in range(1, L) for k in off)
+    check_excitation(Phi, names, rcond)
+    cond = condition_number(Phi)
+    ols = least_squares(Phi, tau)
+    bar("least squares")
+    if method == "ols":
+        beta, cov, w_log = ols.beta, ols.covariance, None
+        resid_std, w = ols.residual_std, jnp.ones(n, Phi.dtype)
+    else:
+        _, w_log, wls = weighted_least_squares(Phi, tau, ols=ols, groups=groups, n_groups=L)
+        bar("weighted least squares")
+        beta, cov, resid_std = wls.beta, wls.covariance, wls.residual_std
+        w = 1.0 / jnp.maximum(ols.residual_std, jnp.finfo(Phi.dtype).tiny)
+    if method == "physical":
+        est = identify_physical(
+            setup, Phi_full, tau, w_log[jnp.asarray(groups)], wls, cond, initial, prior_std,
+            steps, bar,
+        )  # fmt: skip
+        return eqx.tree_at(
+            lambda e: (e.joint_weights, e.log_noise_std),
+            est,
+            (w, 1.0 / w_log),
+            is_leaf=lambda x: x is None,
+        )
+    bar("done")
+    sd = jnp.sqrt(jnp.clip(jnp.diag(cov), 0.0))
+    offsets = offsets_std = None
+    if log_offsets:
+        k = len(off)
+        offsets = jnp.concatenate([beta[None, jnp.asarray(off)], beta[P:].reshape(L - 1, k)])
+        offsets_std = jnp.concatenate([sd[None, jnp.asarray(off)], sd[P:].reshape(L - 1, k)])
+    return Identification(
+        setup, method, beta[:P], cov[:P, :P], setup.names, beta[:P], cov[:P, :P], resid_std, w,
+        cond, T, log_noise_std=None if w_log is None else 1.0 / w_log, log_offsets=offsets,
+        log_offsets_std=offsets_std,
+    )  # fmt: skip
+
+
+class _Torques(NamedTuple):
+    q: Array
+    qd: Array
+    qdd: Array
+    tau: Array
+
+
+def _check_payloads(payloads, n_logs: int, n: int) -> list:
+    if payloads is None:
+        return [None] * n_logs
+    payloads = list(payloads)
+    if len(payloads) != n_logs:
+        raise ValueError(
+            f"payloads has {len(payloads)} entries for {n_logs} logs: one per log (None where "
+            "the log carries no payload)"
+        )
+    out = []
+    for k, pl in enumerate(payloads):
+        if pl is not None:
+            pl = np.asarray(pl, dtype=np.float64).reshape(-1)
+            if pl.shape != (10,) or not np.all(np.isfinite(pl)):
+                raise ValueError(
+                    f"payload of log {k + 1}: expected 10 inertial parameters [m, m c_x, m c_y, "
+                    "m c_z, I_xx, I_xy, I_yy, I_xz, I_yz, I_zz] about the last link's frame, got "
+                    f"shape {pl.shape}"
+                )
+        out.append(pl)
+    return out
+
+
+def _payload_torque(setup, Phi_full, payload):
+    # the payload is rigid on the last link: its torque is that link's inertial columns times it
+    n = setup.robot.n_joints
+    return jnp.einsum("tjp,p->tj", Phi_full[..., 10 * (n - 1) : 10 * n], payload)
+
+
+def _current_columns(robot, current):
+    # motor k's torque per unit gain, g_k i_k, reaches the joints through T^T e_k
+    return motor_columns(current[..., None], robot.transmission)
+
+
+def _joint_torques(robot, setup, smp, gains, payload) -> _Torques:
+    """The joint torques of the payload-free robot from a log's torques or currents."""
+    q, qd, qdd, tau = check_sample_states(
+        robot, **dict(zip(("q", "qd", "qdd", "tau"), sample_arrays(smp), strict=True))
+    )
+    if gains is not None:
+        tau = jnp.einsum("tjk,k->tj", _current_columns(robot, tau), jnp.asarray(gains, tau.dtype))
+    if payload is not None:
+        Phi_full = identification_regressor(setup, q, qd, qdd, full=True)
+        tau = tau - _payload_torque(setup, Phi_full, jnp.asarray(payload, tau.dtype))
+    return _Torques(q, qd, qdd, tau)
+
+
+def _identify_drive_gains(robot, setup, logs, payloads, method, rcond) -> Identification:
+    """Base parameters and drive gains from current logs, one at least with a known payload.
+
+    Gautier and Briot ("Global identification of joint drive gains and dynamic parameters of
+    robots", ASME J. Dyn. Syst. Meas. Control 136, 2014): every log ``l`` obeys
+    ``Phi_l beta + y_l - D_l g = 0`` with ``y_l`` the known payload's torque (zero without one),
+    ``D_l = T^T diag(i_l)`` the currents' columns and ``g`` the gains. Without a payload the
+    system is homogeneous and ``(beta, g)`` only known up to scale; the payload fixes the scale.
+    Total least squares (the currents are measured, so the errors are in the columns): the right
+    singular vector ``v`` of the smallest singular value of the column-scaled
+    ``[Phi, y, -D]``, normalised to ``v_y = 1``. Exact on noise-free data, but column-scaled
+    TLS assumes equal errors in every column while only the currents are noisy, so it is only
+    the start of the maximum-likelihood fit of the currents, ``i = h T^-T (Phi beta + y) + e``
+    with ``h = 1 / g`` (bilinear: Gauss-Newton), rows weighted per motor by ``1 / sigma_k``
+    (``"wls"``: from a first, unweighted pass). Covariance: the Gauss-Newton
+    ``(J^T S^-1 J)^-1``, pushed to ``g`` by ``dg = -g^2 dh``."""
+    if not any(pl is not None for pl in payloads):
+        raise ValueError(
+            "drive gains and dynamic parameters scale together: with currents alone they are "
+            "known only up to a common factor. Add a log with a known payload (payloads=[None, "
+            "payload_inertial]) or pass the known gains= (N m / A)"
+        )
+    arrays = [
+        check_sample_states(
+            robot, **dict(zip(("q", "qd", "qdd", "tau"), sample_arrays(smp), strict=True))
+        )
+        for smp in logs
+    ]
+    q, qd, qdd, cur = (jnp.concatenate([a[i] for a in arrays]) for i in range(4))
+    T, n = q.shape
+    P = setup.n_base
+    Phi_full = identification_regressor(setup, q, qd, qdd, full=True)
+    Phi = Phi_full[..., jnp.asarray(base_selection(setup))]
+    check_excitation(Phi, setup.names, rcond)
+    y = jnp.zeros((T, n), Phi.dtype)
+    start = 0
+    for a, pl in zip(arrays, payloads, strict=True):
+        stop = start + a[0].shape[0]
+        if pl is not None:
+            y = y.at[start:stop].set(_payload_torque(setup, Phi_full[start:stop], pl))
+        start = stop
+    D = _current_columns(robot, cur)
+    A = np.asarray(jnp.concatenate([Phi, y[..., None], -D], axis=-1), dtype=np.float64)
+    Aw = A.reshape(T * n, -1)
+    scale = np.linalg.norm(Aw, axis=0)
+    scale = np.where(scale > 0, scale, 1.0)
+    x = np.linalg.svd(Aw / scale, full_matrices=False)[2][-1] / scale
+    x = x / x[P]
+    beta, h = x[:P], 1.0 / x[P + 1 :]
+    # Maximum likelihood from there: the noise is in the currents, i = h * T^-T (Phi beta + y)
+    # + e with h = 1 / g, bilinear in (beta, h): Gauss-Newton, rows weighted per motor
+    Tm = np.eye(n) if robot.transmission is None else np.asarray(robot.transmission.matrix)
+    TiT = np.linalg.inv(Tm).T
+    Pm = np.einsum("kj,tjp->tkp", TiT, np.asarray(Phi, np.float64))
+    ym = np.asarray(y, np.float64) @ TiT.T
+    i_m = np.asarray(cur, np.float64)
+    w = np.ones(n)
+    for _ in range(1 if method == "ols" else 2):
+        for _ in range(50):
+            u = np.einsum("tkp,p->tk", Pm, beta) + ym
+            e = i_m - h * u
+            J = np.concatenate([-h[None, :, None] * Pm, -u[..., None] * np.eye(n)], -1)
+            Jw = (J * w[None, :, None]).reshape(T * n, -1)
+            step = np.linalg.lstsq(Jw, -(e * w).reshape(-1), rcond=None)[0]
+            beta, h = beta + step[:P], h + step[P:]
+            if np.all(np.abs(step) <= 1e-12 * (np.abs(np.concatenate([beta, h])) + 1e-12)):
+                break
+        e = i_m - h * (np.einsum("tkp,p->tk", Pm, beta) + ym)
+        sigma = np.sqrt(np.sum(e * e, axis=0) / (T - (P + n) / n))  # A, per motor
+        w = 1.0 / np.maximum(sigma, np.finfo(np.float64).tiny)
+    u = np.einsum("tkp,p->tk", Pm, beta) + ym
+    J = np.concatenate([-h[None, :, None] * Pm, -u[..., None] * np.eye(n)], -1)
+    Jw = (J * w[None, :, None]).reshape(T * n, -1)
+    cov = np.linalg.inv(Jw.T @ Jw)
+    if method == "ols":
+        cov = cov * (np.sum(e * e) / (T * n - P - n))  # one pooled noise level
+    g = 1.0 / h
+    dg = -g * g  # dg / dh
+    cov_g = dg[:, None] * cov[P:, P:] * dg[None, :]
+    # the joint torques' residual std, for predictions: the current noise through g and T^T
+    r = (
+        np.einsum("tjp,p->tj", np.asarray(Phi, np.float64), beta)
+        + np.asarray(y)
+        - (np.einsum("tjk,k->tj", np.asarray(D, np.float64), g))
+    )
+    sigma_tau = np.sqrt(np.sum(r * r, axis=0) / (T - (P + n) / n))
+    dt = Phi.dtype
+    a = lambda v: jnp.asarray(v, dt)  # noqa: E731
+    return Identification(
+        setup, method, a(beta), a(cov[:P, :P]), setup.names, a(beta), a(cov[:P, :P]),
+        a(sigma_tau), a(1.0 / sigma_tau), condition_number(Phi), T, drive_gains=a(g),
+        drive_gains_std=a(np.sqrt(np.diag(cov_g))),
+    )  # fmt: skip
 
 
 def _with_residual(est: Identification, residual, Phi, tau, q, qd) -> Identification:

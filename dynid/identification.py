@@ -24,6 +24,9 @@ from dynid.robot import Robot
 
 __all__ = ["Identification"]
 
+# optional arrays of the result, stored in its JSON when present
+_OPTIONAL = ("log_noise_std", "log_offsets", "log_offsets_std", "drive_gains", "drive_gains_std")
+
 
 class Identification(eqx.Module):
     """An identified model.
@@ -45,6 +48,14 @@ class Identification(eqx.Module):
       residual=dynid.HighOrderResidual())``, :mod:`dynid.residual`), ``None`` without one. When
       ``residual.helps`` the estimate above is the joint fit's and :meth:`predict` adds the
       residual; otherwise the estimate is the rigid body's alone and the residual is left out.
+    * Several logs (``identify(robot, [samples_1, ...])``): ``log_noise_std (L, n)`` (N m) the
+      noise of each log and joint that weighted its rows (``"wls"``/``"physical"``);
+      ``log_offsets``/``log_offsets_std (L, k)`` with ``log_offsets=True``: the torque offset
+      of each log for the ``k`` offset parameters (the base parameters hold log 1's, which
+      :meth:`predict` uses). ``None`` for one log. ``residual_std`` pools the logs.
+    * ``drive_gains``/``drive_gains_std (n,)`` (N m / A at the motor): for logs of currents
+      (``identify(..., currents=True)``), the gains used (known: std 0) or identified with a
+      known payload. ``None`` for torque logs.
     """
 
     setup: IdentificationSetup
@@ -62,6 +73,11 @@ class Identification(eqx.Module):
     n_steps: int | None = eqx.field(static=True, default=None)
     normal_equations: NormalEquations | None = None
     residual: ResidualFit | None = None
+    log_noise_std: Array | None = None
+    log_offsets: Array | None = None
+    log_offsets_std: Array | None = None
+    drive_gains: Array | None = None
+    drive_gains_std: Array | None = None
 
     @property
     def base_names(self) -> tuple[str, ...]:
@@ -183,6 +199,9 @@ class Identification(eqx.Module):
             d["normal_equations"] = {k: f(v) for k, v in self.normal_equations._asdict().items()}
         if self.residual is not None:
             d["residual"] = self.residual.to_dict()
+        for k in _OPTIONAL:
+            if getattr(self, k) is not None:
+                d[k] = f(getattr(self, k))
         return json.dumps(d, indent=1)
 
     @classmethod
@@ -228,6 +247,7 @@ class Identification(eqx.Module):
             residual=None
             if d.get("residual") is None
             else ResidualFit.from_dict(d["residual"], dtype),
+            **{k: a(k) for k in _OPTIONAL if k in d},
         )
 
 

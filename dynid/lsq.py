@@ -43,6 +43,8 @@ __all__ = [
     "WeightedLeastSquares",
     "weighted_least_squares",
     "padded_samples",
+    "row_weights",
+    "group_noise_std",
     "fit_weighted_least_squares",
 ]
 
@@ -65,11 +67,12 @@ def normal_equations(
     Phi: Float[Array, "T n P"], tau: Float[Array, "T n"], joint_weights=None
 ) -> NormalEquations:
     """The normal equations of ``tau = Phi beta`` with the rows of joint ``j`` scaled by
-    ``joint_weights[j]`` (``1 / sigma_j``; none: unscaled), in float64 numpy arrays."""
+    ``joint_weights[j]`` (``1 / sigma_j``; none: unscaled; ``(T, n)``: one weight per row, e.g.
+    per log and joint), in float64 numpy arrays."""
     T, n = np.shape(tau)
-    w = np.ones(n) if joint_weights is None else joint_weights
-    A = np.asarray((Phi * w[None, :, None]).reshape(T * n, -1), dtype=np.float64)
-    y = np.asarray((tau * w[None, :]).reshape(-1), dtype=np.float64)
+    w = row_weights(np.ones(n) if joint_weights is None else joint_weights)
+    A = np.asarray((Phi * w[..., None]).reshape(T * n, -1), dtype=np.float64)
+    y = np.asarray((tau * w).reshape(-1), dtype=np.float64)
     return NormalEquations(A.T @ A, A.T @ y, y @ y, np.float64(T * n))
 
 
@@ -84,6 +87,31 @@ def factor_normal_equations(ne: NormalEquations) -> tuple[np.ndarray, np.ndarray
     R = np.sqrt(wk)[:, None] * Vk.T
     z = (Vk.T @ b) / np.sqrt(wk)
     return R, z
+
+
+def row_weights(w):
+    """Weights ``(n,)`` per joint as ``(1, n)``, or ``(T, n)`` per row unchanged: broadcastable
+    against ``tau (T, n)``."""
+    return w[None, :] if w.ndim == 1 else w
+
+
+def group_noise_std(
+    residuals: Float[Array, "T n"], groups, n_groups: int, n_parameters: int, leverage=None
+):
+    """Per group (log) ``l`` and joint ``j`` the noise ``sigma_lj`` (``(L, n)``) of residuals
+    of a fit with ``n_parameters`` parameters: ``sigma_lj^2 = |r_lj|^2 / (T_l - h_lj)`` with
+    ``h_lj`` the parameters' degrees of freedom spent on those rows: the sum of their
+    ``leverage (T, n)`` (diagonal of the hat matrix; unbiased for the fit that weighted them),
+    or without it ``P T_l / (T n)`` (Gautier's single-log ``|r_j|^2 / (T - P / n)``, shared by
+    samples). ``groups (T,)``: the log of each sample."""
+    T, n = residuals.shape
+    onehot = jax.nn.one_hot(jnp.asarray(groups), n_groups, dtype=residuals.dtype)  # (T, L)
+    ss = onehot.T @ (residuals * residuals)
+    if leverage is None:
+        dof = jnp.sum(onehot, axis=0)[:, None] * (1.0 - n_parameters / (T * n))
+    else:
+        dof = jnp.sum(onehot, axis=0)[:, None] - onehot.T @ leverage
+    return jnp.sqrt(ss / dof)
 
 
 class LeastSquares(NamedTuple):
@@ -135,21 +163,22 @@ def least_squares(
 ) -> LeastSquares:
     """(Weighted) least squares of ``tau = Phi beta``; pure JAX, vmappable over ``tau``.
 
-    ``weights`` (``1 / sigma_j`` per joint) given: rows of joint ``j`` are scaled by it and the
-    covariance is ``(Phi^T S^-1 Phi)^-1`` (known variances, Gautier's WLS); otherwise
-    ``sigma^2 (Phi^T Phi)^-1`` with ``sigma^2 = |r|^2 / (T n - P)``. ``residual_std[j]`` is
-    ``sqrt(|r_j|^2 / (T - P / n))`` (unweighted residuals). ``n_samples``: the number ``T`` of
-    real samples when the arrays are padded with zero samples after them (which change neither
-    the fit nor the residual sums; default ``Phi.shape[0]``; may be traced). ``solver``:
-    ``"qr"`` (Householder QR, the default) or ``"cholesky_qr2"`` (CholeskyQR2 of the
-    column-scaled regressor: the same estimate to rounding, ~1e-13 relative for a well excited
-    regressor, in matrix products; many times faster on a loaded CPU).
+    ``weights`` (``1 / sigma_j`` per joint, or ``(T, n)`` per row) given: rows of joint ``j``
+    are scaled by it and the covariance is ``(Phi^T S^-1 Phi)^-1`` (known variances, Gautier's
+    WLS); otherwise ``sigma^2 (Phi^T Phi)^-1`` with ``sigma^2 = |r|^2 / (T n - P)``.
+    ``residual_std[j]`` is ``sqrt(|r_j|^2 / (T - P / n))`` (unweighted residuals).
+    ``n_samples``: the number ``T`` of real samples when the arrays are padded with zero
+    samples after them (which change neither the fit nor the residual sums; default
+    ``Phi.shape[0]``; may be traced). ``solver``: ``"qr"`` (Householder QR, the default) or
+    ``"cholesky_qr2"`` (CholeskyQR2 of the column-scaled regressor: the same estimate to
+    rounding, ~1e-13 relative for a well excited regressor, in matrix products; many times
+    faster on a loaded CPU).
     """
     T, n, P = Phi.shape
     T = T if n_samples is None else n_samples
-    w = jnp.ones(n, Phi.dtype) if weights is None else weights
-    A = (Phi * w[None, :, None]).reshape(-1, P)
-    y = (tau * w[None, :]).reshape(-1)
+    w = row_weights(jnp.ones(n, Phi.dtype) if weights is None else weights)
+    A = (Phi * w[..., None]).reshape(-1, P)
+    y = (tau * w).reshape(-1)
     beta, unscaled = _solve(A, y, solver)
     r = tau - jnp.einsum("tnp,p->tn", Phi, beta)
     dof = T * n - P
@@ -176,16 +205,37 @@ def weighted_least_squares(
     ols: LeastSquares | None = None,
     n_samples=None,
     solver: str = "qr",
+    groups=None,
+    n_groups: int = 1,
+    iterations: int = 3,
 ) -> WeightedLeastSquares:
     """Gautier's two-step weighted least squares of ``tau = Phi beta`` (module docstring).
 
     ``ols``: the first step when already computed (``least_squares(Phi, tau)``); ``n_samples``
     and ``solver`` as for :func:`least_squares`. Pure JAX, vmappable over ``tau``.
+    ``groups (T,)`` (``0 .. n_groups - 1``): samples from several logs, each with its own noise
+    per joint (:func:`group_noise_std`); then ``weights`` is ``(n_groups, n)`` and the second
+    step weights each row by its log's and joint's ``1 / sigma_lj``, re-estimated from the
+    weighted residuals ``iterations`` times (feasible generalised least squares).
     """
     if ols is None:
         ols = least_squares(Phi, tau, n_samples=n_samples, solver=solver)
-    w = 1.0 / jnp.maximum(ols.residual_std, jnp.finfo(Phi.dtype).tiny)
-    wls = least_squares(Phi, tau, weights=w, n_samples=n_samples, solver=solver)
+    tiny = jnp.finfo(Phi.dtype).tiny
+    if groups is None:
+        w = 1.0 / jnp.maximum(ols.residual_std, tiny)
+        wls = least_squares(Phi, tau, weights=w, n_samples=n_samples, solver=solver)
+        return WeightedLeastSquares(ols, w, wls)
+    g = jnp.asarray(groups)
+    sigma = group_noise_std(ols.residuals, g, n_groups, Phi.shape[-1])
+    # A noisy log's error leaks into the quiet ones' OLS residuals through the shared estimate:
+    # re-estimate from the weighted fit, each log's degrees of freedom from its rows' leverages
+    # (the diagonal of the weighted hat matrix), until the noise levels settle (feasible GLS)
+    for _ in range(iterations + 1):
+        w = 1.0 / jnp.maximum(sigma, tiny)  # (L, n)
+        wls = least_squares(Phi, tau, weights=w[g], solver=solver)
+        Aw = Phi * w[g][..., None]
+        leverage = jnp.einsum("tjp,pq,tjq->tj", Aw, wls.covariance, Aw)
+        sigma = group_noise_std(wls.residuals, g, n_groups, Phi.shape[-1], leverage)
     return WeightedLeastSquares(ols, w, wls)
 
 
