@@ -15,6 +15,7 @@ SCRIPTS = {
     "dynid_residual_evidence": "Panda log with and without the high-order residual",
     "dynid_tx90_crlb": "simulated TX90 vs the bound",
     "dynid_sampling": "effect of each sampling impairment",
+    "dynid_transmission_evidence": "coupled-wrist TX90 motor-side logs, drive gains",
 }
 
 if __name__ == "__main__":
