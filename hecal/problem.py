@@ -456,11 +456,11 @@ def from_streams(
     noise_for_test = NoiseModel() if noise is None else noise
     reason = None
     if auto:
-        # A flat angular speed leaves the cross-correlation nothing to align; the sensor stamps
-        # stand for the pair instants here (the offset is what is not known yet).
+        # Before the cross-correlation: a flat angular speed leaves it nothing to align, and
+        # stop-and-go data nothing to determine; the sensor stamps stand for the pair instants
+        # here (the offset is what is not known yet).
         reason = unobservable_reason(t_robot, T_base_gripper, t_sensor, noise_for_test)
-        if reason is None or reason[0] != "constant_speed":
-            reason = None
+        if reason is None:
             time_offset = -float(
                 estimate_time_offset(t_robot, T_base_gripper, t_sensor, T_sensor).offset
             )
@@ -475,7 +475,7 @@ def from_streams(
             max_gap=max_gap,
             noise=noise,
         )
-        t_pairs = np.asarray(model.robot_times(model.params(*model.start)))
+        t_pairs = np.asarray(_robot_times_jit(model, model.params(*model.start)))
         reason = unobservable_reason(
             t_robot, T_base_gripper, t_pairs, noise_for_test, check_speed=False
         )
@@ -507,13 +507,18 @@ def from_streams(
             noise=noise,
         ).fixed(why)
     phi = model.params(*model.start)
-    T_r, T_s = (np.asarray(T) for T in model.streams(phi))
+    T_r, T_s = (np.asarray(T) for T in _streams_jit(model, phi))
     return build(
         setup,
         T_r,
         T_s,
         noise,
-        t=np.asarray(model.robot_times(phi)),
+        t=np.asarray(_robot_times_jit(model, phi)),
         time_offset=float(time_offset),
         timing=model,
     )
+
+
+# one compiled program per shape, where op-by-op dispatch would compile every small op
+_streams_jit = jax.jit(lambda model, phi: model.streams(phi))
+_robot_times_jit = jax.jit(lambda model, phi: model.robot_times(phi))
