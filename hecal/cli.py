@@ -10,7 +10,11 @@ tracker / camera poses ``T_cam_target``. Formats (``hecal.io``): CSV ``t,x,y,z,q
 (``--quat-order`` names the order of the four quaternion columns), JSON lists of 4x4 matrices,
 numpy ``.npy`` ``(N, 4, 4)``. ``--units mm`` divides translations by 1000 (nothing is guessed).
 With timestamps that differ between the two files (or ``--pair``), the streams are paired by
-SE(3) interpolation (``hecal.pairing``).
+SE(3) interpolation (``hecal.pairing``). ``--time-offset auto`` (or ``--time-model offset`` /
+``offset+drift``) estimates the clock offset (and drift) jointly with X and Z
+(``hecal.from_streams(..., time_model=...)``, ``hecal.timing``), with their standard deviations
+in the result's ``timing``; data that cannot determine it (stop-and-go, constant angular speed)
+exit with 3.
 
 Setups, all solved as ``A_k X = Z B_k`` on absolute poses (the exact ML form, see
 ``hecal.losses``), with OpenCV's names:
@@ -185,7 +189,16 @@ def build_parser() -> argparse.ArgumentParser:
         "--time-offset",
         default="0",
         help="seconds added to the tracker timestamps to put them on the robot's clock, or "
-        "'auto' to estimate it (hecal.pairing.estimate_time_offset)",
+        "'auto' to estimate it with X and Z (the joint ML of --time-model, default offset); "
+        "with --time-model a number is the start",
+    )
+    c.add_argument(
+        "--time-model",
+        choices=("offset", "offset+drift"),
+        default=None,
+        help="estimate the tracker clock's offset (and drift) jointly with X and Z "
+        "(hecal.timing): the faster stream interpolated by a C1 spline at the slower's "
+        "corrected instants",
     )
     c.add_argument(
         "--sort-times", action="store_true", help="sort CSV rows by time, drop exact repeats"
@@ -366,8 +379,6 @@ def _residual_summary(X, Z, A, B) -> dict:
 
 def calibrate(args: argparse.Namespace):
     """Run ``hecal calibrate``; returns ``(result dict, Posterior or None)``."""
-    import hecal
-
     from .lie import check_pose_pairs
 
     q = args.quiet
@@ -387,6 +398,9 @@ def calibrate(args: argparse.Namespace):
     pairing = None
     have_t = t_a is not None and t_b is not None
     same_times = have_t and t_a.shape == t_b.shape and np.allclose(t_a, t_b)
+    time_model = args.time_model or ("offset" if args.time_offset == "auto" else None)
+    if time_model is not None:
+        return _calibrate_streams(args, time_model, t_a, T_a, t_b, T_b)
     if args.pair or (have_t and not same_times) or args.time_offset != "0":
         if not have_t:
             raise CLIError("pairing needs timestamps in both files (CSV with a t column).")
@@ -435,6 +449,94 @@ def calibrate(args: argparse.Namespace):
     if args.invert_tracker:
         T_b = np.linalg.inv(T_b)
     problem = _build_problem(args.setup, T_a, T_b, stated, file_a, file_b)
+    return _solve(args, problem, pairing)
+
+
+def _calibrate_streams(args, time_model, t_a, T_a, t_b, T_b):
+    """``calibrate`` with a time model: the problem of ``hecal.from_streams``."""
+    import hecal
+
+    if t_a is None or t_b is None:
+        raise CLIError("--time-model needs timestamps in both files (CSV with a t column).")
+    import dataclasses
+
+    noise = _noise_model(args)
+    flip = {"pose": "reference", "reference": "pose"}
+    # (T exp(xi))^-1 = exp(-xi) T^-1: an inverted stream carries the stated noise in the other
+    # frame, exactly, whichever samples the pairing keeps
+    if args.invert_robot:
+        T_a = np.linalg.inv(T_a)
+        noise = dataclasses.replace(noise, frame_A=flip[noise.frame_A])
+    if args.invert_tracker:
+        T_b = np.linalg.inv(T_b)
+        noise = dataclasses.replace(noise, frame_B=flip[noise.frame_B])
+    if args.time_offset == "auto":
+        start = "auto"
+    else:
+        try:  # the CLI's offset is added to the tracker stamps: minus from_streams'
+            start = -float(args.time_offset)
+        except ValueError:
+            raise CLIError(f"--time-offset {args.time_offset!r}: give seconds or 'auto'.") from None
+    problem = hecal.from_streams(
+        t_a,
+        T_a,
+        t_b,
+        T_b,
+        setup=args.setup,
+        noise=noise,
+        time_offset=start,
+        time_model=time_model,
+    )
+    _log(
+        args.quiet,
+        f"paired the streams with a time model ({time_model}, start "
+        f"{1e3 * problem.time_offset:+.1f} ms): {problem.n} pairs",
+    )
+    if args.max_pairs is not None and problem.n > args.max_pairs:
+        problem = problem.subset(np.linspace(0, problem.n - 1, args.max_pairs).round().astype(int))
+    pairing = {
+        "n_pairs": problem.n,
+        "time_model": time_model,
+        "start_time_offset_s": problem.time_offset,
+    }
+    return _solve(args, problem, pairing)
+
+
+def _timing_entry(est, setup: str) -> dict:
+    """The result's ``timing``: offset (s, ms) and drift (1, ppm) with their standard
+    deviations, their correlation, and the offset's correlation with X's translation."""
+    C = np.asarray(est.joint_covariance, np.float64)
+    k = C.shape[0] - 12
+    sd = np.sqrt(np.diag(C))
+    corr = C / np.outer(sd, sd)
+    off, off_sd = float(est.time_offset), float(est.time_offset_std)
+    dr, dr_sd = float(est.clock_drift), float(est.clock_drift_std)
+    fX = _FRAMES[setup][0]
+    return {
+        "time_model": est.time_model,
+        "convention": "the sensor stamps an event at robot time t as t + time_offset + "
+        "clock_drift (t - t_robot[0])",
+        "time_offset_s": off,
+        "time_offset_std_s": off_sd,
+        "time_offset_ms": 1e3 * off,
+        "time_offset_std_ms": 1e3 * off_sd,
+        "clock_drift": dr,
+        "clock_drift_std": dr_sd,
+        "clock_drift_ppm": 1e6 * dr,
+        "clock_drift_std_ppm": 1e6 * dr_sd,
+        "correlation_offset_drift": float(corr[12, 13]) if k == 2 else None,
+        f"correlation_offset_{fX}_translation": corr[12, :3].tolist(),
+        "joint_covariance_layout": "(delta_X, delta_Z, time_offset s"
+        + (", clock_drift)" if k == 2 else ")"),
+        "joint_covariance": C.tolist(),
+    }
+
+
+def _solve(args, problem, pairing):
+    """Calibrate ``problem`` and build the result (and the posterior when asked)."""
+    import hecal
+
+    q = args.quiet
     A, B, noise = np.asarray(problem.A), np.asarray(problem.B), problem.noise
     unknown_noise = bool(noise.is_unspecified)
     if unknown_noise and args.posterior:
@@ -483,6 +585,17 @@ def calibrate(args: argparse.Namespace):
     }
     if pairing is not None:
         result["pairing"] = pairing
+    if est.time_model is not None and est.joint_covariance is not None:
+        # the pairing's convention: seconds added to the tracker stamps (at the record's start)
+        result["pairing"]["time_offset_s"] = -float(est.time_offset)
+        result["pairing"]["time_offset_estimated"] = True
+        result["timing"] = _timing_entry(est, args.setup)
+        t = result["timing"]
+        _log(
+            q,
+            f"time offset {t['time_offset_ms']:+.3f} +- {t['time_offset_std_ms']:.3f} ms, drift "
+            f"{t['clock_drift_ppm']:+.2f} +- {t['clock_drift_std_ppm']:.2f} ppm",
+        )
     if not result["converged"]:
         warnings.warn(
             "the refinement did not converge; the result is not the optimum.",
@@ -559,6 +672,9 @@ def main(argv: list[str] | None = None) -> int:
             _log(args.quiet, f"wrote {args.report}")
     except hecal.DegenerateMotionError as e:
         print(f"hecal: error: degenerate motion: {e}", file=sys.stderr)
+        return EXIT_DEGENERATE
+    except hecal.TimingNotObservableError as e:
+        print(f"hecal: error: time offset not determined: {e}", file=sys.stderr)
         return EXIT_DEGENERATE
     except hecal.InconsistentDataError as e:
         print(f"hecal: error: inconsistent data: {e}", file=sys.stderr)
