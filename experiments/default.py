@@ -19,7 +19,7 @@ Four parts, each written under ``OUT`` (default ``results/default``) and each re
 
 5. ``OUT/planning.zarr``: pose planning on the seed's rig (:mod:`experiments.pose_planning`):
    planned against random and star poses, the poses needed for 0.1 deg / 0.5 mm, realised
-   against predicted error over Monte Carlo trials (rewritten on every run: about a minute).
+   against predicted error over Monte Carlo trials (kept when resumed, like parts 2 and 3).
 
 Then ``OUT/report.html`` (:func:`experiments.report.write_report`).
 """
@@ -290,7 +290,12 @@ def run_default(out=None, quick: bool = False, scheduler=None, progress: bool = 
     from .pose_planning import planning_case
 
     t0 = time.perf_counter()
-    ds = planning_case(out / "planning.zarr", quick=quick)
+    key = spec.science_hash() + ("q" if quick else "")
+    if _done(out / "planning.zarr", key):  # resumed: the part is not computed again
+        ds = xr.open_zarr(out / "planning.zarr", consolidated=False).load()
+    else:
+        ds = planning_case(None, quick=quick)
+        _write(ds, out / "planning.zarr", key)
     tr = ds["trace_rotation_deg2"].values
     print(
         f"      predicted trace of X's rotation covariance, planned / random median / star: "

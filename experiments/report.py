@@ -536,6 +536,46 @@ def _dynid_sweep_section(ds: xr.Dataset, spec) -> str:
     return "\n".join(parts)
 
 
+def _planning_section(ds: xr.Dataset) -> str:
+    """Pose planning on the seed's rig (:mod:`experiments.pose_planning`): the predicted trace
+    of X's covariance for planned, random and star poses, the poses each needs to reach the
+    target, and the realised against predicted MSE of the ML estimate on the planned poses."""
+    labels = {"planned": "planned (D-optimal, exchange)", "random_median": "random (median)",
+              "star17": "17-pose star"}  # fmt: skip
+    rows = []
+    for k, d in enumerate(ds.design.values):
+        need = float(ds.poses_needed.values[k])
+        rows.append(
+            [
+                labels.get(str(d), str(d)),
+                float(ds.trace_rotation_deg2.values[k]),
+                float(ds.trace_translation_mm2.values[k]),
+                "not reached" if need < 0 or not np.isfinite(need) else f"{need:g}",
+            ]
+        )
+    a = ds.attrs
+    note = (
+        f"<p>{a['n_candidates']} candidate poses ({html.escape(str(a['candidates']))}); "
+        f"{a['n_poses']} poses per design; random: median of {a['random_draws']} draws. "
+        f"Star poses refused by the rig: {html.escape(a['star_rejected'] or 'none')}. "
+        f"On the planned poses, over {a['mc_trials']} Monte Carlo trials of the ML estimate, "
+        f"realised / predicted MSE of X is {a['mc_rotation_ratio']:.3f} (rotation) and "
+        f"{a['mc_translation_ratio']:.3f} (translation); whitened chi-square per degree of "
+        f"freedom {a['mc_whitened']:.3f} ({a['mc_dof']} dof). "
+        f"{html.escape(a['target_message'])}</p>"
+    )
+    return (
+        "<h2>Pose planning on the seed's rig</h2>"
+        + note
+        + _table(
+            "table-planning",
+            "Predicted covariance of X and poses needed to reach the target",
+            ["design", "trace rotation (deg^2)", "trace translation (mm^2)", "poses needed"],
+            rows,
+        )
+    )
+
+
 _CSS = (
     "body{font-family:sans-serif;max-width:1200px;margin:auto}table{border-collapse:collapse;"
     "font-size:12px}td,th{border:1px solid #bbb;padding:2px 6px;text-align:right}"
@@ -564,6 +604,10 @@ def build_report(results) -> str:
     if (results / "dynid.zarr").exists():
         parts.append(
             _dynid_section(xr.open_zarr(results / "dynid.zarr", consolidated=False).load())
+        )
+    if (results / "planning.zarr").exists():
+        parts.append(
+            _planning_section(xr.open_zarr(results / "planning.zarr", consolidated=False).load())
         )
     dyn_dir = results / "dynid_sweep"
     if (dyn_dir / SPEC_FILE).exists():

@@ -30,6 +30,7 @@ TABLES = (
     "table-torque-rmse",
     "table-dynid-impairments",
     "table-dynid-residual",
+    "table-planning",
 )
 
 
@@ -116,6 +117,13 @@ def test_report_numbers_come_from_the_results_on_disk(quick_study):
         assert float(rows[label][2]) == pytest.approx(100 * cover, rel=1e-3)
     if not dyn.attrs["residual_used"]:
         np.testing.assert_array_equal(dyn.tau_predicted_residual, dyn.tau_predicted)
+    # Pose planning: the table's traces are the store's
+    plan = xr.open_zarr(out / "planning.zarr", consolidated=False).load()
+    rows = _table(text, "table-planning")[1:]
+    assert len(rows) == plan.sizes["design"]
+    for r, k in zip(rows, range(plan.sizes["design"]), strict=True):
+        assert float(r[1]) == pytest.approx(float(plan.trace_rotation_deg2[k]), rel=1e-3)
+        assert float(r[2]) == pytest.approx(float(plan.trace_translation_mm2[k]), rel=1e-3)
     # The dynid impairment sweep: one row per cell, its medians recomputed from its zarr store;
     # more torque noise, larger parameter error.
     dsw = open_results(out / "dynid_sweep")
