@@ -10,6 +10,7 @@ SCRIPTS = {
     "hecal_refine_evidence": "OpenCV protocol, CRLB efficiency",
     "hecal_coverage": "Laplace / posterior coverage",
     "hecal_screw_evidence": "screw-axis solver vs the bound, speed, consistency",
+    "hecal_time_evidence": "clock offset and drift with X and Z: bound, coverage, ethz",
     "hecal_planning_evidence": "planned vs random vs star poses, realised vs predicted, online",
     "dynid_panda": "real Panda log, held-out torques",
     "dynid_residual_evidence": "Panda log with and without the high-order residual",
