@@ -157,8 +157,15 @@ def _identify(args) -> int:
         f"{est.condition_number:.4g}; fit relative error "
         f"{100 * dynid.relative_error(pred, samples.tau):.3f} %"
     )
+    if est.active_constraints:
+        print("physical optimum on the boundary: " + "; ".join(est.active_constraints))
     if est.converged is False:
-        print("warning: the physical estimate did not converge within max_steps", file=sys.stderr)
+        print(
+            f"warning: the physical estimate stopped after {est.n_steps} Newton steps with a "
+            f"certified gap of {est.duality_gap:.3g} (whitened cost units; converged below "
+            "dynid.physical_fit.COST_TOL): raise max_steps in dynid.identify",
+            file=sys.stderr,
+        )
     print(f"wrote {args.out}")
     return 0
 

@@ -3,8 +3,9 @@ physically consistent, and the figures of merit :func:`rmse`, :func:`relative_er
 
 The model (regressor columns, base reduction, excitation check) is :mod:`dynid.problem`'s; the
 estimators are :func:`dynid.lsq.least_squares` (``"ols"``), Gautier's two-step
-:func:`dynid.lsq.weighted_least_squares` (``"wls"``) and the MAP estimate over log-Cholesky
-coordinates of :mod:`dynid.physical_fit` (``"physical"``), with the WLS weights; the result is a
+:func:`dynid.lsq.weighted_least_squares` (``"wls"``) and the convex estimate under the LMIs of
+physical consistency of :mod:`dynid.physical_fit` (``"physical"``, an interior point with a
+certified duality gap), with the WLS weights; the result is a
 :class:`dynid.identification.Identification`.
 
 - ``"ols"``: ``beta = argmin |Phi beta - tau|^2`` by QR. Covariance (Gautier 1991, and Swevers
@@ -87,8 +88,9 @@ def identify(
     ``setup``: a precomputed :func:`identification_setup` (overrides friction/eps/offsets/base).
     For ``"physical"``: ``initial`` a full vector ``[pi (10 n), Ia (n), friction]`` to start
     from (default: the robot's inertials and armature, the friction of the least-squares
-    estimate), ``prior_std`` the prior's width in log-Cholesky coordinates, ``max_steps`` the
-    Levenberg-Marquardt budget. ``residual``: a residual model (``dynid.HighOrderResidual()``)
+    estimate), ``prior_std`` the prior's width relative to each body's scale
+    (:func:`dynid.physical_fit.prior_widths`), ``max_steps`` the interior point's Newton
+    budget. ``residual``: a residual model (``dynid.HighOrderResidual()``)
     identified jointly with the base parameters of ``"ols"``/``"wls"`` (module docstring).
     Several logs: ``samples`` a list ``[samples_1, samples_2, ...]`` (different trajectories,
     days, payloads) of the same robot, identified together (:func:`_identify_logs`): one set of

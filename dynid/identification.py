@@ -39,7 +39,11 @@ class Identification(eqx.Module):
     * ``relative_std`` (% per base parameter, ``100 sigma_i / |beta_i|``), ``residual_std``
       (per joint, N m, on the identification samples), ``condition_number`` (of the base
       regressor on those samples), ``joint_weights`` (``1 / sigma_j`` used by WLS/physical).
-    * ``converged``/``n_steps``: the Levenberg-Marquardt status (``None`` for least squares).
+    * ``converged``/``n_steps``: for ``"physical"``, whether the certified sub-optimality
+      ``duality_gap`` (whitened cost units, :func:`dynid.physical_fit.solve_physical`) is below
+      :data:`dynid.physical_fit.COST_TOL`, and the Newton steps taken; ``active_constraints``
+      names the physical-consistency constraints the optimum lies on (a body's pseudo-inertia
+      at a rank limit, a coefficient at 0). ``None`` for least squares.
     * ``normal_equations``: for ``"physical"``, the weighted normal equations of the full
       regressor on the identification samples (``Phi^T S^-1 Phi``, ``Phi^T S^-1 tau``, float64),
       from which the estimate was computed and on which :func:`dynid.identification_posterior`
@@ -71,6 +75,8 @@ class Identification(eqx.Module):
     n_samples: int = eqx.field(static=True)
     converged: bool | None = eqx.field(static=True, default=None)
     n_steps: int | None = eqx.field(static=True, default=None)
+    active_constraints: tuple[str, ...] | None = eqx.field(static=True, default=None)
+    duality_gap: float | None = eqx.field(static=True, default=None)
     normal_equations: NormalEquations | None = None
     residual: ResidualFit | None = None
     log_noise_std: Array | None = None
@@ -194,6 +200,10 @@ class Identification(eqx.Module):
             "n_samples": self.n_samples,
             "converged": self.converged,
             "n_steps": self.n_steps,
+            "active_constraints": None
+            if self.active_constraints is None
+            else list(self.active_constraints),
+            "duality_gap": self.duality_gap,
         }
         if self.normal_equations is not None:
             d["normal_equations"] = {k: f(v) for k, v in self.normal_equations._asdict().items()}
@@ -243,6 +253,10 @@ class Identification(eqx.Module):
             n_samples=int(d["n_samples"]),
             converged=d["converged"],
             n_steps=d["n_steps"],
+            active_constraints=None
+            if d.get("active_constraints") is None
+            else tuple(d["active_constraints"]),
+            duality_gap=d.get("duality_gap"),
             normal_equations=_normal_equations_from_json(d.get("normal_equations")),
             residual=None
             if d.get("residual") is None

@@ -1,33 +1,39 @@
-"""The physically consistent estimate: maximum a-posteriori over log-Cholesky coordinates.
+"""The physically consistent estimate: a convex problem over the physical set, solved by a
+log-barrier interior point with a certified duality gap.
 
-The *full* parameter vector ``p = [pi (10 n), Ia (n), friction (n m)]`` (``setup.full_names``) is
-parametrised by ``theta`` (:func:`full_from_theta`): each pseudo-inertia ``U U^T`` is positive
-definite by construction (:mod:`dynid.physical`); rotor inertia, viscous and Coulomb coefficients
-are ``softplus`` of free variables, hence positive. With the WLS weights,
+The *full* parameter vector ``p = [pi (10 n), Ia (n), friction (n m)]`` (``setup.full_names``)
+is physical when every body's pseudo-inertia ``J_i(p)`` is positive semidefinite (Wensing, Kim
+and Slotine, RA-L 2018; :mod:`dynid.physical`) and the rotor inertias, viscous and Coulomb
+coefficients ``c_k`` are non-negative. ``J_i`` is linear in ``p``, so with the WLS weights
 
-    theta* = argmin  1/2 |S^-1/2 (Phi_full p(theta) - tau)|^2 + 1/2 |theta - theta_0|^2 / s_0^2.
+    p* = argmin  f0(p) = 1/2 |S^-1/2 (Phi_full p - tau)|^2 + 1/2 |(p - p0) / s|^2
+         subject to  J_i(p) >= 0 (PSD),  c_k >= 0
 
-``Phi_full = [W_rb, F]`` is linear in ``p``, so its normal equations ``G = Phi^T S^-1 Phi``,
-``b = Phi^T S^-1 tau`` are formed once (:func:`dynid.lsq.normal_equations`) and factored
-``G = R^T R`` (eigendecomposition, :func:`dynid.lsq.factor_normal_equations`); the
-Levenberg-Marquardt iterations (optimistix) then work on the small residual ``R p(theta) - z``
-(``P`` entries instead of ``M``). The prior term (``theta_0`` from the robot's own, e.g. CAD,
-parameters; ``s_0 = prior_std = 1``: a factor ``e`` in mass, a metre in centre of mass) fixes
-the directions the data do not see (the non-base combinations), and is negligible against the
-``M ~ 10^4-10^5`` data rows elsewhere. Compare: Wensing, Kim and Slotine, RA-L 2018; Rucker and
-Wensing, RA-L 2022; Gaz et al., RA-L 2019 (penalty-based feasibility for the same Panda).
-The covariance is the Laplace approximation at the optimum, pushed through ``p(theta)``.
+is a convex quadratic problem under linear matrix inequalities. ``Phi_full = [W_rb, F]`` is
+linear in ``p``, so its normal equations ``G = Phi^T S^-1 Phi``, ``b = Phi^T S^-1 tau`` are
+formed once (:func:`dynid.lsq.normal_equations`) and factored ``G = R^T R``
+(:func:`dynid.lsq.factor_normal_equations`): ``f0`` works on the small residual ``R p - z``.
+The Gaussian prior (centre ``p0`` from the robot's own, e.g. CAD, parameters corrected to the
+least-squares base parameters; widths :func:`prior_widths`) fixes the directions the data do
+not see (the non-base combinations) and makes ``f0`` strictly convex.
+
+When least squares is not physical the optimum lies on the boundary (a body whose mass lies on
+a plane, a friction coefficient at 0): :func:`solve_physical` follows the barrier's central
+path towards it and stops on a certified gap ``f0(p) - f0(p*) <= COST_TOL``, from an explicit
+dual point, whatever the boundary; the constraints it ends on are named in
+``Identification.active_constraints``. Compare: Wensing, Kim and Slotine, RA-L 2018 (the LMI
+and its semidefinite program); Gaz et al., RA-L 2019 (penalty-based feasibility for the same
+Panda); Boyd and Vandenberghe, *Convex Optimization*, ch. 11 (barrier method, duality gap).
+The covariance is the Laplace approximation at the estimate. The log-Cholesky chart of
+:mod:`dynid.physical` (:func:`full_from_theta`) gives the start and the posterior's coordinates.
 """
 
 from __future__ import annotations
 
 from typing import NamedTuple
 
-import equinox as eqx
-import jax
 import jax.numpy as jnp
 import numpy as np
-import optimistix as optx
 from jaxtyping import Array
 
 from dynid import physical
@@ -39,14 +45,14 @@ __all__ = [
     "full_from_theta",
     "theta_from_full",
     "PhysicalProblem",
-    "physical_residual",
+    "BarrierSolution",
     "COST_TOL",
     "solve_physical",
+    "prior_widths",
+    "active_constraint_names",
     "identify_physical",
     "default_initial",
 ]
-
-_DEBUG = False
 
 
 def full_from_theta(setup: IdentificationSetup, theta: Array) -> Array:
@@ -77,90 +83,244 @@ def theta_from_full(setup: IdentificationSetup, p: np.ndarray, floor: float = 1e
     return np.concatenate([lc, ia, fr])
 
 
-class PhysicalProblem(NamedTuple):
-    """The data of the physical estimate: the whitened factor ``R, z`` of the normal equations
-    (:func:`dynid.lsq.factor_normal_equations`) and the prior ``theta0``, ``prior_std``."""
-
-    R: Array
-    z: Array
-    theta0: Array
-    prior_std: Array
-
-
-def physical_residual(theta, args):
-    """Residual ``[R p(theta) - z, (theta - theta0) / prior_std]`` of ``args = (setup, prob)``."""
-    setup, prob = args
-    p = full_from_theta(setup, theta)
-    return jnp.concatenate([prob.R @ p - prob.z, (theta - prob.theta0) / prob.prior_std])
-
-
 def _positive_mask(setup: IdentificationSetup) -> np.ndarray:
-    """Entries of theta that pass through softplus (armature, viscous, Coulomb)."""
+    """Entries of the full vector that must be non-negative (armature, viscous, Coulomb)."""
     n, m, nonneg = full_layout(setup)
     return np.concatenate([np.zeros(10 * n, bool), np.ones(n, bool), nonneg])
 
 
-@eqx.filter_jit
-def _lm_block(setup, prob, theta, tol, block):
-    """``block`` Levenberg-Marquardt steps from ``theta``, then the projected Newton decrement.
-
-    optimistix stops on small steps in both ``theta`` and every residual entry; a coefficient
-    that the data push to zero (``softplus(raw) -> 0``, ``raw -> -inf``) keeps taking ever
-    smaller steps and never meets that test. The decrement ``g_F^T H_FF^-1 g_F`` over the free
-    entries (all but the positive ones already near zero with the gradient pointing outward, a
-    KKT condition) is the cost decrease a Newton step could still bring.
-    """
-    solver = optx.LevenbergMarquardt(rtol=tol, atol=tol)
-    sol = optx.least_squares(
-        physical_residual,
-        solver,
-        theta,
-        args=(setup, prob),
-        max_steps=block,
-        throw=False,
-    )
-    th = sol.value
-    r = physical_residual(th, (setup, prob))
-    J = jax.jacfwd(physical_residual)(th, (setup, prob))
-    g = J.T @ r
-    H = J.T @ J
-    pos = jnp.asarray(_positive_mask(setup))
-    at_bound = pos & (jax.nn.sigmoid(th) < 1e-2) & (g > 0)
-    free = ~at_bound
-    Hf = jnp.where(free[:, None] & free[None, :], H, jnp.eye(H.shape[0], dtype=H.dtype))
-    gf = jnp.where(free, g, 0.0)
-    dec = gf @ jnp.linalg.solve(Hf, gf)
-    ok = sol.result == optx.RESULTS.successful
-    return th, ok, sol.stats["num_steps"], dec, 0.5 * (r @ r), J
-
-
 #: cost units are whitened squared torque / 2 (one unit = one standard deviation in
-#: log-posterior terms): a change below this is statistically irrelevant
+#: log-posterior terms): a certified sub-optimality below this is statistically irrelevant
 COST_TOL = 1e-2
 
+#: barrier weight growth per centring; the central path's slack of an active constraint
+#: shrinks by this factor per stage, an inactive one's tends to its limit (ratio 1)
+_T_GROWTH = 10.0
 
-def solve_physical(setup, prob, theta, tol, max_steps, block=25):
-    """LM in blocks of ``block`` steps until converged or out of steps.
+#: centring stops when half the squared Newton decrement of the barrier problem is below this
+#: (the decrement bounds the distance to the centre in the barrier's own metric)
+_CENTRE_TOL = 1e-8
 
-    Converged: optimistix's own test, or a projected Newton decrement below :data:`COST_TOL`,
-    or a block of ``block`` steps that lowers the cost by less than :data:`COST_TOL`. The last
-    case is the common one on real data: when least squares is not physical, the constrained
-    optimum lies on the boundary of the PD cone, which the log-Cholesky chart puts at infinity
-    (only the prior keeps it finite), and LM approaches it with ever smaller gains; once those
-    gains are far below one standard deviation of the data the estimate is done.
-    Returns ``(theta, converged, steps, J)``."""
+
+class PhysicalProblem(NamedTuple):
+    """The convex problem ``min f0(p) = 1/2 |R p - z|^2 + 1/2 |(p - p0) / s|^2`` over physical
+    ``p``: the whitened factor ``R, z`` of the normal equations
+    (:func:`dynid.lsq.factor_normal_equations`), the prior's centre ``p0`` and widths ``s``."""
+
+    R: np.ndarray
+    z: np.ndarray
+    p0: np.ndarray
+    s: np.ndarray
+
+
+class BarrierSolution(NamedTuple):
+    """Result of :func:`solve_physical`.
+
+    ``p`` strictly feasible; ``gap`` a certified bound ``f0(p) - min f0 <= gap`` (the Lagrange
+    dual of the barrier's multipliers); ``converged = gap <= COST_TOL``; ``steps`` Newton
+    steps; ``t`` the last barrier weight; ``multipliers`` ``(Lambda (n, 4, 4), mu (k,))`` the
+    dual point; ``active_bodies (n,)`` how many eigenvalues of each pseudo-inertia, and
+    ``active_positive (k,)`` which positive entries, are on the boundary at the optimum (their
+    slack shrank like ``1 / t`` along the central path); ``hessian`` that of
+    ``f0 + barrier / t`` at ``p``."""
+
+    p: np.ndarray
+    gap: float
+    converged: bool
+    steps: int
+    t: float
+    multipliers: tuple
+    active_bodies: np.ndarray
+    active_positive: np.ndarray
+    hessian: np.ndarray
+
+
+_E = np.asarray(physical.pseudo_inertia(np.eye(10)))  # J(pi) = sum_a pi_a E_a (linear)
+
+
+def _barrier(p, n, pos):
+    """``-sum log det J_i(p) - sum log c_k`` with gradient and Hessian; ``None`` if infeasible.
+
+    For the linear map ``J = sum_a pi_a E_a``: ``d/dpi_a = -tr(J^-1 E_a)``,
+    ``d2/dpi_a dpi_b = tr(J^-1 E_a J^-1 E_b)`` (Boyd & Vandenberghe, sec. 11.6)."""
+    J = np.einsum("na,aij->nij", p[: 10 * n].reshape(n, 10), _E)
+    c = p[pos]
+    try:
+        Lc = np.linalg.cholesky(J)
+    except np.linalg.LinAlgError:
+        return None
+    if np.any(c <= 0):
+        return None
+    val = -2.0 * np.sum(np.log(np.diagonal(Lc, axis1=1, axis2=2))) - np.sum(np.log(c))
+    Ji = np.linalg.inv(J)
+    M = np.einsum("nij,ajk->naik", Ji, _E)
+    g = np.zeros_like(p)
+    g[: 10 * n] = -np.einsum("naii->na", M).reshape(-1)
+    g[pos] = -1.0 / c
+    H = np.zeros((p.size, p.size))
+    Hb = np.einsum("naij,nbji->nab", M, M)
+    for i in range(n):
+        H[10 * i : 10 * i + 10, 10 * i : 10 * i + 10] = Hb[i]
+    k = np.flatnonzero(pos)
+    H[k, k] = 1.0 / c**2
+    return val, g, H, J, Ji
+
+
+def solve_physical(setup, prob: PhysicalProblem, p, max_steps) -> BarrierSolution:
+    """Log-barrier interior point for the convex physical estimate (Boyd & Vandenberghe,
+    *Convex Optimization*, sec. 11.3 and 11.6; the LMI form is Wensing, Kim and Slotine 2018).
+
+    Minimises ``t f0(p) - sum_i log det J_i(p) - sum_k log c_k`` by Newton's method (exact
+    Hessian; feasibility kept by backtracking) for ``t`` growing by :data:`_T_GROWTH` from
+    ``m / (f0(p) - min f0 unconstrained)``, ``m = 4 n + k`` the barrier's degree. At any
+    strictly feasible ``p``, ``Lambda_i = J_i^-1 / t`` and ``mu_k = 1 / (t c_k)`` are dual
+    feasible (PSD, positive) and, ``J`` and ``c`` being linear in ``p`` with ``f0`` quadratic
+    with Hessian ``H0``, their dual function is in closed form, which bounds the
+    sub-optimality by
+
+        gap = m / t + 1/2 (g0 - a)^T H0^-1 (g0 - a),   a = sum_i A_i^*(Lambda_i) + mu,
+
+    ``g0 = grad f0(p)`` (the second term is the stationarity residual; 0 on the central path).
+    Stops once ``gap <= COST_TOL`` (converged) or after ``max_steps`` Newton steps."""
+    n = setup.robot.n_joints
+    pos = _positive_mask(setup)
+    m_bar = 4 * n + int(pos.sum())
+    R, z, p0, s = (np.asarray(x, dtype=np.float64) for x in prob)
+    W = 1.0 / s**2
+    H0 = R.T @ R + np.diag(W)
+    L0 = np.linalg.cholesky(H0)
+    solve0 = lambda v: np.linalg.solve(L0.T, np.linalg.solve(L0, v))  # noqa: E731
+    Rtz = R.T @ z
+
+    def f0(x):
+        r = R @ x - z
+        d = (x - p0) / s
+        return 0.5 * (r @ r + d @ d)
+
+    def grad0(x):
+        return R.T @ (R @ x) - Rtz + W * (x - p0)
+
+    p = np.asarray(p, dtype=np.float64).copy()
+    p_free = solve0(Rtz + W * p0)
+    t = m_bar / max(f0(p) - f0(p_free), m_bar * COST_TOL)
     steps = 0
-    last = np.inf
+    slack_prev = None
+
+    def certificate(x, t, bar):
+        a = -bar[1] / t  # sum_i A_i^*(J_i^-1 / t) + mu: the dual point's linear term
+        res = grad0(x) - a
+        return m_bar / t + 0.5 * res @ solve0(res)
+
+    bar = _barrier(p, n, pos)
+    if bar is None:
+        raise ValueError("the starting point is not strictly physical (pass one inside)")
     while True:
-        theta, ok, k, dec, cost, J = _lm_block(setup, prob, theta, tol, block)
-        steps += int(k)
-        cost = float(cost)
-        if _DEBUG:
-            print("LM block", steps, bool(ok), float(dec), cost)
-        converged = bool(ok) or float(dec) < COST_TOL or last - cost < COST_TOL
-        if converged or steps >= max_steps:
-            return theta, converged, steps, J
-        last = cost
+        # centre for this t
+        while steps < max_steps:
+            val, gb, Hb, _, _ = bar
+            g = t * grad0(p) + gb
+            H = t * H0 + Hb
+            dx = -np.linalg.solve(H, g)
+            dec = -(g @ dx)
+            if 0.5 * dec <= _CENTRE_TOL:
+                break
+            phi = t * f0(p) + val
+            step = 1.0
+            while True:
+                trial = _barrier(p + step * dx, n, pos)
+                ok = trial is not None
+                if ok and t * f0(p + step * dx) + trial[0] <= phi - 0.25 * step * dec:
+                    break
+                step *= 0.5
+                if step < 1e-12:
+                    trial = None
+                    break
+            steps += 1
+            if trial is None:
+                break  # rounding: the centre is as good as float64 makes it
+            p = p + step * dx
+            bar = trial
+        gap = certificate(p, t, bar)
+        J = bar[3]
+        slack = (np.linalg.eigvalsh(J), p[pos].copy())
+        # two centres at least: the active set is read from the slack's rate between them
+        if (gap <= COST_TOL and slack_prev is not None) or steps >= max_steps:
+            break
+        slack_prev = slack
+        t *= _T_GROWTH
+    # Active: slack that shrank like 1 / t over the last stage (ratio below the geometric
+    # midpoint between 1 / _T_GROWTH, the active constraints' rate, and 1, the inactive ones').
+    cut = 1.0 / np.sqrt(_T_GROWTH)
+    if slack_prev is None:
+        act_b = np.zeros(n, int)
+        act_c = np.zeros(int(pos.sum()), bool)
+    else:
+        act_b = np.sum(slack[0] < cut * slack_prev[0], axis=1)
+        act_c = slack[1] < cut * slack_prev[1]
+    _, gb, Hb, J, Ji = bar
+    return BarrierSolution(
+        p=p,
+        gap=float(gap),
+        converged=bool(gap <= COST_TOL),
+        steps=steps,
+        t=float(t),
+        multipliers=(Ji / t, -gb[pos] / t),
+        active_bodies=act_b,
+        active_positive=act_c,
+        hessian=H0 + Hb / t,
+    )
+
+
+def prior_widths(setup: IdentificationSetup, p0: np.ndarray, prior_std: float) -> np.ndarray:
+    """Widths ``s`` of the Gaussian prior around ``p0``, relative to the body's own scale (as
+    Rucker and Wensing's chart with unit width is: "a factor e in mass"): ``prior_std`` times
+    ``m0`` for the mass, ``m0 r0`` for ``m c``, ``m0 r0^2`` for the inertia, with ``r0 =
+    sqrt(tr Sigma0 / m0)`` the body's radius of gyration about its frame origin; for the
+    armature and friction ``prior_std`` times ``max(|p0_k|, median |p0| of the joint terms)``.
+    It only decides the directions the data do not see (the non-base combinations): next to
+    ``M ~ 10^4`` data rows it is negligible elsewhere."""
+    n = setup.robot.n_joints
+    p0 = np.asarray(p0, dtype=np.float64)
+    pi = p0[: 10 * n].reshape(n, 10)
+    mass = np.maximum(pi[:, 0], 1e-6)
+    tr_sigma = 0.5 * (pi[:, 4] + pi[:, 6] + pi[:, 9])  # tr Sigma = tr I / 2
+    r0 = np.sqrt(np.maximum(tr_sigma, 1e-12) / mass)
+    rb = np.concatenate(
+        [
+            mass[:, None],
+            np.repeat((mass * r0)[:, None], 3, 1),
+            np.repeat((mass * r0**2)[:, None], 6, 1),
+        ],
+        1,
+    ).reshape(-1)
+    rest = np.abs(p0[10 * n :])
+    rest = np.maximum(rest, max(float(np.median(rest)), 1e-6))
+    return prior_std * np.concatenate([rb, rest])
+
+
+def active_constraint_names(setup: IdentificationSetup, sol: BarrierSolution) -> tuple:
+    """Names of the constraints active at the optimum: ``"link_3: pseudo-inertia rank 3 (a
+    body thin along [0.00, 1.00, 0.00])"`` (one zero eigenvalue: the mass lies on a plane
+    whose normal is the eigenvector's direction part), ``rank 2`` (a line), ``rank 1`` (a
+    point), ``rank 0`` (no mass); ``"joint_2.coulomb >= 0"`` for a positive coefficient."""
+    n = setup.robot.n_joints
+    out = []
+    J = np.linalg.inv(sol.multipliers[0])  # Lambda_i = J_i^-1 / t, so this is t J_i
+    for i in range(n):
+        k = int(sol.active_bodies[i])
+        if k == 0:
+            continue
+        body = setup.full_names[10 * i].rsplit(".", 1)[0]
+        what = {1: "a plane", 2: "a line", 3: "a point", 4: "no mass"}[k]
+        name = f"{body}: pseudo-inertia rank {4 - k} ({what}"
+        if k == 1:
+            w, V = np.linalg.eigh(J[i])
+            v = V[:3, 0] / max(np.linalg.norm(V[:3, 0]), 1e-300)
+            name += ", thin along [" + ", ".join(f"{x:.2f}" for x in v) + "] in its frame"
+        out.append(name + ")")
+    names = np.asarray(setup.full_names)[_positive_mask(setup)]
+    out += [f"{nm} >= 0" for nm, a in zip(names, sol.active_positive, strict=True) if a]
+    return tuple(out)
 
 
 def identify_physical(setup, Phi_f, tau, w, wls, cond, initial, prior_std, max_steps, bar):
@@ -181,28 +341,26 @@ def identify_physical(setup, Phi_f, tau, w, wls, cond, initial, prior_std, max_s
             "[10 inertial per link, Ia per joint, friction coefficients per joint]"
         )
     dtype = Phi_f.dtype
-    theta0 = jnp.asarray(theta_from_full(setup, initial), dtype)
+    # the start (and prior centre): initial moved strictly inside the physical set
+    p0 = np.asarray(full_from_theta(setup, jnp.asarray(theta_from_full(setup, initial))))
     prob = PhysicalProblem(
-        jnp.asarray(R, dtype), jnp.asarray(z, dtype), theta0, jnp.asarray(prior_std, dtype)
+        np.asarray(R, np.float64), np.asarray(z, np.float64), p0, prior_widths(setup, p0, prior_std)
     )
-    eps = float(jnp.finfo(dtype).eps)
-    tol = max(1e-10, 10 * eps)
-    theta, ok, steps, J = solve_physical(setup, prob, theta0, tol, max_steps)
-    bar("physical (Levenberg-Marquardt)")
-    p = full_from_theta(setup, theta)
-    # Laplace covariance on theta pushed through p(theta) and the base projection.
-    Jn = np.asarray(J, dtype=np.float64)
-    cov_theta = np.linalg.pinv(Jn.T @ Jn)
-    Jp = np.asarray(jax.jacfwd(lambda t: full_from_theta(setup, t))(theta), dtype=np.float64)
-    cov_p = Jp @ cov_theta @ Jp.T
+    sol = solve_physical(setup, prob, p0, max_steps)
+    bar("physical (interior point)")
+    p = sol.p
+    # Laplace covariance: the inverse Hessian of f0 + barrier / t at the estimate (the barrier
+    # term pins the directions held by active constraints, as the boundary does)
+    cov_p = np.linalg.inv(sol.hessian)
+    cov_p = 0.5 * (cov_p + cov_p.T)
     Kf = full_to_base(setup)
-    beta = Kf @ np.asarray(p, dtype=np.float64)
-    r = np.asarray(tau) - np.einsum("tnp,p->tn", np.asarray(Phi_f), np.asarray(p))
+    beta = Kf @ p
+    r = np.asarray(tau) - np.einsum("tnp,p->tn", np.asarray(Phi_f), p)
     resid_std = np.sqrt(np.sum(r * r, axis=0) / (T - len(setup.names) / n))
     return Identification(
         setup=setup,
         method="physical",
-        parameters=p,
+        parameters=jnp.asarray(p, dtype),
         covariance=jnp.asarray(cov_p, dtype),
         names=setup.full_names,
         base_parameters=jnp.asarray(beta, dtype),
@@ -211,9 +369,11 @@ def identify_physical(setup, Phi_f, tau, w, wls, cond, initial, prior_std, max_s
         joint_weights=w,
         condition_number=cond,
         n_samples=T,
-        converged=bool(ok),
-        n_steps=int(steps),
+        converged=sol.converged,
+        n_steps=int(sol.steps),
         normal_equations=ne,
+        active_constraints=active_constraint_names(setup, sol),
+        duality_gap=sol.gap,
     )
 
 

@@ -2,18 +2,20 @@
 
 The sampler runs over the log-Cholesky coordinates ``theta`` of :mod:`dynid.physical_fit` (every
 sample is a physically consistent robot: PD pseudo-inertias, positive rotor inertia, viscous and
-Coulomb friction). The log-posterior is the one the ``"physical"`` estimate maximises,
+Coulomb friction). The log-posterior has the ``"physical"`` estimate's data term,
 
     log p(theta | data) = -1/2 |R p(theta) - z|^2 - 1/2 |theta - theta_0|^2 / s_0^2 + const,
 
 with ``R^T R = Phi^T S^-1 Phi``, ``R^T z = Phi^T S^-1 tau`` the whitened normal equations of
 the identification samples (noise standard deviations ``S^1/2`` fixed at the estimate's
-per-joint values), which the identification keeps (``Identification.normal_equations``), and
-the same prior. It is one ``jax.jit(jax.vmap(...))`` call per ensemble
-update. Walkers start from the Laplace approximation at the estimate. The sampling machinery
-(padding to a fixed batch, seeding, integrated autocorrelation time, acceptance, the
-chain-too-short warning when the kept chain is shorter than 50 autocorrelation times) is
-:func:`hecal.mcmc.sample_ensemble`'s.
+per-joint values), which the identification keeps (``Identification.normal_equations``), and a
+Gaussian prior in the chart centred at the estimate, ``theta_0 = theta(p_hat)``, of width
+``prior_std`` (the chart's coordinates have no boundary to sample against; the estimate's own
+prior, :func:`dynid.physical_fit.prior_widths`, is on ``p``). It is one
+``jax.jit(jax.vmap(...))`` call per ensemble update. Walkers start from the Laplace approximation at
+the estimate. The sampling machinery (padding to a fixed batch, seeding, integrated autocorrelation
+time, acceptance, the chain-too-short warning when the kept chain is shorter than 50 autocorrelation
+times) is :func:`hecal.mcmc.sample_ensemble`'s.
 """
 
 from __future__ import annotations

@@ -13,6 +13,7 @@ import pytest
 import dynid
 from dynid import physical
 from dynid.friction import gaz_friction
+from dynid.physical_fit import COST_TOL
 
 # Gaz et al. (RA-L 2019) sigmoid friction, from marcocognetti/FrankaEmikaPandaDynModel,
 # matlab/dyn_model_panda/get_FrictionTorque.m (rows: phi1 = A, phi3 = qdot offset, phi2 = alpha).
@@ -83,7 +84,11 @@ def test_gaz_published_parameters_on_the_same_split(panda, wls):
 
 def test_physical_estimate_is_consistent_and_close_to_least_squares(panda, wls):
     robot, setup, s_train, s_test, tau_ref = panda
-    est = dynid.identify(robot, s_train, method="physical", setup=setup, max_steps=50)
+    est = dynid.identify(robot, s_train, method="physical", setup=setup)
+    # least squares is not physical here: the optimum is on the boundary, and the certified
+    # gap still closes (dynid.physical_fit.solve_physical), with the constraints named
+    assert est.converged and est.duality_gap <= COST_TOL, (est.n_steps, est.duality_gap)
+    assert any("pseudo-inertia rank" in a for a in est.active_constraints)
     n = 7
     pi = np.asarray(est.parameters[: 10 * n]).reshape(n, 10)
     assert np.all(np.asarray(physical.pseudo_inertia_eigenvalues(pi))[:, 0] > 0)
