@@ -65,7 +65,10 @@ def evaluate(robot, setup, train, test, label):
         est = dynid.identify(robot, s_tr, method=method, setup=setup, max_steps=100)
         extra = f"cond {est.condition_number:.1f}"
         if method == "physical":
-            extra += f", LM steps {est.n_steps}, converged {est.converged}"
+            extra += (
+                f", Newton steps {est.n_steps}, gap {est.duality_gap:.2g}, converged "
+                f"{est.converged}, {len(est.active_constraints)} active constraints"
+            )
         rows.append((f"ours {method}", est.predict(s_te.q, s_te.qd, s_te.qdd), ref, extra))
     tau_gaz = np.asarray(robot.without_friction().inverse_dynamics(s_te.q, s_te.qd, s_te.qdd))
     tau_gaz = tau_gaz + np.asarray(gaz_friction(s_te.qd, PHI1, PHI2, PHI3))
