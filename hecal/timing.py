@@ -110,8 +110,11 @@ class TimeModel(eqx.Module):
 
     Attributes:
         spline: the interpolant of the faster stream (``interpolated``: ``"robot"`` or
-            ``"sensor"``), on its own clock.
-        stamps: ``(N,)`` own-clock stamps of the slower stream's samples that are paired (s).
+            ``"sensor"``), on its own clock minus ``t0``.
+        stamps: ``(N,)`` own-clock stamps minus ``t0`` of the slower stream's samples that are
+            paired (s). Times are kept relative to ``t0``: recorded stamps are often seconds
+            since 1970, whose float64 resolution (0.2 us at 1.5e9 s) would quantise the
+            offset's corrections and leave the cost a staircase in it.
         poses: ``(N, 4, 4)`` those samples' poses (robot poses ``T_base_gripper`` or sensor
             poses, as passed).
         t0: ``t_robot[0]`` (s, robot clock), the origin of the drift.
@@ -157,19 +160,24 @@ class TimeModel(eqx.Module):
         one = jnp.ones((), dtype or self.stamps.dtype)
         return jnp.stack([one, one / self.duration])
 
-    def robot_times(self, phi: Float[Array, " 2"]) -> Float[Array, " N"]:
-        """Robot-clock instants (s) of the pairs under ``phi``."""
+    def _since_t0(self, phi: Float[Array, " 2"]) -> Float[Array, " N"]:
+        """The instants where the spline is evaluated, on its clock, minus ``t0`` (s)."""
         tau, delta = phi[0], phi[1] / self.duration
         if self.interpolated == "robot":  # stamps on the sensor clock
-            return self.t0 + (self.stamps - self.t0 - tau) / (1 + delta)
-        return self.stamps
+            return (self.stamps - tau) / (1 + delta)
+        return self.stamps + tau + delta * self.stamps
+
+    def robot_times(self, phi: Float[Array, " 2"]) -> Float[Array, " N"]:
+        """Robot-clock instants (s) of the pairs under ``phi``."""
+        if self.interpolated == "robot":
+            return self.t0 + self._since_t0(phi)
+        return self.t0 + self.stamps
 
     def streams(self, phi: Float[Array, " 2"]):
         """``(T_robot, T_sensor)``, ``(N, 4, 4)`` each, paired under ``phi`` (differentiable)."""
-        tau, delta = phi[0], phi[1] / self.duration
         if self.interpolated == "robot":
-            return self.spline(self.robot_times(phi)), self.poses
-        return self.poses, self.spline(self.stamps + tau + delta * (self.stamps - self.t0))
+            return self.spline(self._since_t0(phi)), self.poses
+        return self.poses, self.spline(self._since_t0(phi))
 
     def pairs(self, setup: str, phi: Float[Array, " 2"]):
         """``(A, B)`` of ``setup`` paired under ``phi`` (JAX, differentiable in ``phi``)."""
@@ -288,8 +296,8 @@ def build_time_model(
         window = 1 if quiet else max(1, int(round(0.5 * slow / min(dr, ds))))
     dtype = T_fast.dtype
     return TimeModel(
-        spline=PoseSpline.fit(t_fast, T_fast, window),
-        stamps=jnp.asarray(stamps[keep], dtype),
+        spline=PoseSpline.fit(t_fast - t0, T_fast, window),
+        stamps=jnp.asarray(stamps[keep] - t0, dtype),
         poses=jnp.asarray(poses[keep]),
         t0=jnp.asarray(t0, dtype),
         duration=jnp.asarray(max(float(t_r[-1] - t_r[0]), slow), dtype),
