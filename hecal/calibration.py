@@ -137,21 +137,8 @@ _z_from_x_jit = jax.jit(axzb.z_from_x)
 
 
 def _unpad(est: Estimate, n: int) -> Estimate:
-    return Estimate(
-        X=est.X,
-        Z=est.Z,
-        converged=est.converged,
-        identifiable=est.identifiable,
-        rank=est.rank,
-        cost=est.cost,
-        num_steps=est.num_steps,
-        dof=est.dof,
-        sigma2=est.sigma2,
-        covariance=est.covariance,
-        null_space=est.null_space,
-        residuals=est.residuals[: 6 * n],
-        inliers=est.inliers[:n],
-    )
+    """``est`` without the zero-weight measurements that padded ``n`` to its bucket."""
+    return dataclasses.replace(est, residuals=est.residuals[: 6 * n], inliers=est.inliers[:n])
 
 
 def _finite(X, Z) -> bool:

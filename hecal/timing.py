@@ -52,6 +52,7 @@ offset estimated inside the continuous-time batch maximum likelihood).
 
 from __future__ import annotations
 
+import dataclasses
 from typing import final
 
 import equinox as eqx
@@ -205,31 +206,11 @@ class TimeModel(eqx.Module):
     def subset(self, idx) -> TimeModel:
         """The model restricted to the pairs ``idx`` (indices or a boolean mask)."""
         idx = np.arange(self.n)[np.asarray(idx)]
-        return TimeModel(
-            spline=self.spline,
-            stamps=self.stamps[idx],
-            poses=self.poses[idx],
-            t0=self.t0,
-            duration=self.duration,
-            start=self.start,
-            kind=self.kind,
-            interpolated=self.interpolated,
-            reason=self.reason,
-        )
+        return dataclasses.replace(self, stamps=self.stamps[idx], poses=self.poses[idx])
 
     def fixed(self, reason: str) -> TimeModel:
         """The same pairing with the time parameters fixed at ``start``, for ``reason``."""
-        return TimeModel(
-            spline=self.spline,
-            stamps=self.stamps,
-            poses=self.poses,
-            t0=self.t0,
-            duration=self.duration,
-            start=self.start,
-            kind="fixed",
-            interpolated=self.interpolated,
-            reason=reason,
-        )
+        return dataclasses.replace(self, kind="fixed", reason=reason)
 
 
 def build_time_model(
