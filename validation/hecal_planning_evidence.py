@@ -29,11 +29,9 @@ import time
 import jax
 import numpy as np
 
-jax.config.update("jax_enable_x64", True)
-
-import hecal  # noqa: E402
-from experiments import pose_planning as pp  # noqa: E402
-from hecal.se3 import numpy_exp, numpy_log  # noqa: E402
+import hecal
+from experiments import pose_planning as pp
+from hecal.se3 import numpy_exp, numpy_log
 
 
 def _traces(F):
@@ -46,6 +44,7 @@ def main(argv=None) -> None:
     ap.add_argument("--trials", type=int, default=200)
     ap.add_argument("--n", type=int, default=12)
     args = ap.parse_args(argv)
+    jax.config.update("jax_enable_x64", True)  # here, not at import (tests import the scripts)
     t0 = time.perf_counter()
     rig = pp.seed_rig()
     cand = pp.seed_candidates(rig, n_random=400)
