@@ -220,11 +220,19 @@ def refine_arrays(
     )
     r, cost, sigma2, cov, stationary, dof = _laplace(A, B, X, Z, noise, w, c2, robust)
     del ok  # LM's own step test can miss a stall at the optimum; one criterion for every solver
+    return _laplace_estimate(
+        X, Z, cov, stationary & jnp.isfinite(cost), cost, steps, dof, r, sigma2, w
+    )
+
+
+def _laplace_estimate(X, Z, cov, converged, cost, steps, dof, r, sigma2, w, **extra) -> Estimate:
+    """The :class:`Estimate` of a point with its Laplace covariance ``cov`` (``extra``: the
+    time fields of a timed problem, whose ``covariance`` is the joint one's (X, Z) block)."""
     return Estimate(
         X=X,
         Z=Z,
-        covariance=cov.covariance,
-        converged=stationary & jnp.isfinite(cost),
+        covariance=extra.pop("covariance", cov.covariance),
+        converged=converged,
         cost=cost,
         num_steps=steps,
         dof=dof.astype(jnp.int32),
@@ -234,6 +242,7 @@ def refine_arrays(
         identifiable=cov.identifiable,
         null_space=cov.null_space,
         inliers=w > 0,
+        **extra,
     )
 
 
@@ -252,21 +261,8 @@ def evaluate(
     w = jnp.ones(n, A.dtype) if weights is None else jnp.asarray(weights, A.dtype)
     c2 = jnp.asarray(robust_mod.CHI2_6[0.95], A.dtype)
     r, cost, sigma2, cov, _, dof = _laplace(A, B, X, Z, noise, w, c2, None)
-    return Estimate(
-        X=X,
-        Z=Z,
-        covariance=cov.covariance,
-        converged=jnp.isfinite(cost),
-        cost=cost,
-        num_steps=jnp.zeros((), jnp.int32),
-        dof=dof.astype(jnp.int32),
-        residuals=r,
-        sigma2=sigma2,
-        rank=cov.rank,
-        identifiable=cov.identifiable,
-        null_space=cov.null_space,
-        inliers=w > 0,
-    )
+    steps = jnp.zeros((), jnp.int32)
+    return _laplace_estimate(X, Z, cov, jnp.isfinite(cost), cost, steps, dof, r, sigma2, w)
 
 
 def refine_fast(
@@ -538,20 +534,18 @@ def refine_time(
         robust,
         iterate,
     )
-    return Estimate(
-        X=X,
-        Z=Z,
+    return _laplace_estimate(
+        X,
+        Z,
+        cov,
+        stationary & jnp.isfinite(cost),
+        cost,
+        steps,
+        dof,
+        r,
+        sigma2,
+        w,
         covariance=joint[:12, :12],
-        converged=stationary & jnp.isfinite(cost),
-        cost=cost,
-        num_steps=steps,
-        dof=dof.astype(jnp.int32),
-        residuals=r,
-        sigma2=sigma2,
-        rank=cov.rank,
-        identifiable=cov.identifiable,
-        null_space=cov.null_space,
-        inliers=w > 0,
         time_offset=theta[0],
         clock_drift=theta[1],
         joint_covariance=joint,
