@@ -6,24 +6,13 @@ constant-twist trajectories, and synthetic streams with a known clock offset.
 
 import numpy as np
 import pytest
-import scipy.linalg
+from _rigid import se3_expm
 from scipy.spatial.transform import Rotation
 
 import hecal
 from hecal import lie
 from hecal.se3 import numpy_exp as _se3_exp
 from hecal.se3 import numpy_log as _se3_log
-
-
-def se3_expm(xi):
-    """SE(3) exp of jaxlie tangents ``(rho, omega)`` by the matrix exponential (independent)."""
-    xi = np.atleast_2d(xi)
-    M = np.zeros(xi.shape[:-1] + (4, 4))
-    M[..., :3, 3] = xi[..., :3]
-    w = xi[..., 3:]
-    M[..., 0, 1], M[..., 0, 2], M[..., 1, 2] = -w[..., 2], w[..., 1], -w[..., 0]
-    M[..., 1, 0], M[..., 2, 0], M[..., 2, 1] = w[..., 2], -w[..., 1], w[..., 0]
-    return scipy.linalg.expm(M)
 
 
 def poses_at(t):

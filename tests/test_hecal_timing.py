@@ -14,7 +14,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-import scipy.linalg
+from _rigid import se3_expm
 from scipy.stats import binom
 
 import hecal
@@ -24,17 +24,6 @@ from hecal.timing import build_time_model
 
 NOISE = dict(rot_A=1e-4, trans_A=1e-4, rot_B=2e-3, trans_B=2.5e-4)  # the default study's
 DESIGN = dict(duration=10.0, robot_rate=250.0, sensor_rate=20.0, sensor_jitter=0.002)
-
-
-def se3_expm(xi):
-    """SE(3) exp of jaxlie tangents ``(rho, omega)`` by the matrix exponential (independent)."""
-    xi = np.atleast_2d(xi)
-    M = np.zeros(xi.shape[:-1] + (4, 4))
-    M[..., :3, 3] = xi[..., :3]
-    w = xi[..., 3:]
-    M[..., 0, 1], M[..., 0, 2], M[..., 1, 2] = -w[..., 2], w[..., 1], -w[..., 0]
-    M[..., 1, 0], M[..., 2, 0], M[..., 2, 1] = w[..., 2], -w[..., 1], w[..., 0]
-    return np.stack([scipy.linalg.expm(m) for m in M.reshape(-1, 4, 4)]).reshape(M.shape)
 
 
 _eval = jax.jit(lambda spline, t: spline(t))
