@@ -18,7 +18,8 @@ later ones; tests/test_layers.py checks that the imports form no cycle):
 * :mod:`dynid.base` base parameters; :mod:`dynid.excitation`, :mod:`dynid.log`,
   :mod:`dynid.samples` (preprocessing);
 * identification: :mod:`dynid.problem` (setup, regressor, checks), :mod:`dynid.residual` (a
-  high-order neural residual beside the rigid body), :mod:`dynid.identification`
+  high-order neural residual beside the rigid body), :mod:`dynid.selection` (cutoff, Coulomb
+  smoothing and friction model by blocked cross-validation), :mod:`dynid.identification`
   (the result), :mod:`dynid.physical_fit`, :mod:`dynid.estimate` (:func:`identify`),
   :mod:`dynid.posterior`; :mod:`dynid.cli`.
 """
@@ -74,6 +75,7 @@ from dynid.residual import (
     online_step,
 )
 from dynid.samples import Samples, estimate_torque_delay, preprocess
+from dynid.selection import Selection, select_defaults
 from dynid.transmission import Transmission
 
 __all__ = [
@@ -132,4 +134,7 @@ __all__ = [
     "online_step",
     # --- motors, gears and coupled wrists
     "Transmission",
+    # --- defaults chosen by blocked cross-validation
+    "select_defaults",
+    "Selection",
 ]

@@ -29,6 +29,7 @@ and the rigid-body estimate is returned unchanged (with the fit's figures in ``.
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Literal, NamedTuple
 
 import equinox as eqx
@@ -38,6 +39,7 @@ from jaxtyping import Array
 
 from dynid.friction import FrictionModel
 from dynid.identification import Identification
+from dynid.log import JointLog
 from dynid.lsq import least_squares, weighted_least_squares
 from dynid.physical_fit import identify_physical
 from dynid.problem import (
@@ -52,6 +54,7 @@ from dynid.problem import (
 )
 from dynid.residual import warn_not_helpful
 from dynid.robot import Robot
+from dynid.selection import Selection, select_defaults
 from dynid.transmission import motor_columns
 
 __all__ = ["identify", "rmse", "relative_error"]
@@ -63,8 +66,8 @@ def identify(
     robot: Robot,
     samples,
     method: Method = "wls",
-    friction: str | FrictionModel = "viscous+coulomb",
-    eps: float = 0.01,
+    friction: str | FrictionModel | None = None,
+    eps: float | None = None,
     offsets: bool = True,
     base=None,
     setup: IdentificationSetup | None = None,
@@ -78,13 +81,21 @@ def identify(
     currents: bool = False,
     gains=None,
     payloads=None,
+    selection: Selection | None = None,
 ) -> Identification:
     """Identify the base parameters of ``robot`` from ``samples`` (see the module docstring).
 
-    ``samples`` has ``q, qd, qdd, tau`` arrays ``(T, n)`` (``dynid.preprocess(log)``).
+    ``samples`` has ``q, qd, qdd, tau`` arrays ``(T, n)`` (``dynid.preprocess(log)``), or is the
+    raw identification :class:`dynid.JointLog` itself: then the preprocessing cutoff, the
+    Coulomb smoothing and the friction model are chosen by blocked cross-validation on that log
+    alone (:func:`dynid.select_defaults`, :mod:`dynid.selection`; ``friction``/``eps`` given fix
+    those choices, ``selection=`` a precomputed or custom-grid one), the log is preprocessed with
+    the chosen cutoff (``selection.preprocess(log)``, which also prepares new logs to predict)
+    and ``Identification.selection`` reports every candidate's score and the choice.
     ``method``: ``"ols"``, ``"wls"`` (default) or ``"physical"``. ``friction``, ``eps`` (rad/s,
-    the Coulomb smoothing ``tanh(qd / eps)``) and ``offsets`` choose the friction columns
-    (:mod:`dynid.friction`). ``base``: a precomputed ``dynid.base_parameters(robot)``;
+    the Coulomb smoothing ``tanh(qd / eps)``, ``0``: ``sign(qd)``) and ``offsets`` choose the
+    friction columns (:mod:`dynid.friction`; for samples the defaults are ``"viscous+coulomb"``
+    and ``eps = 0.01``). ``base``: a precomputed ``dynid.base_parameters(robot)``;
     ``setup``: a precomputed :func:`identification_setup` (overrides friction/eps/offsets/base).
     For ``"physical"``: ``initial`` a full vector ``[pi (10 n), Ia (n), friction]`` to start
     from (default: the robot's inertials and armature, the friction of the least-squares
@@ -111,6 +122,19 @@ def identify(
     """
     if method not in ("ols", "wls", "physical"):
         raise ValueError(f"method must be 'ols', 'wls' or 'physical', got {method!r}")
+    if isinstance(samples, JointLog) or selection is not None:
+        if currents or payloads is not None or log_offsets:
+            raise ValueError(
+                "currents, payloads and log_offsets take preprocessed samples: choose the "
+                "defaults with dynid.select_defaults(robot, log) and pass selection.preprocess(log)"
+            )
+        return _identify_log(
+            robot, samples, method, friction, eps, offsets, base, setup, selection,
+            dict(initial=initial, prior_std=prior_std, rcond=rcond, max_steps=max_steps,
+                 progress=progress, residual=residual),
+        )  # fmt: skip
+    friction = "viscous+coulomb" if friction is None else friction
+    eps = 0.01 if eps is None else eps
     if residual is not None:
         if not callable(getattr(residual, "fit", None)):
             raise TypeError(
@@ -207,6 +231,28 @@ def identify(
         )  # fmt: skip
         return est if residual is None else _with_residual(est, residual, Phi, tau, q, qd)
     return identify_physical(setup, Phi_full, tau, w, wls, cond, initial, prior_std, max_steps, bar)
+
+
+def _identify_log(robot, log, method, friction, eps, offsets, base, setup, selection, options):
+    """``identify(robot, log)`` of a raw log: the defaults chosen by blocked cross-validation
+    on it (:func:`dynid.select_defaults`, unless ``selection`` is given), then the
+    identification of its samples preprocessed with the chosen cutoff, the choice recorded."""
+    if not isinstance(log, JointLog):
+        raise TypeError(
+            f"selection= goes with the raw dynid.JointLog it was chosen on, got "
+            f"{type(log).__name__}; for preprocessed samples pass friction= and eps= instead"
+        )
+    if setup is not None:
+        friction, base = setup.friction, None
+    if selection is None:
+        grid = {} if friction is None else {"frictions": friction}
+        grid.update({} if eps is None else {"eps": eps})
+        selection = select_defaults(robot, log, method=method, offsets=offsets, base=base, **grid)
+    est = identify(
+        robot, selection.preprocess(log), method, friction=selection.friction, base=base,
+        setup=setup, **options,
+    )  # fmt: skip
+    return dataclasses.replace(est, selection=selection)
 
 
 def _identify_logs(robot, logs, method, setup, log_offsets, initial, prior_std, rcond, steps, bar):

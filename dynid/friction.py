@@ -8,7 +8,10 @@ its own coefficient:
 - ``viscous``: ``qd``; ``coulomb``: ``tanh(qd / eps)``, a smoothed ``sign(qd)`` (eps in rad/s; the
   default ``eps = 0.01`` rad/s is below the velocity noise of a typical joint log yet wide enough
   that the column is not a step at the reversals, where positions are filtered and velocity
-  estimates lag); ``offset``: a constant (torque-sensor or motor-current offset, also absorbs the
+  estimates lag), or ``sign(qd)`` itself with ``eps = 0`` (right where the velocities are
+  resolved: a joint creeping at ``|qd| << 0.01`` rad/s keeps its full holding torque, which the
+  smoothed step scales by ``tanh(|qd| / eps)``; :mod:`dynid.selection` chooses between them
+  from the data); ``offset``: a constant (torque-sensor or motor-current offset, also absorbs the
   asymmetry of Coulomb friction between the two directions);
 - ``stribeck``: ``tanh(qd / eps_s) - tanh(qd / eps)`` with ``eps_s = 10 eps``, a second smooth
   step that lets the fit bend the friction curve near zero velocity (linear-in-parameters stand-in
@@ -37,7 +40,7 @@ NONNEGATIVE = ("viscous", "coulomb")
 
 class FrictionModel(NamedTuple):
     """Which basis functions per joint (``terms``, in this order), the Coulomb smoothing ``eps``
-    (rad/s) and whether a constant ``offset`` per joint is fitted."""
+    (rad/s; ``0``: ``sign(qd)``) and whether a constant ``offset`` per joint is fitted."""
 
     terms: tuple[str, ...] = ("viscous", "coulomb")
     eps: float = 0.01
@@ -64,8 +67,8 @@ def friction_model(
         return spec
     if not isinstance(spec, str):
         raise TypeError(f"friction must be a string like 'viscous+coulomb', got {type(spec)}.")
-    if not (eps > 0):
-        raise ValueError(f"the Coulomb smoothing eps must be > 0 rad/s, got {eps}.")
+    if not (eps >= 0):
+        raise ValueError(f"the Coulomb smoothing eps must be >= 0 rad/s (0: sign), got {eps}.")
     spec = spec.strip().lower()
     terms: tuple[str, ...] = () if spec in ("", "none") else tuple(spec.split("+"))
     unknown = [t for t in terms if t not in _TERMS]
@@ -76,6 +79,8 @@ def friction_model(
         )
     if "stribeck" in terms and "coulomb" not in terms:
         raise ValueError("the 'stribeck' term bends the Coulomb step: use it with 'coulomb'.")
+    if "stribeck" in terms and eps == 0:
+        raise ValueError("the 'stribeck' term needs a smooth Coulomb step: eps > 0.")
     ordered = tuple(t for t in _TERMS if t in terms)
     return FrictionModel(ordered, float(eps), bool(offset))
 
@@ -102,7 +107,7 @@ def friction_regressor(
         if term == "viscous":
             basis.append(v)
         elif term == "coulomb":
-            basis.append(jnp.tanh(speed / model.eps))
+            basis.append(jnp.tanh(speed / model.eps) if model.eps > 0 else jnp.sign(speed))
         elif term == "stribeck":
             basis.append(jnp.tanh(speed / (10.0 * model.eps)) - jnp.tanh(speed / model.eps))
     if model.offset:

@@ -21,6 +21,7 @@ from dynid.problem import (
 )
 from dynid.residual import ResidualFit
 from dynid.robot import Robot
+from dynid.selection import Selection
 
 __all__ = ["Identification"]
 
@@ -60,6 +61,10 @@ class Identification(eqx.Module):
     * ``drive_gains``/``drive_gains_std (n,)`` (N m / A at the motor): for logs of currents
       (``identify(..., currents=True)``), the gains used (known: std 0) or identified with a
       known payload. ``None`` for torque logs.
+    * ``selection``: for ``identify(robot, log)`` of a raw :class:`dynid.JointLog`, the cutoff,
+      Coulomb smoothing and friction model chosen by blocked cross-validation on the log
+      (:class:`dynid.selection.Selection`: every candidate's score, the choice); ``None`` when
+      preprocessed samples were given.
     """
 
     setup: IdentificationSetup
@@ -84,6 +89,7 @@ class Identification(eqx.Module):
     log_offsets_std: Array | None = None
     drive_gains: Array | None = None
     drive_gains_std: Array | None = None
+    selection: Selection | None = eqx.field(static=True, default=None)
 
     @property
     def base_names(self) -> tuple[str, ...]:
@@ -209,6 +215,8 @@ class Identification(eqx.Module):
             d["normal_equations"] = {k: f(v) for k, v in self.normal_equations._asdict().items()}
         if self.residual is not None:
             d["residual"] = self.residual.to_dict()
+        if self.selection is not None:
+            d["selection"] = self.selection.to_dict()
         for k in _OPTIONAL:
             if getattr(self, k) is not None:
                 d[k] = f(getattr(self, k))
@@ -261,6 +269,7 @@ class Identification(eqx.Module):
             residual=None
             if d.get("residual") is None
             else ResidualFit.from_dict(d["residual"], dtype),
+            selection=None if d.get("selection") is None else Selection.from_dict(d["selection"]),
             **{k: a(k) for k in _OPTIONAL if k in d},
         )
 
