@@ -4,7 +4,10 @@ Split: identify on the first 70 % of the log's duration, predict the torques of 
 Figure of merit (as in the issue and in Gaz et al.): relative error ``|tau_pred - tau|_F /
 |tau|_F`` with ``tau`` the measured torque after 10 Hz zero-phase filtering. Our pipeline: the
 robot's logged velocity (``measured_velocity.txt``) filtered with the positions at 8 Hz, parallel
-filtering of the torques, viscous + smoothed Coulomb + offset per joint, two-step WLS.
+filtering of the torques, viscous + smoothed Coulomb + offset per joint, two-step WLS. With
+every default (``dynid.identify(robot, raw_log)``), the cutoff, the Coulomb smoothing and the
+friction model are chosen by blocked cross-validation on the identification part alone
+(:mod:`dynid.selection`), and the held-out error must reach issue 13's aim, 1.2 %.
 """
 
 import numpy as np
@@ -37,6 +40,28 @@ def panda(shared_data):
     )
     setup = dynid.identification_setup(robot)
     return robot, setup, s_train, s_test, tau_ref
+
+
+@pytest.fixture(scope="module")
+def panda_log(shared_data):
+    robot = dynid.robot_from_urdf(shared_data / "robots" / "panda_gaz_nohand.urdf")
+    log = dynid.JointLog.from_gaz(shared_data / "dynid" / "panda_gaz_trajectory1")
+    return robot, *log.split(0.7)
+
+
+def test_all_defaults_predict_held_out_torques_within_1_2_percent(panda_log):
+    robot, train, test = panda_log
+    est = dynid.identify(robot, train)  # the raw identification log, nothing chosen by hand
+    sel = est.selection
+    # the choice was made on the identification log alone: its segments lie inside it
+    assert float(train.t[0]) <= sel.segments[0][0] and sel.segments[-1][1] <= float(train.t[-1])
+    s_test = sel.preprocess(test)
+    ref = dynid.preprocess(test, cutoff=10.0, velocity="logged")  # the 10 Hz reference torque
+    tau_ref = np.stack(
+        [np.interp(s_test.t, ref.t, np.asarray(ref.tau)[:, j]) for j in range(7)], axis=1
+    )
+    err = dynid.relative_error(est.predict(s_test.q, s_test.qd, s_test.qdd), tau_ref)
+    assert err < 0.012, (err, sel.summary())
 
 
 @pytest.fixture(scope="module")
