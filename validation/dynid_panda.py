@@ -8,7 +8,11 @@ rest of the log is predicted. Figures: per-joint RMSE (N m) and relative error
 ``|tau_pred - tau|_F / |tau|_F`` against the measured torque after 10 Hz zero-phase filtering
 (the issue's and Gaz et al.'s convention), also against the raw (spline-resampled, unfiltered)
 torque. Rows: "plain LS" (dynid.preprocess defaults, OLS), ours (8 Hz, logged velocity) with
-OLS, WLS and physical, and Gaz (URDF inertials + their sigmoid friction).
+OLS, WLS and physical, Gaz (URDF inertials + their sigmoid friction), and "all defaults":
+``dynid.identify(robot, raw_log)`` of the identification part, whose cutoff, Coulomb smoothing
+and friction model are chosen by blocked cross-validation on that part alone
+(:mod:`dynid.selection`; the choice and the best candidates' cross-validated scores printed), the
+held-out log preprocessed with the chosen cutoff (``selection.preprocess``).
 
 Run: ``.venv/bin/python -m validation.dynid_panda`` (a few minutes on 2 cores).
 """
@@ -17,14 +21,15 @@ from __future__ import annotations
 
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 
 import dynid
 from dynid.friction import gaz_friction
+from experiments.data import require_data
 
-DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+URDF = "robots/panda_gaz_nohand.urdf"
+LOG = "dynid/panda_gaz_trajectory1"
 # Gaz et al. RA-L 2019 friction (FrankaEmikaPandaDynModel, get_FrictionTorque.m)
 PHI1 = np.array([0.54615, 0.87224, 0.64068, 1.2794, 0.83904, 0.30301, 0.56489])
 PHI2 = np.array([5.1181, 9.0657, 10.136, 5.5903, 8.3469, 17.133, 10.336])
@@ -73,6 +78,18 @@ def evaluate(robot, setup, train, test, label):
     tau_gaz = np.asarray(robot.without_friction().inverse_dynamics(s_te.q, s_te.qd, s_te.qdd))
     tau_gaz = tau_gaz + np.asarray(gaz_friction(s_te.qd, PHI1, PHI2, PHI3))
     rows.append(("Gaz et al. published", tau_gaz, ref, ""))
+    t_sel = time.time()
+    auto = dynid.identify(robot, train)  # every default: chosen on the identification part
+    sel = auto.selection
+    a_te = sel.preprocess(test)
+    rows.append(
+        (
+            "all defaults (CV choice)",
+            auto.predict(a_te.q, a_te.qd, a_te.qdd),
+            _reference(test, np.asarray(a_te.t)),
+            f"{sel.chosen.label}, {time.time() - t_sel:.0f} s",
+        )
+    )
     print(
         f"\n== {label}: identify on {train.duration:.2f} s, predict {test.duration:.2f} s "
         f"({time.time() - t0:.0f} s) =="
@@ -84,17 +101,18 @@ def evaluate(robot, setup, train, test, label):
         er = dynid.relative_error(pred, r["raw"])
         rm = " ".join(f"{x:6.3f}" for x in dynid.rmse(pred, r["10 Hz"]))
         print(f"{name:28s} {100 * e10:8.3f}% {100 * er:7.3f}%   {rm}   {extra}")
+    print(sel.summary(top=8))
 
 
 def main() -> int:
-    if not DATA.is_dir():
-        print(f"shared data {DATA} not found", file=sys.stderr)
+    data = require_data("validation.dynid_panda", URDF, LOG + "/measured_time.txt")
+    if data is None:
         return 1
     import jax
 
     jax.config.update("jax_enable_x64", True)
-    robot = dynid.robot_from_urdf(DATA / "robots" / "panda_gaz_nohand.urdf")
-    log = dynid.JointLog.from_gaz(DATA / "dynid" / "panda_gaz_trajectory1")
+    robot = dynid.robot_from_urdf(data / URDF)
+    log = dynid.JointLog.from_gaz(data / LOG)
     setup = dynid.identification_setup(robot)
     train, test = log.split(0.7)
     evaluate(robot, setup, train, test, "70 / 30 split")
