@@ -11,11 +11,18 @@ certified duality gap), with the WLS weights; the result is a
 - ``"ols"``: ``beta = argmin |Phi beta - tau|^2`` by QR. Covariance (Gautier 1991, and Swevers
   et al. 1997) ``sigma^2 (Phi^T Phi)^-1`` with ``sigma^2 = |r|^2 / (M - P)``; the relative standard
   deviation ``100 sigma_i / |beta_i|`` (%). This covariance assumes white, equal noise on every
-  row; filtered and resampled data have correlated residuals, so treat it as a lower bound there.
+  row; filtered and resampled data have correlated residuals, for which it is a lower bound
+  (``covariance="white"``; the default ``"hac"`` is below).
 - ``"wls"`` (Gautier, "Numerical calculation of the base inertial parameters of robots", 1991,
   and Gautier & Poignet 2001): two steps. OLS first, then each joint's rows weighted by
   ``1 / sigma_j`` with ``sigma_j^2 = |r_j|^2 / (T - P / n)`` from the OLS residuals of joint ``j``;
-  covariance ``(Phi^T S^-1 Phi)^-1``, ``S = diag(sigma_j^2)``.
+  covariance ``(Phi^T S^-1 Phi)^-1``, ``S = diag(sigma_j^2)`` for white residuals.
+- ``covariance="hac"`` (default for ``"ols"``/``"wls"``): the estimate's covariance for
+  residuals correlated in time, as :func:`dynid.preprocess`'s resampling and zero-phase filter
+  make them: ``B^-1 (sum_kl Omega_kl N_kl) B^-1`` with ``Omega`` the residuals' long-run
+  covariance between joints (Parzen kernel, bandwidth from the residuals' own correlation),
+  corrected for the dimensions the fit removed (:mod:`dynid.hac`). On the default TX90
+  impairment sweep the white covariance is optimistic by a factor of 4-8 in variance.
 - ``"physical"``: the maximum a-posteriori estimate of the *full* parameter vector (PD
   pseudo-inertias, positive rotor inertia, viscous and Coulomb coefficients), see
   :mod:`dynid.physical_fit`.
@@ -38,6 +45,7 @@ import numpy as np
 from jaxtyping import Array
 
 from dynid.friction import FrictionModel
+from dynid.hac import COVARIANCES, hac_covariance
 from dynid.identification import Identification
 from dynid.log import JointLog
 from dynid.lsq import least_squares, weighted_least_squares
@@ -82,6 +90,8 @@ def identify(
     gains=None,
     payloads=None,
     selection: Selection | None = None,
+    covariance: str = "hac",
+    bandwidth: float | None = None,
 ) -> Identification:
     """Identify the base parameters of ``robot`` from ``samples`` (see the module docstring).
 
@@ -117,9 +127,15 @@ def identify(
     the payload's 10 inertial parameters on the last link, about its frame origin, Pinocchio's
     order). ``payloads`` with torque logs subtracts the payloads' known torques.
     ``Identification.drive_gains``/``drive_gains_std`` report the gains.
+    ``covariance``: ``"hac"`` (default) or ``"white"``, the covariance of an ``"ols"``/``"wls"``
+    estimate for residuals correlated in time or independent (module docstring); ``bandwidth``
+    the HAC's Parzen bandwidth in samples (default: from the residuals, :mod:`dynid.hac`).
+    ``Identification.covariance_kind`` says which was used.
     Raises ``ValueError`` for wrong shapes, NaN, and :class:`NotExcitedError` for data that
     leave base parameters unexcited.
     """
+    if covariance not in COVARIANCES:
+        raise ValueError(f"covariance must be one of {COVARIANCES}, got {covariance!r}")
     if method not in ("ols", "wls", "physical"):
         raise ValueError(f"method must be 'ols', 'wls' or 'physical', got {method!r}")
     if isinstance(samples, JointLog) or selection is not None:
@@ -194,6 +210,7 @@ def identify(
         return _identify_logs(
             robot, list(samples), method, setup, log_offsets, initial, prior_std, rcond,
             max_steps, _progress(progress, 4 if method == "physical" else 3),
+            covariance=covariance, bandwidth=bandwidth,
         )  # fmt: skip
     if log_offsets:
         raise ValueError("log_offsets=True needs several logs: pass samples as a list")
@@ -217,17 +234,20 @@ def identify(
     bar("least squares")
     if method == "ols":
         bar("done")
+        cov, kind = _covariance(covariance, bandwidth, ols.covariance, Phi, ols.residuals)
         est = Identification(
-            setup, "ols", ols.beta, ols.covariance, setup.names, ols.beta, ols.covariance,
-            ols.residual_std, jnp.ones(n, Phi.dtype), cond, T,
+            setup, "ols", ols.beta, cov, setup.names, ols.beta, cov, ols.residual_std,
+            jnp.ones(n, Phi.dtype), cond, T, covariance_kind=kind[0], hac_bandwidth=kind[1],
         )  # fmt: skip
         return est if residual is None else _with_residual(est, residual, Phi, tau, q, qd)
-    _, w, wls = weighted_least_squares(Phi, tau, ols=ols)
+    fit = weighted_least_squares(Phi, tau, ols=ols)
+    w, wls = fit.weights, fit.wls
     bar("weighted least squares")
     if method == "wls":
+        cov, kind = _covariance(covariance, bandwidth, wls.covariance, Phi, wls.residuals, w)
         est = Identification(
-            setup, "wls", wls.beta, wls.covariance, setup.names, wls.beta, wls.covariance,
-            wls.residual_std, w, cond, T,
+            setup, "wls", wls.beta, cov, setup.names, wls.beta, cov, wls.residual_std, w, cond,
+            T, covariance_kind=kind[0], hac_bandwidth=kind[1],
         )  # fmt: skip
         return est if residual is None else _with_residual(est, residual, Phi, tau, q, qd)
     return identify_physical(setup, Phi_full, tau, w, wls, cond, initial, prior_std, max_steps, bar)
@@ -255,7 +275,19 @@ def _identify_log(robot, log, method, friction, eps, offsets, base, setup, selec
     return dataclasses.replace(est, selection=selection)
 
 
-def _identify_logs(robot, logs, method, setup, log_offsets, initial, prior_std, rcond, steps, bar):
+def _covariance(kind, bandwidth, white, Phi, residuals, weights=None, groups=None, n_groups=1):
+    """The estimate's covariance of ``kind`` (``"white"``: the fit's own ``white``; ``"hac"``:
+    :func:`dynid.hac.hac_covariance`) and ``(kind, bandwidth)`` for the Identification."""
+    if kind == "white":
+        return white, ("white", None)
+    h = hac_covariance(Phi, residuals, weights, bandwidth, groups=groups, n_groups=n_groups)
+    return h.covariance, ("hac", float(h.bandwidth))
+
+
+def _identify_logs(
+    robot, logs, method, setup, log_offsets, initial, prior_std, rcond, steps, bar,
+    covariance="white", bandwidth=None,
+):  # fmt: skip
     """Identification from ``L`` logs (Gautier's WLS with a noise level per log and joint).
 
     The logs' regressors are stacked, ``[Phi_1; ...; Phi_L] beta = [tau_1; ...; tau_L]``; OLS,
@@ -307,7 +339,8 @@ def _identify_logs(robot, logs, method, setup, log_offsets, initial, prior_std, 
         beta, cov, w_log = ols.beta, ols.covariance, None
         resid_std, w = ols.residual_std, jnp.ones(n, Phi.dtype)
     else:
-        _, w_log, wls = weighted_least_squares(Phi, tau, ols=ols, groups=groups, n_groups=L)
+        fit = weighted_least_squares(Phi, tau, ols=ols, groups=groups, n_groups=L)
+        w_log, wls = fit.weights, fit.wls
         bar("weighted least squares")
         beta, cov, resid_std = wls.beta, wls.covariance, wls.residual_std
         w = 1.0 / jnp.maximum(ols.residual_std, jnp.finfo(Phi.dtype).tiny)
@@ -323,6 +356,11 @@ def _identify_logs(robot, logs, method, setup, log_offsets, initial, prior_std, 
             is_leaf=lambda x: x is None,
         )
     bar("done")
+    fitted = ols if method == "ols" else wls
+    cov, kind = _covariance(
+        covariance, bandwidth, cov, Phi, fitted.residuals,
+        None if w_log is None else w_log[jnp.asarray(groups)], jnp.asarray(groups), L,
+    )  # fmt: skip
     sd = jnp.sqrt(jnp.clip(jnp.diag(cov), 0.0))
     offsets = offsets_std = None
     if log_offsets:
@@ -332,7 +370,7 @@ def _identify_logs(robot, logs, method, setup, log_offsets, initial, prior_std, 
     return Identification(
         setup, method, beta[:P], cov[:P, :P], setup.names, beta[:P], cov[:P, :P], resid_std, w,
         cond, T, log_noise_std=None if w_log is None else 1.0 / w_log, log_offsets=offsets,
-        log_offsets_std=offsets_std,
+        log_offsets_std=offsets_std, covariance_kind=kind[0], hac_bandwidth=kind[1],
     )  # fmt: skip
 
 

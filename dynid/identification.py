@@ -61,6 +61,11 @@ class Identification(eqx.Module):
     * ``drive_gains``/``drive_gains_std (n,)`` (N m / A at the motor): for logs of currents
       (``identify(..., currents=True)``), the gains used (known: std 0) or identified with a
       known payload. ``None`` for torque logs.
+    * ``covariance_kind``: how ``covariance``/``base_covariance`` account for the residuals:
+      ``"hac"`` (``"ols"``/``"wls"`` by default: correlated in time, as resampling and filtering
+      make them; :func:`dynid.hac.hac_covariance`, Parzen bandwidth ``hac_bandwidth`` samples)
+      or ``"white"`` (independent residuals; the physical estimate's Laplace covariance, the
+      residual model's and the drive gains' fits).
     * ``selection``: for ``identify(robot, log)`` of a raw :class:`dynid.JointLog`, the cutoff,
       Coulomb smoothing and friction model chosen by blocked cross-validation on the log
       (:class:`dynid.selection.Selection`: every candidate's score, the choice); ``None`` when
@@ -89,6 +94,8 @@ class Identification(eqx.Module):
     log_offsets_std: Array | None = None
     drive_gains: Array | None = None
     drive_gains_std: Array | None = None
+    covariance_kind: str = eqx.field(static=True, default="white")
+    hac_bandwidth: float | None = eqx.field(static=True, default=None)
     selection: Selection | None = eqx.field(static=True, default=None)
 
     @property
@@ -129,8 +136,9 @@ class Identification(eqx.Module):
         covariance of the estimate and ``sigma_j`` the noise of joint ``j`` (``residual_std``).
         With a residual in use, ``a`` and ``C`` include its weights (their joint Gaussian
         posterior, :mod:`dynid.residual`). The Gaussian interval ``predict +- 1.96 std`` is the
-        95 % predictive interval; filtered, resampled data have correlated errors, which it
-        does not model."""
+        95 % predictive interval. ``C`` accounts for the residuals' correlation in time where
+        :attr:`covariance_kind` is ``"hac"``; ``sigma_j`` is one sample's noise (a single
+        measured torque), and the intervals of neighbouring samples are correlated."""
         single = np.ndim(q) == 1  # before the check, which makes every input (T, n)
         q, qd, qdd = check_sample_states(self.setup.robot, q=q, qd=qd, qdd=qdd)
         Phi = identification_regressor(self.setup, q, qd, qdd)
@@ -210,6 +218,8 @@ class Identification(eqx.Module):
             if self.active_constraints is None
             else list(self.active_constraints),
             "duality_gap": self.duality_gap,
+            "covariance_kind": self.covariance_kind,
+            "hac_bandwidth": self.hac_bandwidth,
         }
         if self.normal_equations is not None:
             d["normal_equations"] = {k: f(v) for k, v in self.normal_equations._asdict().items()}
@@ -265,6 +275,8 @@ class Identification(eqx.Module):
             if d.get("active_constraints") is None
             else tuple(d["active_constraints"]),
             duality_gap=d.get("duality_gap"),
+            covariance_kind=d.get("covariance_kind", "white"),
+            hac_bandwidth=d.get("hac_bandwidth"),
             normal_equations=_normal_equations_from_json(d.get("normal_equations")),
             residual=None
             if d.get("residual") is None

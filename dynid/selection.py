@@ -3,9 +3,11 @@ Coulomb smoothing (``tanh(qd / eps)`` or plain ``sign(qd)``) and the friction mo
 cross-validation on contiguous segments of the identification log.
 
 **Candidates.** Every cutoff ``f_c`` of ``cutoffs`` (Hz), every friction model of ``frictions``
-(:mod:`dynid.friction`; default ``"none"``, ``"viscous"``, ``"viscous+coulomb"``, each with a
-torque offset per joint) and, for the models with a Coulomb term, every smoothing of ``eps``
-(rad/s; ``0`` is ``sign(qd)``). For each cutoff the log is preprocessed once
+(:mod:`dynid.friction`; default ``"none"``, ``"viscous"``, ``"viscous+coulomb"`` and
+``"viscous+coulomb+stribeck"``, each with a torque offset per joint) and, for the models with a
+Coulomb term, every smoothing of ``eps`` (rad/s; ``0`` is ``sign(qd)``; default ``0``, ``1e-3``
+... ``0.3`` in half decades, up to the widths of Gaz et al.'s published Panda sigmoids,
+``2 / phi2 = 0.1 .. 0.4`` rad/s). For each cutoff the log is preprocessed once
 (:func:`dynid.preprocess`: states and parallel-filtered torques ``tau^f``; the same trim,
 ``1 / min(cutoffs)``, for every cutoff, so that all candidates cover the same span) together
 with its *unfiltered* torques ``tau^raw`` at the same instants (``filter_torque=False``), and the
@@ -41,10 +43,13 @@ difference, ``SE = sqrt(K / (K - 1) sum_k (d_k - mean(d))^2)`` with
 term that the data do not need is left out rather than fitted to noise). The cutoff and ``eps``
 are taken at the minimum.
 
-Cost: one regressor per cutoff (compiled once per padded sample count,
-:func:`dynid.problem.identification_regressor`), and ``K`` fits per candidate, vmapped over the
-segments and compiled once per column count (sample counts padded with zero rows,
-:func:`dynid.lsq.padded_samples`).
+Cost: one rigid-body regressor per cutoff, all cutoffs' states padded to one length
+(:func:`dynid.lsq.padded_samples`) so that it compiles once; the friction columns compiled once
+per friction model. The folds' fits need only ``P x P`` sums: the per-joint normal equations of
+each run of samples with one segment and one fold membership (the rigid-body block shared by all
+friction models), summed per fold, and :func:`fold_estimate` solves them (the estimator of
+:mod:`dynid.lsq`, checked against it in the tests). On the Panda's 14.7 s identification part,
+8 cutoffs x 13 friction models x 5 folds take about 4 s after compilation.
 
 References: C. Bergmeir, J. M. Benitez, "On the use of cross-validation for time series
 predictor evaluation", Information Sciences 191 (2012) 192-213; C. Bergmeir, R. J. Hyndman,
@@ -65,7 +70,7 @@ from typing import Any
 
 import jax
 import numpy as np
-from jaxtyping import Array, Float
+from jaxtyping import Bool, Float, Int
 
 from dynid.friction import FrictionModel, friction_model, friction_regressor
 from dynid.log import JointLog
@@ -231,8 +236,8 @@ class Selection:
 
 
 def segment_masks(
-    t: Float[Array, " T"], edges: Float[Array, " K1"], gap: float
-) -> tuple[np.ndarray, np.ndarray]:
+    t: Float[np.ndarray, " T"], edges: Float[np.ndarray, " K1"], gap: float
+) -> tuple[Int[np.ndarray, " T"], Bool[np.ndarray, "K T"]]:
     """The segment of every sample and the training rows of every fold.
 
     ``t (T,)`` sample times, ``edges (K + 1,)`` increasing segment boundaries (segment ``k`` is
@@ -270,7 +275,13 @@ def _solve_scaled(G: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.linalg.solve(G / d[:, None] / d[None, :], b / d) / d
 
 
-def fold_estimate(G, b, yy, n_samples: int, method: str) -> np.ndarray:
+def fold_estimate(
+    G: Float[np.ndarray, "n P P"],
+    b: Float[np.ndarray, "n P"],
+    yy: Float[np.ndarray, " n"],
+    n_samples: int,
+    method: str,
+) -> Float[np.ndarray, " P"]:
     """The estimate of :func:`dynid.lsq.least_squares` (``"ols"``) or of Gautier's two-step
     :func:`dynid.lsq.weighted_least_squares` (``"wls"``) from the per-joint normal equations of
     the fit's rows (:class:`dynid.lsq.NormalEquations`' algebra, joint by joint): OLS solves

@@ -249,8 +249,13 @@ def test_bad_input_is_refused(tx90, noise_free):
         identify(robot, SimpleNamespace(q=s.q, qd=s.qd, qdd=s.qdd, tau=bad), setup=setup)
     with pytest.raises(ValueError, match="joint-count mismatch"):
         identify(robot, SimpleNamespace(q=s.q[:, :5], qd=s.qd, qdd=s.qdd, tau=s.tau), setup=setup)
+    # a raw JointLog is identified with defaults chosen by cross-validation (dynid.selection),
+    # but not with the options that take preprocessed samples; several raw logs are refused
+    raw = dynid.JointLog(np.arange(T) * 0.01, s.q, s.tau)
+    with pytest.raises(ValueError, match="preprocessed samples"):
+        identify(robot, raw, currents=True, setup=setup)
     with pytest.raises(TypeError, match="q, qd, qdd and tau"):
-        identify(robot, dynid.JointLog(np.arange(T) * 0.01, s.q, s.tau), setup=setup)
+        identify(robot, [raw, raw], setup=setup)
     with pytest.raises(ValueError, match="method"):
         identify(robot, s, method="lasso", setup=setup)
     with pytest.raises(ValueError, match="more samples"):
