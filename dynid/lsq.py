@@ -33,6 +33,8 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
+from dynid.hac import COVARIANCES, HacCovariance, hac_covariance
+
 __all__ = [
     "NormalEquations",
     "normal_equations",
@@ -192,11 +194,14 @@ def least_squares(
 
 class WeightedLeastSquares(NamedTuple):
     """Gautier's two steps: the ``ols`` fit, the joint ``weights = 1 / sigma_j`` from its
-    residuals and the weighted fit ``wls`` (its ``beta`` and ``covariance`` are the estimate)."""
+    residuals and the weighted fit ``wls`` (its ``beta`` and ``covariance``, white residuals,
+    are the estimate); ``hac``: the covariance of ``wls.beta`` for residuals correlated in time
+    (:func:`dynid.hac.hac_covariance`), when asked for (:func:`fit_weighted_least_squares`)."""
 
     ols: LeastSquares
     weights: Array
     wls: LeastSquares
+    hac: HacCovariance | None = None
 
 
 def weighted_least_squares(
@@ -248,19 +253,37 @@ def padded_samples(T: int, chunk: int = 2048) -> int:
     return max(64, 1 << (T - 1).bit_length())
 
 
-_weighted_least_squares_jit = jax.jit(weighted_least_squares, static_argnames=("solver",))
+def _weighted_least_squares_hac(Phi, tau, n_samples, solver: str, covariance: str):
+    fit = weighted_least_squares(Phi, tau, n_samples=n_samples, solver=solver)
+    if covariance == "white":
+        return fit
+    hac = hac_covariance(Phi, fit.wls.residuals, fit.weights, n_samples=n_samples)
+    return fit._replace(hac=hac)
 
 
-def fit_weighted_least_squares(Phi, tau, solver: str = "qr") -> WeightedLeastSquares:
+_weighted_least_squares_jit = jax.jit(
+    _weighted_least_squares_hac, static_argnames=("solver", "covariance")
+)
+
+
+def fit_weighted_least_squares(
+    Phi, tau, solver: str = "qr", covariance: str = "white"
+) -> WeightedLeastSquares:
     """:func:`weighted_least_squares` of host arrays ``Phi (T, n, P)``, ``tau (T, n)``, compiled
     for zero-padded sample counts (:func:`padded_samples`): one compilation serves many ``T``.
-    Returns numpy arrays, the residuals cut back to the ``T`` samples."""
+    ``covariance="hac"`` adds ``.hac``, the covariance for residuals correlated in time
+    (:func:`dynid.hac.hac_covariance`, default bandwidth). Returns numpy arrays, the residuals
+    cut back to the ``T`` samples."""
+    if covariance not in COVARIANCES:
+        raise ValueError(f"covariance must be one of {COVARIANCES}, got {covariance!r}")
     Phi, tau = np.asarray(Phi), np.asarray(tau)
     T = Phi.shape[0]
     pad = padded_samples(T) - T
     if pad:  # on the host: no compilation for each new T
         Phi = np.concatenate([Phi, np.zeros((pad,) + Phi.shape[1:], Phi.dtype)])
         tau = np.concatenate([tau, np.zeros((pad,) + tau.shape[1:], tau.dtype)])
-    fit = jax.device_get(_weighted_least_squares_jit(Phi, tau, n_samples=T, solver=solver))
+    fit = jax.device_get(
+        _weighted_least_squares_jit(Phi, tau, T, solver=solver, covariance=covariance)
+    )
     cut = lambda ls: ls._replace(residuals=ls.residuals[:T])  # noqa: E731
-    return WeightedLeastSquares(cut(fit.ols), fit.weights, cut(fit.wls))
+    return WeightedLeastSquares(cut(fit.ols), fit.weights, cut(fit.wls), fit.hac)
