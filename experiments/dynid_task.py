@@ -14,14 +14,19 @@ Staubli TX90 for the condition number of its base regressor, from the spec's ``h
    the known ``torque_delay``; the base regressor ``Phi = [W_b, F]`` of the identification
    samples (``dynid.identify``'s, compiled for fixed-size chunks of samples); Gautier's two-step
    weighted least squares (:func:`wls`: OLS, then the rows of joint ``j`` weighted by
-   ``1 / sigma_j``, ``sigma_j^2 = |r_j|^2 / (T - P / n)`` from the OLS residuals; covariance
-   ``(Phi^T S^-1 Phi)^-1``), the estimator of ``dynid.identify(method="wls")`` in numpy;
+   ``1 / sigma_j``, ``sigma_j^2 = |r_j|^2 / (T - P / n)`` from the OLS residuals) with the
+   covariance of ``dynid.identify(method="wls")``, the HAC one for residuals correlated in time
+   (:func:`dynid.hac.hac_covariance`), and the white ``(Phi^T S^-1 Phi)^-1`` beside it;
 4. scores against the truth ``beta`` (the simulated robot's own base parameters,
    :func:`true_base`):
 
    * ``base_error = beta_hat - beta`` and ``base_std = sqrt(diag cov)`` per base parameter (SI),
      the predicted standard deviation: ``mean(base_error^2) / mean(base_std^2)`` over trials is
      the efficiency of the estimate against its own covariance (1: the covariance is honest);
+   * ``base_chi2 = base_error^T cov^-1 base_error``: ``chi2(P)`` distributed when the covariance
+     is honest, so the fraction of trials with ``base_chi2 <= chi2_P(0.95)`` is the coverage of
+     the 95 % confidence region of the base parameters; ``base_std_white``/``base_chi2_white``
+     the same for the white covariance;
    * ``param_error = |beta_hat - beta| / |beta|`` (Euclidean norms over the base parameters);
    * ``model_error = |Phi_test beta_hat - tau_test| / |tau_test|``: relative RMS error of the
      predicted torques against the true, noise-free torques of the robot along one period of the
@@ -149,13 +154,14 @@ def true_base(robot, setup) -> np.ndarray:
     return np.concatenate([rb, np.asarray(fr, dtype=float)])
 
 
-def wls(Phi: np.ndarray, tau: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Gautier's two-step WLS: ``(beta, covariance)`` of ``tau = Phi beta``.
+def wls(Phi: np.ndarray, tau: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Gautier's two-step WLS: ``(beta, covariance, white covariance)`` of ``tau = Phi beta``.
 
     ``Phi (T, n, P)``, ``tau (T, n)``. The estimator of ``dynid.identify(method="wls")``,
     :func:`dynid.lsq.fit_weighted_least_squares`: OLS first; ``sigma_j^2 = |r_j|^2 / (T - P / n)``
-    per joint from its residuals; then the rows of joint ``j`` weighted by ``1 / sigma_j``;
-    covariance ``(Phi^T S^-1 Phi)^-1``. Solved by CholeskyQR2 of the column-scaled regressor
+    per joint from its residuals; then the rows of joint ``j`` weighted by ``1 / sigma_j``.
+    Covariance: ``identify``'s default, :func:`dynid.hac.hac_covariance` (residuals correlated in
+    time); white: ``(Phi^T S^-1 Phi)^-1``. Solved by CholeskyQR2 of the column-scaled regressor
     (matrix products, compiled for padded sample counts; no LAPACK QR, whose threads crawl next
     to XLA's on a loaded CPU): rounding-level agreement with the QR of ``dynid.identify``. A
     regressor that does not excite every base parameter (a scaled Gram matrix that is not
@@ -163,15 +169,16 @@ def wls(Phi: np.ndarray, tau: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """
     from dynid.lsq import fit_weighted_least_squares
 
-    fit = fit_weighted_least_squares(Phi, tau, solver="cholesky_qr2")
+    fit = fit_weighted_least_squares(Phi, tau, solver="cholesky_qr2", covariance="hac")
     beta = np.asarray(fit.wls.beta, dtype=np.float64)
-    cov = np.asarray(fit.wls.covariance, dtype=np.float64)
-    if not (np.all(np.isfinite(beta)) and np.all(np.isfinite(cov))):
+    cov = np.asarray(fit.hac.covariance, dtype=np.float64)
+    white = np.asarray(fit.wls.covariance, dtype=np.float64)
+    if not (np.all(np.isfinite(beta)) and np.all(np.isfinite(cov)) and np.all(np.isfinite(white))):
         raise ValueError(
             "the samples do not excite every base parameter (the column-scaled regressor is "
             "rank deficient in float64)"
         )
-    return beta, cov
+    return beta, cov, white
 
 
 @register
@@ -292,6 +299,13 @@ class DynidTask(Task):
         return {
             "base_error": (par, f8, {"units": "SI", "long_name": "estimate - true base parameter"}),
             "base_std": (par, f8, {"units": "SI", "long_name": "predicted standard deviation"}),
+            "base_chi2": ((), f8, {"long_name": "base_error^T cov^-1 base_error, chi2(P)"}),
+            "base_std_white": (
+                par,
+                f8,
+                {"units": "SI", "long_name": "predicted standard deviation, white residuals"},
+            ),
+            "base_chi2_white": ((), f8, {"long_name": "base_chi2 with the white covariance"}),
             "param_error": ((), f8, {"long_name": "|beta_hat - beta| / |beta|"}),
             "model_error": (
                 (),
@@ -345,8 +359,9 @@ class DynidTask(Task):
         logs, values = handle
         logs = {k: np.asarray(v, dtype=np.float64) for k, v in jax.device_get(logs).items()}
         C, P = len(values), len(self.true)
-        out = {k: np.full((C, P), np.nan) for k in ("base_error", "base_std")}
-        out.update({k: np.full(C, np.nan) for k in ("param_error", "model_error", "torque_error")})
+        out = {k: np.full((C, P), np.nan) for k in ("base_error", "base_std", "base_std_white")}
+        scalars = ("param_error", "model_error", "torque_error", "base_chi2", "base_chi2_white")
+        out.update({k: np.full(C, np.nan) for k in scalars})
         out["n_samples"] = np.zeros(C, np.int32)
         out["failed"] = np.zeros(C, np.int8)
         delay = values[:, self.factors.index("torque_delay")]
@@ -378,7 +393,7 @@ class DynidTask(Task):
         T, _, P = Phi.shape
         if T * n <= P + n:
             raise ValueError(f"{T} samples are too few for {P} base parameters")
-        beta, cov = wls(Phi, np.asarray(s.tau, dtype=np.float64))
+        beta, cov, white = wls(Phi, np.asarray(s.tau, dtype=np.float64))
         if not np.all(np.isfinite(beta)):
             raise ValueError("the identification gave non-finite parameters")
         Phi_val = np.asarray(identification_regressor(self.setup, val.q, val.qd, val.qdd))
@@ -387,11 +402,23 @@ class DynidTask(Task):
         return {
             "base_error": err,
             "base_std": np.sqrt(np.clip(np.diag(cov), 0.0, None)),
+            "base_chi2": _chi2(err, cov),
+            "base_std_white": np.sqrt(np.clip(np.diag(white), 0.0, None)),
+            "base_chi2_white": _chi2(err, white),
             "param_error": np.linalg.norm(err) / np.linalg.norm(self.true),
             "model_error": _rel(self._phi_test @ beta, self._tau_test),
             "torque_error": _rel(Phi_val @ beta, tau_val),
             "n_samples": T,
         }
+
+
+def _chi2(err, cov) -> float:
+    """``err^T cov^-1 err`` (Cholesky; NaN where ``cov`` is not positive definite)."""
+    try:
+        z = np.linalg.solve(np.linalg.cholesky(cov), err)
+    except np.linalg.LinAlgError:
+        return float("nan")
+    return float(z @ z)
 
 
 def _rel(pred, ref) -> float:

@@ -15,8 +15,9 @@ Sections (each present when its results are):
   sweep): for every swept impairment, the median over trials of the relative error of the base
   parameters, of the predicted torques against the noise-free truth and against the held-out log
   (:mod:`experiments.dynid_task`), all other impairments at their baseline; a table of every
-  cell with those medians, the failed trials, and the efficiency of the estimate against its own
-  covariance (median over parameters of ``mean(error^2) / mean(predicted variance)``).
+  cell with those medians, the failed trials, the efficiency of the estimate against its own
+  covariance (median over parameters of ``mean(error^2) / mean(predicted variance)``) and the
+  coverage of its 95 % confidence region of the base parameters (``base_chi2``).
 
 Figures are matplotlib (Agg) PNGs embedded as base64.
 """
@@ -444,9 +445,12 @@ def _residual_table(dyn: xr.Dataset) -> str:
 
 def dynid_summary(ds: xr.Dataset) -> dict[str, np.ndarray]:
     """Per cell of a dynid sweep: the median over the trials that did not fail of each error of
-    :data:`DYNID_ERRORS`, the counts of ``ok`` and ``failed`` trials, and ``efficiency``: the
+    :data:`DYNID_ERRORS`, the counts of ``ok`` and ``failed`` trials, ``efficiency``: the
     median over base parameters of ``mean(base_error^2) / mean(base_std^2)`` over those trials
-    (1: the WLS covariance predicts the actual spread; above 1: it is optimistic)."""
+    (1: the WLS covariance predicts the actual spread; above 1: it is optimistic), and
+    ``coverage``: the fraction of those trials whose ``base_chi2`` lies within ``chi2_P(0.95)``
+    (``P`` base parameters), the coverage of the 95 % confidence region (NaN for results
+    without ``base_chi2``)."""
     ok = (ds.failed.values == 0) & ds.trial_done.values
     out = {"ok": ok.sum(1), "failed": ((ds.failed.values == 1) & ds.trial_done.values).sum(1)}
     for v in DYNID_ERRORS:
@@ -463,6 +467,16 @@ def dynid_summary(ds: xr.Dataset) -> dict[str, np.ndarray]:
                 np.median(np.nanmean(err[c] ** 2, axis=0) / np.nanmean(std[c] ** 2, axis=0))
             )
     out["efficiency"] = eff
+    out["coverage"] = np.full(ds.sizes["cell"], np.nan)
+    if "base_chi2" in ds:
+        from scipy import stats
+
+        limit = stats.chi2.ppf(0.95, ds.sizes["parameter"])
+        chi2 = ds.base_chi2.values
+        for c in range(ds.sizes["cell"]):
+            x = chi2[c][ok[c] & np.isfinite(chi2[c])]
+            if x.size:
+                out["coverage"][c] = float(np.mean(x <= limit))
     return out
 
 
@@ -517,7 +531,7 @@ def _dynid_sweep_section(ds: xr.Dataset, spec) -> str:
         rows.append(
             [c, desc, int(summ["ok"][c]), int(summ["failed"][c])]
             + [float(summ[v][c]) for v in DYNID_ERRORS]
-            + [float(summ["efficiency"][c])]
+            + [float(summ["efficiency"][c]), 100.0 * float(summ["coverage"][c])]
         )
     desc = ", ".join(f"{k} = {base[k]:g}" for k in swept)
     parts.append(
@@ -526,11 +540,14 @@ def _dynid_sweep_section(ds: xr.Dataset, spec) -> str:
             "Identification error in every cell",
             ["cell", "impairments (off baseline)", "trials", "failed"]
             + [f"median {lab}" for lab in DYNID_ERRORS.values()]
-            + ["efficiency (MSE / predicted variance)"],
+            + ["efficiency (MSE / predicted variance)", "95 % region coverage (%)"],
             rows,
             f"Baseline: {desc}. Failed: logs that preprocessing or identification refused "
             "(e.g. a gap between fresh rows longer than the low-pass allows). Efficiency: median "
-            "over base parameters; 1 means the WLS covariance predicts the actual spread.",
+            "over base parameters; 1 means the covariance (identify's default, for residuals "
+            "correlated in time: dynid.hac) predicts the actual spread. Coverage: the trials "
+            "whose base-parameter error lies in the 95 % confidence region of that covariance "
+            "(chi-square with one degree of freedom per base parameter); 95 % when honest.",
         )
     )
     return "\n".join(parts)

@@ -135,6 +135,12 @@ def test_report_numbers_come_from_the_results_on_disk(quick_study):
         assert int(r[2]) == summ["ok"][c] and int(r[3]) == summ["failed"][c]
         assert float(r[4]) == pytest.approx(summ["param_error"][c], rel=1e-3)
         assert float(r[6]) == pytest.approx(summ["torque_error"][c], rel=1e-3)
+        assert float(r[7]) == pytest.approx(summ["efficiency"][c], rel=1e-3)
+        # coverage of the 95 % region, recounted here from the stored chi-square statistics
+        ok = (dsw.failed.values[c] == 0) & dsw.trial_done.values[c]
+        chi2 = dsw.base_chi2.values[c][ok]
+        inside = np.mean(chi2 <= stats.chi2.ppf(0.95, dsw.sizes["parameter"]))
+        assert float(r[8]) == pytest.approx(100 * inside, rel=1e-3)
     assert summ["failed"].sum() == 0
     noise = dsw.noise_tau.values
     assert summ["param_error"][noise.argmax()] > summ["param_error"][noise.argmin()]

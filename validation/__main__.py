@@ -17,6 +17,7 @@ SCRIPTS = {
     "dynid_tx90_crlb": "simulated TX90 vs the bound",
     "dynid_sampling": "effect of each sampling impairment",
     "dynid_transmission_evidence": "coupled-wrist TX90 motor-side logs, drive gains",
+    "dynid_covariance_evidence": "base-parameter covariance coverage, impairment sweep",
 }
 
 if __name__ == "__main__":
