@@ -147,7 +147,8 @@ def identify(
         return _identify_log(
             robot, samples, method, friction, eps, offsets, base, setup, selection,
             dict(initial=initial, prior_std=prior_std, rcond=rcond, max_steps=max_steps,
-                 progress=progress, residual=residual),
+                 progress=progress, residual=residual, covariance=covariance,
+                 bandwidth=bandwidth),
         )  # fmt: skip
     friction = "viscous+coulomb" if friction is None else friction
     eps = 0.01 if eps is None else eps
