@@ -20,6 +20,10 @@ Four parts, each written under ``OUT`` (default ``results/default``) and each re
 5. ``OUT/planning.zarr``: pose planning on the seed's rig (:mod:`experiments.pose_planning`):
    planned against random and star poses, the poses needed for 0.1 deg / 0.5 mm, realised
    against predicted error over Monte Carlo trials (kept when resumed, like parts 2 and 3).
+6. ``OUT/timing_sweep``: the clock sweep of the spec's ``[timing_sweep]``
+   (:class:`experiments.timing_task.TimingTask`): the time offset and clock drift between the
+   controller's and the tracker's streams estimated with X and Z, against their bound, as the
+   offset, the drift and the ratio of the two rates vary.
 
 Then ``OUT/report.html`` (:func:`experiments.report.write_report`).
 """
@@ -271,22 +275,22 @@ def run_default(out=None, quick: bool = False, scheduler=None, progress: bool = 
     spec = load_spec(DEFAULT_SPEC)
     if quick:
         spec = spec.quick()
-    print(f"[1/6] sweep: {len(spec.cells())} cells x {spec.trials} trials -> {out / 'sweep'}")
+    print(f"[1/7] sweep: {len(spec.cells())} cells x {spec.trials} trials -> {out / 'sweep'}")
     run(spec, out / "sweep", scheduler=scheduler, progress=progress)
-    print(f"[2/6] posterior of the typical case -> {out / 'posterior.zarr'}")
+    print(f"[2/7] posterior of the typical case -> {out / 'posterior.zarr'}")
     posterior_case(spec, out / "posterior.zarr", quick=quick)
-    print(f"[3/6] TX90 identification from a simulated controller log -> {out / 'dynid.zarr'}")
+    print(f"[3/7] TX90 identification from a simulated controller log -> {out / 'dynid.zarr'}")
     dynid_case(spec, out / "dynid.zarr", quick=quick)
     dyn = spec.dynid_sweep_spec()
     if dyn is not None:
         print(
-            f"[4/6] TX90 impairment sweep: {len(dyn.cells())} cells x {dyn.trials} trials -> "
+            f"[4/7] TX90 impairment sweep: {len(dyn.cells())} cells x {dyn.trials} trials -> "
             f"{out / 'dynid_sweep'}"
         )
         t0 = time.perf_counter()
         run(dyn, out / "dynid_sweep", scheduler=scheduler, progress=progress)
         print(f"      ({time.perf_counter() - t0:.0f} s)")
-    print(f"[5/6] pose planning on the seed's rig -> {out / 'planning.zarr'}")
+    print(f"[5/7] pose planning on the seed's rig -> {out / 'planning.zarr'}")
     from .pose_planning import planning_case
 
     t0 = time.perf_counter()
@@ -303,6 +307,15 @@ def run_default(out=None, quick: bool = False, scheduler=None, progress: bool = 
         f"{ds.attrs['mc_rotation_ratio']:.2f} (rotation), {ds.attrs['mc_translation_ratio']:.2f} "
         f"(translation) over {ds.attrs['mc_trials']} trials ({time.perf_counter() - t0:.0f} s)"
     )
+    tim = spec.timing_sweep_spec()
+    if tim is not None:
+        print(
+            f"[6/7] clock offset and drift: {len(tim.cells())} cells x {tim.trials} trials -> "
+            f"{out / 'timing_sweep'}"
+        )
+        t0 = time.perf_counter()
+        run(tim, out / "timing_sweep", scheduler=scheduler, progress=progress)
+        print(f"      ({time.perf_counter() - t0:.0f} s)")
     path = write_report(out)
-    print(f"[6/6] report -> {path}")
+    print(f"[7/7] report -> {path}")
     return path

@@ -66,7 +66,8 @@ FACTORS: dict[str, Factor] = {
     "trans_range": (0.2, 0.0, 2.0, "float"),  # m, half side of the translation cube
     "outlier_fraction": (0.0, 0.0, 0.5, "float"),  # fraction of tracker poses replaced
 }
-_DYNID_SWEEP_KEYS = {"trials", "chunk_size", "design", "sweep"}
+# keys of a sub-sweep table of a hand-eye spec ([dynid_sweep], [timing_sweep])
+_SUB_SWEEP_KEYS = {"trials", "chunk_size", "design", "baseline", "sweep"}
 
 
 def available_methods() -> tuple[tuple[str, ...], tuple[str, ...]]:
@@ -232,17 +233,37 @@ def batched_trial(
     return jax.jit(chunk)
 
 
-def _dynid_sweep_items(d: dict | None):
-    """The ``[dynid_sweep]`` table as hashable items (its ``sweep`` a tuple of (factor, values))."""
+def _sub_sweep_items(d: dict | None, table: str):
+    """A sub-sweep table (``[dynid_sweep]``, ``[timing_sweep]``) as hashable items (its
+    ``baseline`` and ``sweep`` tuples of (factor, value) / (factor, values))."""
     if d is None:
         return ()
     if not isinstance(d, dict):
-        raise ValueError(
-            f"dynid_sweep must be a table (trials, design, [dynid_sweep.sweep]), got {d!r}."
-        )
-    items = [(k, v) for k, v in d.items() if k != "sweep"]
-    items.append(("sweep", table_items(d.get("sweep", {}), "dynid_sweep.sweep", sequence=True)))
+        raise ValueError(f"{table} must be a table (trials, design, [{table}.sweep]), got {d!r}.")
+    items = [(k, v) for k, v in d.items() if k not in ("baseline", "sweep")]
+    if "baseline" in d:
+        items.append(("baseline", table_items(d["baseline"], f"{table}.baseline")))
+    items.append(("sweep", table_items(d.get("sweep", {}), f"{table}.sweep", sequence=True)))
     return tuple(items)
+
+
+def _sub_sweep_dict(items) -> dict:
+    """The plain dict of :func:`_sub_sweep_items`'s items (what the spec's TOML holds)."""
+    d = {k: v for k, v in items if k not in ("baseline", "sweep")}
+    ds = dict(items)
+    if "baseline" in ds:
+        d["baseline"] = dict(ds["baseline"])
+    d["sweep"] = {k: list(v) for k, v in ds.get("sweep", ())}
+    return d
+
+
+def _quick_sub_sweep(items, trials: int = 2) -> dict:
+    """The quick version of a sub-sweep: at most ``trials`` trials and 2 values per factor."""
+    d = _sub_sweep_dict(items)
+    d["trials"] = min(int(d.get("trials", 4)), trials)
+    d["chunk_size"] = min(int(d.get("chunk_size", 4)), 4)
+    d["sweep"] = {k: [v[0], v[-1]] if len(v) > 1 else list(v) for k, v in d["sweep"].items()}
+    return d
 
 
 def _np_rot_err(T1, T2):
@@ -257,12 +278,13 @@ class HandEyeTask(Task):
     """Hand-eye sweep task: its factors and spec keys; output variables, coordinates, chunks.
 
     A hand-eye spec may carry the dynid part of the same study: the ``[dynid]`` table (factors of
-    the dynid task) and a ``[dynid_sweep]`` (:meth:`experiments.spec.SweepSpec.dynid_sweep_spec`).
+    the dynid task) and a ``[dynid_sweep]`` (:meth:`experiments.spec.SweepSpec.dynid_sweep_spec`);
+    and a clock sweep, ``[timing_sweep]`` (:meth:`experiments.spec.SweepSpec.timing_sweep_spec`).
     """
 
     kind = "handeye"
     factor_table = FACTORS
-    keys = ("methods", "opencv", "refine", "bound", "dynid", "dynid_sweep")
+    keys = ("methods", "opencv", "refine", "bound", "dynid", "dynid_sweep", "timing_sweep")
 
     @classmethod
     def spec_fields(cls, d: dict[str, Any]) -> dict[str, Any]:
@@ -285,7 +307,8 @@ class HandEyeTask(Task):
             refine=tuple(refine),
             bound=d.get("bound", False),
             dynid=table_items(d.get("dynid"), "dynid"),
-            dynid_sweep=_dynid_sweep_items(d.get("dynid_sweep")),
+            dynid_sweep=_sub_sweep_items(d.get("dynid_sweep"), "dynid_sweep"),
+            timing_sweep=_sub_sweep_items(d.get("timing_sweep"), "timing_sweep"),
         )
 
     @classmethod
@@ -302,9 +325,9 @@ class HandEyeTask(Task):
         if spec.dynid:
             d["dynid"] = dict(spec.dynid)
         if spec.dynid_sweep:
-            ds = dict(spec.dynid_sweep)
-            d["dynid_sweep"] = {k: v for k, v in ds.items() if k != "sweep"}
-            d["dynid_sweep"]["sweep"] = {k: list(v) for k, v in ds.get("sweep", ())}
+            d["dynid_sweep"] = _sub_sweep_dict(spec.dynid_sweep)
+        if spec.timing_sweep:
+            d["timing_sweep"] = _sub_sweep_dict(spec.timing_sweep)
         return d
 
     @classmethod
@@ -362,18 +385,21 @@ class HandEyeTask(Task):
             raise ValueError(
                 "refine = true needs at least one hecal method to start from (methods)."
             )
-        if s.dynid_sweep:
-            unknown = set(dict(s.dynid_sweep)) - _DYNID_SWEEP_KEYS
+        for table, sub in (("dynid_sweep", s.dynid_sweep), ("timing_sweep", s.timing_sweep)):
+            if not sub:
+                continue
+            # a dynid sweep's baseline is the [dynid] table; a timing sweep has its own
+            known = _SUB_SWEEP_KEYS - ({"baseline"} if table == "dynid_sweep" else set())
+            unknown = set(dict(sub)) - known
             if unknown:
                 raise ValueError(
-                    f"dynid_sweep: unknown key(s) {', '.join(sorted(unknown))}. Known keys: "
-                    f"{', '.join(sorted(_DYNID_SWEEP_KEYS))} (factor values go in "
-                    "[dynid_sweep.sweep])."
+                    f"{table}: unknown key(s) {', '.join(sorted(unknown))}. Known keys: "
+                    f"{', '.join(sorted(known))} (factor values go in [{table}.sweep])."
                 )
             try:
-                s.dynid_sweep_spec()
+                getattr(s, f"{table}_spec")()
             except ValueError as e:
-                raise ValueError(f"dynid_sweep: {e}") from None
+                raise ValueError(f"{table}: {e}") from None
 
     @classmethod
     def shape(cls, cell: dict[str, Any]) -> int:
@@ -383,7 +409,8 @@ class HandEyeTask(Task):
     @classmethod
     def quick(cls, spec: SweepSpec) -> SweepSpec:
         """At most 6 trials, Park and Shah where listed, 2 values per factor, 12 poses; the
-        ``[dynid]`` table and ``[dynid_sweep]`` as the dynid task's quick version."""
+        ``[dynid]`` table and ``[dynid_sweep]`` as the dynid task's quick version, the
+        ``[timing_sweep]`` as the timing task's."""
         dynid_task = task_class("dynid")
         sweep = {}
         for k, v in spec.sweep:
@@ -396,16 +423,13 @@ class HandEyeTask(Task):
             sweep["n_poses"] = sorted({*sweep["n_poses"], base["n_poses"]})
         dyn = dynid_task.quick_baseline(dict(spec.dynid), spec.dynid_values)
         extra = {}
-        if spec.dynid_sweep:
-            ds = dict(spec.dynid_sweep)
-            extra["dynid_sweep"] = {
-                "trials": min(int(ds.get("trials", 4)), 2),
-                "chunk_size": min(int(ds.get("chunk_size", 4)), 4),
-                "design": ds.get("design", "one_at_a_time"),
-                "sweep": {
-                    k: [v[0], v[-1]] if len(v) > 1 else list(v) for k, v in ds.get("sweep", ())
-                },
-            }
+        for table in ("dynid_sweep", "timing_sweep"):
+            if getattr(spec, table):
+                extra[table] = _quick_sub_sweep(getattr(spec, table))
+        if spec.timing_sweep:  # the timing task's quick streams
+            quick = task_class("timing").quick(spec.timing_sweep_spec())
+            extra["timing_sweep"]["baseline"] = dict(quick.baseline)
+            extra["timing_sweep"]["sweep"] = {k: list(v) for k, v in quick.sweep}
         # Few solvers (compile time dominates small runs): Park and Shah where listed.
         ours = [m for m in ("park", "shah") if m in spec.methods] or list(spec.methods[:1])
         peers = [m for m in ("park", "shah") if m in spec.opencv] or list(spec.opencv[:1])

@@ -17,7 +17,11 @@ Sections (each present when its results are):
   (:mod:`experiments.dynid_task`), all other impairments at their baseline; a table of every
   cell with those medians, the failed trials, the efficiency of the estimate against its own
   covariance (median over parameters of ``mean(error^2) / mean(predicted variance)``) and the
-  coverage of its 95 % confidence region of the base parameters (``base_chi2``).
+  coverage of its 95 % confidence region of the base parameters (``base_chi2``);
+* clock sweep (``RESULTS/timing_sweep``): per cell the RMS errors of the time offset and the
+  clock drift estimated with X and Z against their Cramer-Rao bound and the tracker's period,
+  the coverage of their 95 % intervals, the cross-correlation start's error, and X's rotation
+  error against its bound with the clocks estimated and known (:func:`timing_summary`).
 
 Figures are matplotlib (Agg) PNGs embedded as base64.
 """
@@ -40,7 +44,14 @@ import xarray as xr  # noqa: E402
 from .spec import FACTORS, spec_from_dict  # noqa: E402
 from .store import SPEC_FILE, open_results  # noqa: E402
 
-__all__ = ["write_report", "build_report", "error_summary", "efficiency", "dynid_summary"]
+__all__ = [
+    "write_report",
+    "build_report",
+    "error_summary",
+    "efficiency",
+    "dynid_summary",
+    "timing_summary",
+]
 
 QUANTITIES = {  # variable -> (CRLB variable, label, unit scale, unit)
     "rot_err_X": ("crlb_rot_X", "rotation error of X", np.rad2deg(1.0), "deg"),
@@ -593,6 +604,101 @@ def _planning_section(ds: xr.Dataset) -> str:
     )
 
 
+def timing_summary(ds: xr.Dataset) -> dict[str, np.ndarray]:
+    """Per cell of a clock sweep (:mod:`experiments.timing_task`), over the trials that did not
+    fail: ``ok``, ``failed``, ``converged`` counts; RMS of the offset's error (s), of its Laplace
+    standard deviation and of its bound, and of the cross-correlation start's error; the same
+    for the drift (dimensionless); ``coverage_offset`` / ``coverage_drift``: the fraction of
+    trials whose error lies within 1.96 Laplace standard deviations; RMS of X's rotation error
+    (rad) against the RMS of its bound with the clocks estimated and known; ``period`` (s), the
+    tracker's sampling period."""
+    ok = (ds.failed.values == 0) & ds.trial_done.values
+    out = {
+        "ok": ok.sum(1),
+        "failed": ((ds.failed.values == 1) & ds.trial_done.values).sum(1),
+        "converged": (ok & (ds.converged.values == 1)).sum(1),
+    }
+
+    def rms(v):
+        x = np.where(ok, ds[v].values, np.nan)
+        return np.sqrt(np.nanmean(x**2, axis=1))
+
+    for name in ("offset_error", "offset_std", "offset_bound", "start_offset_error",
+                 "drift_error", "drift_std", "drift_bound", "rot_err_X", "rot_bound_X",
+                 "rot_bound_X_known"):  # fmt: skip
+        out[name] = rms(name) if ok.any() else np.full(ds.sizes["cell"], np.nan)
+    for q in ("offset", "drift"):
+        inside = np.abs(ds[f"{q}_error"].values) <= 1.959964 * ds[f"{q}_std"].values
+        n = np.maximum(ok.sum(1), 1)
+        out[f"coverage_{q}"] = np.where(ok.sum(1) > 0, (inside & ok).sum(1) / n, np.nan)
+    out["period"] = ds.rate_ratio.values / ds.robot_rate.values
+    return out
+
+
+def _timing_section(ds: xr.Dataset, spec) -> str:
+    """The clock sweep: offset and drift errors against their bound and the tracker period,
+    coverage of their 95 % intervals, X's error with the clocks estimated and known."""
+    base = spec.baseline_values
+    summ = timing_summary(ds)
+    swept = [f for f, _ in spec.sweep]
+    rows = []
+    for c in range(ds.sizes["cell"]):
+        moved = [f for f in swept if not np.isclose(ds[f].values[c], float(base[f]))]
+        desc = ", ".join(f"{f} = {ds[f].values[c]:.4g}" for f in moved) or "baseline"
+        rows.append(
+            [c, desc, int(summ["ok"][c]), int(summ["failed"][c]), int(summ["converged"][c])]
+            + [1e3 * float(summ[k][c]) for k in ("offset_error", "offset_bound")]
+            + [100.0 * float(summ["offset_error"][c] / summ["period"][c])]
+            + [100.0 * float(summ["coverage_offset"][c])]
+            + [1e3 * float(summ["start_offset_error"][c])]
+            + [1e6 * float(summ[k][c]) for k in ("drift_error", "drift_bound")]
+            + [100.0 * float(summ["coverage_drift"][c])]
+            + [1e3 * float(summ[k][c]) for k in ("rot_err_X", "rot_bound_X", "rot_bound_X_known")]
+        )
+    desc = ", ".join(f"{k} = {base[k]:g}" for k in swept)
+    intro = (
+        f"<p>{ds.sizes['cell']} cells, {ds.sizes['trial']} trials per cell, seed {spec.seed}; "
+        f"per trial two timestamped streams of the rig ({base['duration']:g} s, controller "
+        f"{base['robot_rate']:g} Hz, tracker at the controller's rate / rate_ratio with "
+        f"{1e3 * base['sensor_jitter']:g} ms of jitter), the tracker's clock ahead by "
+        "time_offset and running fast by clock_drift; the time offset and drift are estimated "
+        "with X and Z by maximum likelihood (hecal.from_streams(..., time_model='offset+drift'), "
+        "started from the cross-correlation of angular speeds).</p>"
+    )
+    return (
+        "<h2>Clock offset and drift between the controller and the tracker</h2>"
+        + intro
+        + _table(
+            "table-timing",
+            "Time offset and clock drift estimated with X and Z, in every cell",
+            [
+                "cell",
+                "clocks (off baseline)",
+                "trials",
+                "failed",
+                "converged",
+                "offset RMS error (ms)",
+                "offset bound (ms)",
+                "offset error / tracker period (%)",
+                "offset 95 % coverage (%)",
+                "cross-correlation RMS error (ms)",
+                "drift RMS error (ppm)",
+                "drift bound (ppm)",
+                "drift 95 % coverage (%)",
+                "X rotation RMS error (mrad)",
+                "X rotation bound (mrad)",
+                "X rotation bound, clocks known (mrad)",
+            ],  # fmt: skip
+            rows,
+            f"Baseline: {desc}. Bounds: RMS over the trials of the Cramer-Rao standard deviation "
+            "(for X: sqrt of the trace of its rotation block) at the truth; 'clocks known' is the "
+            "bound of X with the offset and drift given, what not knowing the clocks costs. "
+            "Coverage: trials whose error lies within 1.96 Laplace standard deviations (95 % "
+            "when the reported uncertainty is honest).",
+        )
+    )
+
+
 _CSS = (
     "body{font-family:sans-serif;max-width:1200px;margin:auto}table{border-collapse:collapse;"
     "font-size:12px}td,th{border:1px solid #bbb;padding:2px 6px;text-align:right}"
@@ -630,6 +736,10 @@ def build_report(results) -> str:
     if (dyn_dir / SPEC_FILE).exists():
         dyn_spec = spec_from_dict(json.loads((dyn_dir / SPEC_FILE).read_text())["spec"])
         parts.append(_dynid_sweep_section(open_results(dyn_dir, complete=False), dyn_spec))
+    tim_dir = results / "timing_sweep"
+    if (tim_dir / SPEC_FILE).exists():
+        tim_spec = spec_from_dict(json.loads((tim_dir / SPEC_FILE).read_text())["spec"])
+        parts.append(_timing_section(open_results(tim_dir, complete=False), tim_spec))
     if not parts:
         raise ValueError(f"{results} holds no sweep, posterior or dynid results to report.")
     head = "<h1>Uncertainty report</h1>"

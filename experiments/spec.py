@@ -57,7 +57,11 @@ identification of :mod:`experiments.dynid_task`; ``methods`` / ``opencv`` / ``re
 A hand-eye specification may carry the dynid sweep of the same study in ``[dynid_sweep]``
 (``trials``, ``chunk_size``, ``design`` and a ``[dynid_sweep.sweep]`` table): its baseline is
 the ``[dynid]`` table, its seed the specification's (:meth:`SweepSpec.dynid_sweep_spec`). It does
-not enter the hand-eye sweep's hash (those results do not depend on it).
+not enter the hand-eye sweep's hash (those results do not depend on it). Likewise the clock
+sweep, ``[timing_sweep]`` (``kind = "timing"``, :class:`experiments.timing_task.TimingTask`:
+the time offset, clock drift and rate ratio of two timestamped streams, with a
+``[timing_sweep.baseline]`` of its own over the hand-eye baseline's noise and ranges;
+:meth:`SweepSpec.timing_sweep_spec`).
 """
 
 from __future__ import annotations
@@ -75,6 +79,7 @@ from typing import Any
 # isort: off
 from .handeye import FACTORS, HandEyeTask, available_methods
 from .dynid_task import DYNID_FACTORS, EXCITATION_FACTORS, DynidTask
+from .timing_task import TIMING_FACTORS, TimingTask
 
 # isort: on
 from .opencv import OPENCV_AXXB, OPENCV_AXZB
@@ -84,6 +89,7 @@ __all__ = [
     "FACTORS",
     "DYNID_FACTORS",
     "EXCITATION_FACTORS",
+    "TIMING_FACTORS",
     "KINDS",
     "OPENCV_AXXB",
     "OPENCV_AXZB",
@@ -116,6 +122,8 @@ class SweepSpec:
     kind: str = "handeye"
     # the [dynid_sweep] table: (("trials", T), ("design", ...), ("sweep", ((factor, values),)))
     dynid_sweep: tuple[tuple[str, Any], ...] = ()
+    # the [timing_sweep] table: trials, chunk_size, design, baseline, sweep (as dynid_sweep)
+    timing_sweep: tuple[tuple[str, Any], ...] = ()
 
     def __post_init__(self):
         _validate(self)
@@ -160,6 +168,26 @@ class SweepSpec:
             baseline=self.dynid,
             sweep=d.get("sweep", ()),
             kind=DynidTask.kind,
+        )
+
+    def timing_sweep_spec(self) -> SweepSpec | None:
+        """The clock sweep of ``[timing_sweep]``, or ``None``: kind ``"timing"``, this seed; its
+        baseline the hand-eye baseline's values of the factors both tables have (the noise, the
+        motion's ranges), then ``[timing_sweep.baseline]``."""
+        if not self.timing_sweep:
+            return None
+        d = dict(self.timing_sweep)
+        base = self.baseline_values
+        shared = {k: base[k] for k in TIMING_FACTORS if k in base}
+        return SweepSpec(
+            name=self.name + "_timing",
+            seed=self.seed,
+            trials=d.get("trials", 4),
+            chunk_size=d.get("chunk_size", 4),
+            design=d.get("design", "one_at_a_time"),
+            baseline=tuple({**shared, **dict(d.get("baseline", ()))}.items()),
+            sweep=d.get("sweep", ()),
+            kind=TimingTask.kind,
         )
 
     @property
@@ -209,11 +237,12 @@ class SweepSpec:
 
     def science_hash(self) -> str:
         """Hash of everything that determines the results (not the name, not the chunk size;
-        not ``[dynid_sweep]``, a sweep of its own with its own hash)."""
+        not ``[dynid_sweep]`` / ``[timing_sweep]``, sweeps of their own with their own hash)."""
         d = self.to_dict()
         d.pop("name")
         d.pop("chunk_size")
         d.pop("dynid_sweep", None)
+        d.pop("timing_sweep", None)
         blob = json.dumps(d, separators=(",", ":"))  # order matters: sweep order = cell order
         return hashlib.sha256(blob.encode()).hexdigest()[:16]
 

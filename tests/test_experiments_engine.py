@@ -289,6 +289,17 @@ def test_other_spec_refused_for_existing_folder(reference, tmp_path):
         (dict(refine=["yes"]), "refine"),
         (dict(dynid_sweep=dict(sweep=dict(jiter=[0.1]))), "dynid_sweep: .*'jiter'"),
         (dict(dynid_sweep=dict(trial=3)), "dynid_sweep: unknown key"),
+        (dict(dynid_sweep=dict(baseline=dict(noise_tau=1.0))), "dynid_sweep: unknown key"),
+        (dict(timing_sweep=dict(sweep=dict(time_ofset=[0.1]))), "timing_sweep: .*'time_ofset'"),
+        (dict(timing_sweep=dict(sweep=dict(clock_drift=[0.01]))), "clock_drift = 0.01 is out"),
+        (
+            dict(timing_sweep=dict(baseline=dict(rate_ratio=50.0), sweep=dict(time_offset=[0.9]))),
+            "beyond the 1 s of robot",
+        ),
+        (
+            dict(timing_sweep=dict(baseline=dict(duration=2.0, rate_ratio=100.0))),
+            "tracker samples; lengthen",
+        ),
     ],
 )
 def test_spec_validation_names_the_problem(change, match):
@@ -311,6 +322,17 @@ def test_packaged_default_study_is_valid():
     assert spec.replace(dynid_sweep=None).science_hash() == spec.science_hash()
     q = quick.dynid_sweep_spec()
     assert q.trials <= 3 and len(q.cells()) <= len(dyn.cells())
+    # the clock sweep: kind timing, the hand-eye noise and ranges, its own clocks; not hashed
+    tim = spec.timing_sweep_spec()
+    assert (
+        tim.kind == "timing"
+        and {"time_offset", "clock_drift", "rate_ratio"} <= dict(tim.sweep).keys()
+    )
+    assert all(tim.baseline_values[k] == spec.baseline_values[k] for k in ("rot_B", "trans_B"))
+    assert spec.replace(timing_sweep=None).science_hash() == spec.science_hash()
+    qt = quick.timing_sweep_spec()
+    assert qt.trials <= 3 and qt.baseline_values["duration"] <= 6.0
+    assert max(qt.shape(c)[1] for c in qt.cells()) < max(tim.shape(c)[1] for c in tim.cells())
     ex = load_spec(ROOT / "experiments" / "studies" / "dynid_impairments.toml")
     assert ex.kind == "dynid" and len(ex.cells()) > 10
     exq = ex.quick()

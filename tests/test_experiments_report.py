@@ -31,6 +31,7 @@ TABLES = (
     "table-dynid-impairments",
     "table-dynid-residual",
     "table-planning",
+    "table-timing",
 )
 
 
@@ -146,6 +147,39 @@ def test_report_numbers_come_from_the_results_on_disk(quick_study):
     assert summ["param_error"][noise.argmax()] > summ["param_error"][noise.argmin()]
     post = xr.open_zarr(out / "posterior.zarr", consolidated=False).load()
     assert post.tangent.shape[1] == 12 and np.all(np.isfinite(post.tangent.values))
+
+
+def test_timing_section_comes_from_its_store_and_attains_the_bound(quick_study):
+    out, text = quick_study
+    ds = open_results(out / "timing_sweep")
+    rows = _table(text, "table-timing")[1:]
+    assert len(rows) == ds.sizes["cell"]
+    ok = (ds.failed.values == 0) & ds.trial_done.values
+    assert ok.all() and (ds.converged.values == 1).all()
+    for r in rows:  # recomputed here from the stored per-trial errors and bounds
+        c = int(r[0])
+        e, b = ds.offset_error.values[c], ds.offset_bound.values[c]
+        assert float(r[5]) == pytest.approx(1e3 * np.sqrt(np.mean(e**2)), rel=1e-3)
+        assert float(r[6]) == pytest.approx(1e3 * np.sqrt(np.mean(b**2)), rel=1e-3)
+        period = ds.rate_ratio.values[c] / ds.robot_rate.values[c]
+        assert float(r[7]) == pytest.approx(100 * np.sqrt(np.mean(e**2)) / period, rel=1e-3)
+        inside = np.abs(e) <= 1.959964 * ds.offset_std.values[c]
+        assert float(r[8]) == pytest.approx(100 * np.mean(inside), rel=1e-3)
+        d = ds.drift_error.values[c]
+        assert float(r[10]) == pytest.approx(1e6 * np.sqrt(np.mean(d**2)), rel=1e-3)
+    # An efficient estimator: each trial's offset error over its bound is ~N(0, 1) (the bound
+    # at the truth; first order in the noise), independent across trials, so the sum of their
+    # squares is chi-square with one degree of freedom per trial; an honest reported
+    # uncertainty likewise with the Laplace standard deviation. Two-sided 1e-6 quantiles: a
+    # correct joint ML with an honest covariance fails each with probability 1e-6.
+    for q in ("offset", "drift"):
+        n = ds[f"{q}_error"].size
+        lo, hi = stats.chi2.ppf(5e-7, n), stats.chi2.ppf(1 - 5e-7, n)
+        for sd in ("bound", "std"):
+            z2 = np.sum((ds[f"{q}_error"].values / ds[f"{q}_{sd}"].values) ** 2)
+            assert lo < z2 < hi, (q, sd, z2, lo, hi, n)
+    # not knowing the clocks costs X accuracy: its bound grows when they are estimated
+    assert np.all(ds.rot_bound_X.values >= ds.rot_bound_X_known.values * (1 - 1e-9))
 
 
 def test_report_command_line(quick_study, tmp_path):
