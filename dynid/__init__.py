@@ -10,8 +10,9 @@ later ones; tests/test_layers.py checks that the imports form no cycle):
 
 * :mod:`dynid.inertia` inertial algebra and poses (numpy); :mod:`dynid.physical` log-Cholesky
   coordinates; :mod:`dynid.transmission` gear ratios and coupling of the motors;
-  :mod:`dynid.friction` friction columns; :mod:`dynid.lsq` normal equations and
-  (weighted) least squares;
+  :mod:`dynid.friction` friction columns; :mod:`dynid.hac` the covariance of least squares
+  for residuals correlated in time; :mod:`dynid.lsq` normal equations and (weighted) least
+  squares;
 * :mod:`dynid.kernels` single-sample kernels, :mod:`dynid.chain` the serial-chain fast path,
   :mod:`dynid.dynamics` the batched functions; :mod:`dynid.robot` the model (:class:`Robot`);
 * loaders: :mod:`dynid.tree`, :mod:`dynid.urdf`, :mod:`dynid.dh`, :mod:`dynid.models`;

@@ -52,7 +52,7 @@ Bandwidth. For a zero-phase Butterworth filter of order ``>= 2``, ``b = 6 rho`` 
 ``rho = tr Omega / tr gamma(0)`` the long-run variance ratio (about ``3 rate / cutoff``) leaves a
 truncation bias below 0.7 % (the spectrum is maximally flat at 0, so the Parzen kernel's
 ``O(S''(0) / b^2)`` bias vanishes); :func:`hac_bandwidth` finds ``rho`` from the residuals by a
-two-step fixed point from ``b = T^(1/3)``. Errors with an exponential autocorrelation tail
+three-step fixed point from ``b = T^(1/3)``. Errors with an exponential autocorrelation tail
 (an AR(1)) have ``S''(0) != 0``: there pass a wider ``bandwidth``.
 
 References: U. Grenander, "On the estimation of regression coefficients in the case of an
@@ -140,12 +140,13 @@ def long_run_covariance(gamma: Float[Array, "T n n"], bandwidth) -> Float[Array,
     return gamma[0] + one_side + one_side.T
 
 
-def hac_bandwidth(gamma: Float[Array, "T n n"], steps: int = 2) -> Float[Array, ""]:
+def hac_bandwidth(gamma: Float[Array, "T n n"], n_samples=None, steps: int = 3) -> Float[Array, ""]:
     """The Parzen bandwidth ``b = 6 rho`` (samples; module docstring) from the residuals'
     :func:`autocovariance`: ``rho = tr Omega_b / tr gamma(0)`` by ``steps`` fixed-point steps
-    from ``b = T^(1/3)``; at least 1, at most ``T / 4``."""
-    T = gamma.shape[0]
-    b = jnp.asarray(T ** (1.0 / 3.0), gamma.dtype)
+    from ``b = T^(1/3)``; at least 1, at most ``T / 4``. ``n_samples``: the real ``T`` of
+    padded residuals (default ``gamma.shape[0]``; may be traced)."""
+    T = jnp.asarray(gamma.shape[0] if n_samples is None else n_samples, gamma.dtype)
+    b = T ** (1.0 / 3.0)
     g0 = jnp.trace(gamma[0])
     tiny = jnp.finfo(gamma.dtype).tiny
     for _ in range(steps):
@@ -188,7 +189,7 @@ def hac_covariance(
     G = jnp.einsum("jipp->ij", V)
     D = jnp.einsum("klpq,jiqp->ijkl", V, V).reshape(n * n, n * n)
     gamma = autocovariance(r, n_samples=T, groups=groups, n_groups=n_groups)
-    b = hac_bandwidth(gamma) if bandwidth is None else jnp.asarray(bandwidth, Phi.dtype)
+    b = hac_bandwidth(gamma, T) if bandwidth is None else jnp.asarray(bandwidth, Phi.dtype)
     omega_r = long_run_covariance(gamma, b)
     # kappa = sum_l k(l/b) c(l) / (T c(0)), c(l) = sum_u tr(A_{u+l} B^-1 A_u^T) (c(0) = P)
     Y = jax.scipy.linalg.solve_triangular(Bc[0], A.reshape(-1, P).T, trans="T", lower=False)
