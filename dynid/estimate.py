@@ -192,7 +192,7 @@ def identify(
         est = identify(
             robot, samples, method, setup=setup, initial=initial, prior_std=prior_std,
             rcond=rcond, max_steps=max_steps, progress=progress, residual=residual,
-            log_offsets=log_offsets,
+            log_offsets=log_offsets, covariance=covariance, bandwidth=bandwidth,
         )  # fmt: skip
         if g is None:
             return est
