@@ -44,6 +44,17 @@ velocity at the paired instant. Two kinds of data therefore leave it undetermine
   time is a constant pose, absorbed into ``X``: the joint information is singular, which
   ``hecal.calibrate`` reports in the same way).
 
+Limits
+------
+The likelihood takes the pairs' errors as independent. A noisy faster stream is smoothed before
+it is interpolated (``build_time_model``), so when the slower stream is itself fast, neighbouring
+pairs share samples of the faster one and their errors are correlated. Measured with
+``experiments.timing_task`` (controller 250 Hz with 0.1 mrad / 0.1 mm per sample, tracker
+2 mrad / 0.25 mm, 60 trials a cell): with the tracker at 60 Hz the offset's RMS error is 1.28
+times its bound and its 95 % interval covers 85 % of the trials; the same cell with noise-free
+robot poses gives 0.96 times and 95 %. At 10 and 20 Hz, the common tracker rates, the errors are
+0.92-1.07 times the bound with 94-100 % coverage (50 trials a cell).
+
 References: the time alignment of ethz-asl ``hand_eye_calibration`` (Furrer et al., 2017:
 cross-correlation of angular speeds, then a constant delay); Furgale, Rehder & Siegwart,
 "Unified temporal and spatial calibration for multi-sensor systems", IROS 2013 (Kalibr: the
