@@ -46,15 +46,16 @@ velocity at the paired instant. Two kinds of data therefore leave it undetermine
 
 Limits
 ------
-The likelihood takes the pairs' errors as independent. A noisy faster stream is smoothed before
-it is interpolated (``build_time_model``), so when the slower stream is itself fast, neighbouring
-pairs share samples of the faster one and their errors are correlated. Measured with
-``experiments.timing_task`` (controller 250 Hz with 0.1 mrad / 0.1 mm per sample, tracker
-2 mrad / 0.25 mm, 60 trials a cell): with the tracker at 60 Hz the offset's RMS error is 1.28
-times its bound and its 95 % interval covers 85 % of the trials; the same cell with noise-free
-robot poses gives 0.96 times and 95 %. At 10 and 20 Hz, the common tracker rates, over offsets of
-0-150 ms and drifts of 0-100 ppm (six cells of 50 trials), the RMS errors are 0.97 (offset) and
-0.95 (drift) times the bound, with 96.0 % and 95.7 % coverage.
+The likelihood takes the pairs' errors as independent. Measured with ``experiments.timing_task``
+(controller 250 Hz with 0.1 mrad / 0.1 mm per sample, tracker 2 mrad / 0.25 mm, 60 trials a
+cell): with the tracker at 60 Hz the offset's RMS error is 1.28 times its bound and its 95 %
+interval covers 85 % of the trials, while with either robot noise alone (rotation or
+translation) it is 0.96 times (90-95 %) and with noise-free robot poses 1.05 times (93 %). A
+candidate cause, not confirmed: a noisy faster stream is smoothed before it is interpolated
+(``build_time_model``), so when the slower stream is itself fast neighbouring pairs share
+samples of the faster one. At 10 and 20 Hz, the common tracker rates, over offsets of 0-150 ms
+and drifts of 0-100 ppm (six cells of 50 trials), the RMS errors are 0.97 (offset) and 0.95
+(drift) times the bound, with 96.0 % and 95.7 % coverage.
 
 References: the time alignment of ethz-asl ``hand_eye_calibration`` (Furrer et al., 2017:
 cross-correlation of angular speeds, then a constant delay); Furgale, Rehder & Siegwart,
