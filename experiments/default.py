@@ -260,6 +260,16 @@ def _pieces_missing() -> list[str]:
     return missing
 
 
+def _sub_sweep(label: str, spec: SweepSpec | None, path: Path, **kw) -> None:
+    """Run a sub-sweep of the study (``None``: the spec has none), saying what and how long."""
+    if spec is None:
+        return
+    print(f"{label}: {len(spec.cells())} cells x {spec.trials} trials -> {path}")
+    t0 = time.perf_counter()
+    run(spec, path, **kw)
+    print(f"      ({time.perf_counter() - t0:.0f} s)")
+
+
 def run_default(out=None, quick: bool = False, scheduler=None, progress: bool = True) -> Path:
     """Run the default study (see the module docstring); return the report's path."""
     missing = _pieces_missing()
@@ -281,15 +291,8 @@ def run_default(out=None, quick: bool = False, scheduler=None, progress: bool = 
     posterior_case(spec, out / "posterior.zarr", quick=quick)
     print(f"[3/7] TX90 identification from a simulated controller log -> {out / 'dynid.zarr'}")
     dynid_case(spec, out / "dynid.zarr", quick=quick)
-    dyn = spec.dynid_sweep_spec()
-    if dyn is not None:
-        print(
-            f"[4/7] TX90 impairment sweep: {len(dyn.cells())} cells x {dyn.trials} trials -> "
-            f"{out / 'dynid_sweep'}"
-        )
-        t0 = time.perf_counter()
-        run(dyn, out / "dynid_sweep", scheduler=scheduler, progress=progress)
-        print(f"      ({time.perf_counter() - t0:.0f} s)")
+    sub = dict(scheduler=scheduler, progress=progress)
+    _sub_sweep("[4/7] TX90 impairment sweep", spec.dynid_sweep_spec(), out / "dynid_sweep", **sub)
     print(f"[5/7] pose planning on the seed's rig -> {out / 'planning.zarr'}")
     from .pose_planning import planning_case
 
@@ -307,15 +310,9 @@ def run_default(out=None, quick: bool = False, scheduler=None, progress: bool = 
         f"{ds.attrs['mc_rotation_ratio']:.2f} (rotation), {ds.attrs['mc_translation_ratio']:.2f} "
         f"(translation) over {ds.attrs['mc_trials']} trials ({time.perf_counter() - t0:.0f} s)"
     )
-    tim = spec.timing_sweep_spec()
-    if tim is not None:
-        print(
-            f"[6/7] clock offset and drift: {len(tim.cells())} cells x {tim.trials} trials -> "
-            f"{out / 'timing_sweep'}"
-        )
-        t0 = time.perf_counter()
-        run(tim, out / "timing_sweep", scheduler=scheduler, progress=progress)
-        print(f"      ({time.perf_counter() - t0:.0f} s)")
+    _sub_sweep(
+        "[6/7] clock offset and drift", spec.timing_sweep_spec(), out / "timing_sweep", **sub
+    )
     path = write_report(out)
     print(f"[7/7] report -> {path}")
     return path

@@ -51,7 +51,6 @@ import jax.numpy as jnp
 import numpy as np
 
 from .task import (
-    COMMON_KEYS,
     Factor,
     SweepSpec,
     Task,
@@ -188,25 +187,6 @@ class DynidTask(Task):
 
     kind = "dynid"
     factor_table = DYNID_FACTORS
-
-    @classmethod
-    def spec_fields(cls, d: dict[str, Any]) -> dict[str, Any]:
-        given = sorted(k for k in d if k not in COMMON_KEYS)
-        if given:
-            raise ValueError(
-                f'{", ".join(given)}: not used by a dynid sweep (kind = "dynid"); its factors '
-                "are the impairments of [baseline] / [sweep] (experiments.spec.DYNID_FACTORS)."
-            )
-        return {}
-
-    @classmethod
-    def spec_dict(cls, spec: SweepSpec, common: dict[str, Any]) -> dict[str, Any]:
-        return {
-            "kind": "dynid",
-            **common,
-            "baseline": dict(spec.baseline),
-            "sweep": {k: list(v) for k, v in spec.sweep},
-        }
 
     @classmethod
     def validate(cls, spec: SweepSpec) -> None:

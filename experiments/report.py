@@ -136,6 +136,18 @@ def _series(ds: xr.Dataset):
     return out
 
 
+def _cell_descriptions(ds: xr.Dataset, spec) -> list[str]:
+    """Per cell, its swept factors that are off the baseline (``"f = v, ..."``) or
+    ``"baseline"``."""
+    base = spec.baseline_values
+    swept = [f for f, _ in spec.sweep]
+    out = []
+    for c in range(ds.sizes["cell"]):
+        moved = [f for f in swept if not np.isclose(ds[f].values[c], float(base[f]))]
+        out.append(", ".join(f"{f} = {ds[f].values[c]:.4g}" for f in moved) or "baseline")
+    return out
+
+
 def _baseline_cells(ds: xr.Dataset, spec) -> dict[str, np.ndarray]:
     """For each swept factor, the cells where every other factor is at its baseline, sorted."""
     base = spec.baseline_values
@@ -536,9 +548,7 @@ def _dynid_sweep_section(ds: xr.Dataset, spec) -> str:
         )
     swept = [f for f, _ in spec.sweep]
     rows = []
-    for c in range(ds.sizes["cell"]):
-        moved = [f for f in swept if not np.isclose(ds[f].values[c], float(base[f]))]
-        desc = ", ".join(f"{f} = {ds[f].values[c]:.4g}" for f in moved) or "baseline"
+    for c, desc in enumerate(_cell_descriptions(ds, spec)):
         rows.append(
             [c, desc, int(summ["ok"][c]), int(summ["failed"][c])]
             + [float(summ[v][c]) for v in DYNID_ERRORS]
@@ -642,9 +652,7 @@ def _timing_section(ds: xr.Dataset, spec) -> str:
     summ = timing_summary(ds)
     swept = [f for f, _ in spec.sweep]
     rows = []
-    for c in range(ds.sizes["cell"]):
-        moved = [f for f in swept if not np.isclose(ds[f].values[c], float(base[f]))]
-        desc = ", ".join(f"{f} = {ds[f].values[c]:.4g}" for f in moved) or "baseline"
+    for c, desc in enumerate(_cell_descriptions(ds, spec)):
         rows.append(
             [c, desc, int(summ["ok"][c]), int(summ["failed"][c]), int(summ["converged"][c])]
             + [1e3 * float(summ[k][c]) for k in ("offset_error", "offset_bound")]
@@ -718,6 +726,8 @@ def build_report(results) -> str:
         ds = open_results(sweep_dir, complete=False)
         if spec.kind == "dynid":
             parts.append(_dynid_sweep_section(ds, spec))
+        elif spec.kind == "timing":
+            parts.append(_timing_section(ds, spec))
         else:
             parts.append(_sweep_section(ds, spec))
     if (results / "posterior.zarr").exists():

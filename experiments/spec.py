@@ -154,21 +154,26 @@ class SweepSpec:
         """
         return self.task.shape(cell)
 
-    def dynid_sweep_spec(self) -> SweepSpec | None:
-        """The dynid sweep of ``[dynid_sweep]`` (baseline ``[dynid]``, this seed), or ``None``."""
-        if not self.dynid_sweep:
-            return None
-        d = dict(self.dynid_sweep)
+    def _sub_sweep(self, table, kind: str, baseline) -> SweepSpec:
+        """The sweep of a sub-sweep table's items (trials, chunk_size, design, sweep) of this
+        spec's seed, with ``baseline``."""
+        d = dict(table)
         return SweepSpec(
-            name=self.name + "_dynid",
+            name=f"{self.name}_{kind}",
             seed=self.seed,
             trials=d.get("trials", 4),
             chunk_size=d.get("chunk_size", 4),
             design=d.get("design", "one_at_a_time"),
-            baseline=self.dynid,
+            baseline=tuple(baseline),
             sweep=d.get("sweep", ()),
-            kind=DynidTask.kind,
+            kind=kind,
         )
+
+    def dynid_sweep_spec(self) -> SweepSpec | None:
+        """The dynid sweep of ``[dynid_sweep]`` (baseline ``[dynid]``, this seed), or ``None``."""
+        if not self.dynid_sweep:
+            return None
+        return self._sub_sweep(self.dynid_sweep, DynidTask.kind, self.dynid)
 
     def timing_sweep_spec(self) -> SweepSpec | None:
         """The clock sweep of ``[timing_sweep]``, or ``None``: kind ``"timing"``, this seed; its
@@ -176,19 +181,10 @@ class SweepSpec:
         motion's ranges), then ``[timing_sweep.baseline]``."""
         if not self.timing_sweep:
             return None
-        d = dict(self.timing_sweep)
         base = self.baseline_values
         shared = {k: base[k] for k in TIMING_FACTORS if k in base}
-        return SweepSpec(
-            name=self.name + "_timing",
-            seed=self.seed,
-            trials=d.get("trials", 4),
-            chunk_size=d.get("chunk_size", 4),
-            design=d.get("design", "one_at_a_time"),
-            baseline=tuple({**shared, **dict(d.get("baseline", ()))}.items()),
-            sweep=d.get("sweep", ()),
-            kind=TimingTask.kind,
-        )
+        own = dict(dict(self.timing_sweep).get("baseline", ()))
+        return self._sub_sweep(self.timing_sweep, TimingTask.kind, {**shared, **own}.items())
 
     @property
     def dynid_values(self) -> dict[str, Any]:

@@ -101,16 +101,30 @@ class Task(abc.ABC):
         return {k: v[0] for k, v in cls.factor_table.items()}
 
     @classmethod
-    @abc.abstractmethod
     def spec_fields(cls, d: dict[str, Any]) -> dict[str, Any]:
         """The :class:`SweepSpec` fields of this kind (beyond :data:`COMMON_KEYS`) from a plain
-        dict, as read from TOML; ``ValueError`` on a key this kind does not use."""
+        dict, as read from TOML; ``ValueError`` on a key this kind does not use. By default a
+        kind has none: its factors are all in ``[baseline]`` / ``[sweep]``."""
+        given = sorted(k for k in d if k not in COMMON_KEYS)
+        if given:
+            raise ValueError(
+                f'{", ".join(given)}: not used by a {cls.kind} sweep (kind = "{cls.kind}"); its '
+                f"factors go in [baseline] / [sweep] ({cls.__module__}.{cls.__name__}"
+                ".factor_table)."
+            )
+        return {}
 
     @classmethod
-    @abc.abstractmethod
     def spec_dict(cls, spec: SweepSpec, common: dict[str, Any]) -> dict[str, Any]:
         """The plain dict of ``spec`` (``common``: its name, seed, trials, chunk size, design)
-        that :meth:`spec_fields` reads back. Key order matters (the science hash)."""
+        that :meth:`spec_fields` reads back. Key order matters (the science hash). By default
+        the kind, ``common``, ``[baseline]`` and ``[sweep]``."""
+        return {
+            "kind": cls.kind,
+            **common,
+            "baseline": dict(spec.baseline),
+            "sweep": {k: list(v) for k, v in spec.sweep},
+        }
 
     @classmethod
     def validate(cls, spec: SweepSpec) -> None:

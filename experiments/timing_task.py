@@ -41,7 +41,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .task import COMMON_KEYS, Factor, SweepSpec, Task, check_factors, register
+from .task import Factor, SweepSpec, Task, check_factors, register
 
 __all__ = ["TimingTask", "TIMING_FACTORS", "TIMING_SCORES"]
 
@@ -92,25 +92,6 @@ class TimingTask(Task):
 
     kind = "timing"
     factor_table = TIMING_FACTORS
-
-    @classmethod
-    def spec_fields(cls, d: dict[str, Any]) -> dict[str, Any]:
-        given = sorted(k for k in d if k not in COMMON_KEYS)
-        if given:
-            raise ValueError(
-                f'{", ".join(given)}: not used by a timing sweep (kind = "timing"); its factors '
-                "go in [baseline] / [sweep] (experiments.timing_task.TIMING_FACTORS)."
-            )
-        return {}
-
-    @classmethod
-    def spec_dict(cls, spec: SweepSpec, common: dict[str, Any]) -> dict[str, Any]:
-        return {
-            "kind": cls.kind,
-            **common,
-            "baseline": dict(spec.baseline),
-            "sweep": {k: list(v) for k, v in spec.sweep},
-        }
 
     @classmethod
     def validate(cls, spec: SweepSpec) -> None:
