@@ -204,19 +204,17 @@ class TimingTask(Task):
 
     def launch(self, cells, trials, values, shape, device=None):
         names = self.factors
-        rows, ok = [], []
+        rows = []
         triples = zip(np.asarray(cells), np.asarray(trials), np.asarray(values), strict=True)
         for c, t, val in triples:
             v = {k: float(x) for k, x in zip(names, val, strict=True)}
             try:
                 rows.append((self._trial(int(c), int(t), v), v))
-                ok.append(True)
             except ValueError:  # streams that cannot be paired: recorded, not fatal
                 rows.append(None)
-                ok.append(False)
         good = [r for r in rows if r is not None]
         if not good:
-            return None, rows, ok
+            return None, rows
         fill = [r if r is not None else good[0] for r in rows]  # fixed chunk shape
         stack = lambda *xs: jnp.stack(xs)  # noqa: E731
         models = jax.tree.map(stack, *[r[0][0] for r in fill])
@@ -228,14 +226,14 @@ class TimingTask(Task):
         args = (models, truths, w, X, Z, noise)
         if device is not None:
             args = jax.device_put(args, device)
-        return self._chunk(*args), rows, ok
+        return self._chunk(*args), rows
 
     def finish(self, handle) -> dict[str, np.ndarray]:
-        res, rows, ok = handle
+        res, rows = handle
         C = len(rows)
         out = {k: np.full(C, np.nan) for k in TIMING_SCORES}
         out["converged"] = np.zeros(C, np.int8)
-        out["failed"] = np.asarray([not k for k in ok], np.int8)
+        out["failed"] = np.asarray([r is None for r in rows], np.int8)
         if res is None:
             return out
         res = {k: np.asarray(x, dtype=np.float64) for k, x in jax.device_get(res).items()}
@@ -268,9 +266,8 @@ def _one_trial(model, truth, w, X_true, Z_true, noise):
     At, Bt = truth.pairs(setup, phi)  # noise-free streams at the truth
     W = bound.information_factors(At, Bt, X_true, Z_true, noise, truth.rates(setup, phi))
     F = jnp.einsum("n,nki,nkj->ij", w, W, W)
-    C = bound.covariance_from_information(F).covariance
-    scale = jnp.concatenate([jnp.ones(12, C.dtype), truth.scale(C.dtype)])
-    C = C * (scale[:, None] * scale[None, :])  # phi = (tau, delta D) -> (offset s, drift)
+    # phi = (tau, delta D) -> (offset s, drift)
+    C = truth.covariance_in_seconds(bound.covariance_from_information(F).covariance)
     # the bound with the clocks known: the (X, Z) block of the information alone
     C_known = bound.covariance_from_information(F[:12, :12]).covariance
     Cj = joint.joint_covariance

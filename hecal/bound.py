@@ -210,10 +210,7 @@ def crlb(A, B, X=None, Z=None, noise: NoiseModel | None = None) -> Float[Array, 
         return _crlb_jit(A, B, X, Z, noise).covariance
     # on phi = (tau, delta D), whose entries share one scale (hecal.timing), then in (s, 1)
     rates = timing.rates(problem.setup, timing.params(*timing.start))
-    cov = _crlb_jit(A, B, X, Z, noise, rates=rates).covariance
-    k = timing.n_params
-    s = jnp.concatenate([jnp.ones(cov.shape[0] - k, cov.dtype), timing.scale(cov.dtype)[:k]])
-    return cov * (s[:, None] * s[None, :])
+    return timing.covariance_in_seconds(_crlb_jit(A, B, X, Z, noise, rates=rates).covariance)
 
 
 def laplace_covariance(J: Float[Array, "M p"], sigma2=1.0, rtol=None) -> Covariance:

@@ -486,8 +486,7 @@ def _refine_time(timing, X0, Z0, noise, w, c2, setup, solver, backend, max_steps
     dec = 0.5 * jnp.sum((J @ delta) ** 2)
     stationary = first_order_stationary(cost, delta, dec, dtype) | (not iterate)
     cov = laplace_covariance(J, sigma2)
-    s = jnp.concatenate([jnp.ones(12, dtype), timing.scale(dtype)[:k]])
-    joint = cov.covariance * (s[:, None] * s[None, :])
+    joint = timing.covariance_in_seconds(cov.covariance)
     return X, Z, phi * timing.scale(dtype), r, cost, sigma2, cov, joint, stationary, dof, steps
 
 

@@ -174,6 +174,14 @@ class TimeModel(eqx.Module):
         one = jnp.ones((), dtype or self.stamps.dtype)
         return jnp.stack([one, one / self.duration])
 
+    def covariance_in_seconds(self, cov: Float[Array, "p p"]) -> Float[Array, "p p"]:
+        """``cov`` of ``(theta, phi[:k])`` (``k = n_params`` time entries last, on ``phi``) as
+        the covariance of ``(theta, offset s, drift)``: the time rows and columns scaled by
+        :meth:`scale` (``+inf`` entries stay ``+inf``)."""
+        k = self.n_params
+        s = jnp.concatenate([jnp.ones(cov.shape[-1] - k, cov.dtype), self.scale(cov.dtype)[:k]])
+        return cov * (s[:, None] * s[None, :])
+
     def _since_t0(self, phi: Float[Array, " 2"]) -> Float[Array, " N"]:
         """The instants where the spline is evaluated, on its clock, minus ``t0`` (s)."""
         tau, delta = phi[0], phi[1] / self.duration

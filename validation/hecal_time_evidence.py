@@ -76,8 +76,7 @@ def _chunk(models, truths, X_true, Z_true, noise):
         At, Bt = pairs(tm_true, phit)  # noise-free streams at the truth
         F = bound.fisher_information(At, Bt, Xt, Zt, noise, tm_true.rates("eye_to_hand", phit))
         C = bound.covariance_from_information(F).covariance
-        s = jnp.concatenate([jnp.ones(12), tm.scale()])
-        return fixed, joint, known, C * (s[:, None] * s[None, :])
+        return fixed, joint, known, tm.covariance_in_seconds(C)
 
     return jax.vmap(one)(models, truths, X_true, Z_true)
 
