@@ -235,7 +235,7 @@ def identify(
     bar("least squares")
     if method == "ols":
         bar("done")
-        cov, kind = _covariance(covariance, bandwidth, ols.covariance, Phi, ols.residuals)
+        cov, kind = _covariance(covariance, bandwidth, ols.covariance, Phi, ols.residuals, ols.beta)
         est = Identification(
             setup, "ols", ols.beta, cov, setup.names, ols.beta, cov, ols.residual_std,
             jnp.ones(n, Phi.dtype), cond, T, covariance_kind=kind[0], hac_bandwidth=kind[1],
@@ -245,7 +245,9 @@ def identify(
     w, wls = fit.weights, fit.wls
     bar("weighted least squares")
     if method == "wls":
-        cov, kind = _covariance(covariance, bandwidth, wls.covariance, Phi, wls.residuals, w)
+        cov, kind = _covariance(
+            covariance, bandwidth, wls.covariance, Phi, wls.residuals, wls.beta, w
+        )
         est = Identification(
             setup, "wls", wls.beta, cov, setup.names, wls.beta, cov, wls.residual_std, w, cond,
             T, covariance_kind=kind[0], hac_bandwidth=kind[1],
@@ -276,12 +278,16 @@ def _identify_log(robot, log, method, friction, eps, offsets, base, setup, selec
     return dataclasses.replace(est, selection=selection)
 
 
-def _covariance(kind, bandwidth, white, Phi, residuals, weights=None, groups=None, n_groups=1):
+def _covariance(
+    kind, bandwidth, white, Phi, residuals, beta, weights=None, groups=None, n_groups=1
+):
     """The estimate's covariance of ``kind`` (``"white"``: the fit's own ``white``; ``"hac"``:
     :func:`dynid.hac.hac_covariance`) and ``(kind, bandwidth)`` for the Identification."""
     if kind == "white":
         return white, ("white", None)
-    h = hac_covariance(Phi, residuals, weights, bandwidth, groups=groups, n_groups=n_groups)
+    h = hac_covariance(
+        Phi, residuals, weights, bandwidth, groups=groups, n_groups=n_groups, beta=beta
+    )
     return h.covariance, ("hac", float(h.bandwidth))
 
 
@@ -359,7 +365,7 @@ def _identify_logs(
     bar("done")
     fitted = ols if method == "ols" else wls
     cov, kind = _covariance(
-        covariance, bandwidth, cov, Phi, fitted.residuals,
+        covariance, bandwidth, cov, Phi, fitted.residuals, fitted.beta,
         None if w_log is None else w_log[jnp.asarray(groups)], jnp.asarray(groups), L,
     )  # fmt: skip
     sd = jnp.sqrt(jnp.clip(jnp.diag(cov), 0.0))

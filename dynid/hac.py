@@ -45,8 +45,8 @@ covered the truth in 2-20 % of the default sweep's trials, while each marginal v
 right to 20 %); a block bootstrap has the same effective count of blocks. Estimating the
 ``n x n`` long-run covariance instead uses every sample for each entry, and its chi-square
 coverage is close to nominal (``validation/dynid_covariance_evidence.py``). The price: the
-errors are taken as stationary (a torque read at jittered instants has an error that scales with
-``dtau/dt``, heteroscedastic; small on the default sweep) and the regressor as slowly varying.
+errors are taken as stationary up to one heteroscedastic term (below) and the regressor as
+slowly varying.
 
 Bandwidth. For a zero-phase Butterworth filter of order ``>= 2``, ``b = 6 rho`` with
 ``rho = tr Omega / tr gamma(0)`` the long-run variance ratio (about ``3 rate / cutoff``) leaves a
@@ -54,6 +54,28 @@ truncation bias below 0.7 % (the spectrum is maximally flat at 0, so the Parzen 
 ``O(S''(0) / b^2)`` bias vanishes); :func:`hac_bandwidth` finds ``rho`` from the residuals by a
 three-step fixed point from ``b = T^(1/3)``. Errors with an exponential autocorrelation tail
 (an AR(1)) have ``S''(0) != 0``: there pass a wider ``bandwidth``.
+
+Errors that grow with the torque's rate. A torque read at an instant jittered by ``delta_t``
+(the second query of :mod:`dynid.log`, one offset per row, shared by the joints) has the error
+``tau_dot_t delta_t``: heteroscedastic, and correlated between joints with the sign of
+``tau_dot_i tau_dot_j``. After the (linear) resampling and low-pass it is ``tau_dot_t`` times a
+filtered white series, with the same autocorrelation shape as the filtered noise, since the
+torque's rate varies slowly against the filter. So the local long-run covariance is
+``L_t = Omega_0 + omega f_t f_t^T``, ``f_t`` the modelled torque's change per sample (weighted
+as the rows), and ``M = sum_t A_t^T L_t A_t = sum_kl Omega_0,kl N_kl + omega sum_t z_t z_t^T``,
+``z_t = A_t^T f_t``. Given the estimate ``beta``, :func:`hac_covariance` fits the lag-0
+products, ``E[r_t r_t^T] = G_0 + s F_t`` with ``F_t = f_t f_t^T``, by weighted least squares over
+time (an intercept per entry, one slope; weights ``1 / tr(G_0 + s F_t)^2``, since a product's
+variance grows as the square of its local covariance, refined three times) and takes
+``Omega_0 = rho G_0``, ``omega = rho s`` with the long-run ratio ``rho = tr Omega / tr gamma(0)``:
+both parts are white before the same filter, so they share its autocorrelation shape. (The
+difference ``Omega - omega mean_t F_t`` would be the obvious ``Omega_0``; where the rate term
+dominates it is a small difference of large, noisy numbers and its clipping to positive
+semi-definite overstated the covariance by 5-15 %.) Without such errors ``s ~ 0`` gives the
+stationary estimate back. On the default TX90 sweep with 0.1 N m of torque noise and 1 ms of
+read jitter, where this term dominates, the stationary estimate covered the truth in 77 % of
+trials and this one in 93 % (``validation/dynid_covariance_evidence.py``). Logs of different
+sample rates share one ``omega`` per sample^2 (an approximation: pass logs of one rate).
 
 References: U. Grenander, "On the estimation of regression coefficients in the case of an
 autocorrelated disturbance", Ann. Math. Statist. 25 (1954) 252-272; W. K. Newey and K. D. West,
@@ -80,6 +102,7 @@ __all__ = [
     "long_run_covariance",
     "hac_bandwidth",
     "hac_covariance",
+    "sample_differences",
 ]
 
 COVARIANCES = ("hac", "white")
@@ -94,12 +117,15 @@ class HacCovariance(NamedTuple):
     (n, n)`` the fit-corrected long-run covariance ``Omega`` of the (weighted) residuals,
     ``bandwidth`` the Parzen kernel's ``b`` (samples) and ``ratio = tr Omega / tr gamma(0)``, the
     factor by which correlation inflates the white-noise variance (an effective sample count
-    ``T / ratio``)."""
+    ``T / ratio``); ``rate_variance`` the ``omega`` of errors that grow with the torque's rate
+    (module docstring; samples^2, 0 when not estimated), ``long_run`` then the time average of
+    ``L_t``."""
 
     covariance: Float[Array, "P P"]
     long_run: Float[Array, "n n"]
     bandwidth: Float[Array, ""]
     ratio: Float[Array, ""]
+    rate_variance: Float[Array, ""] | float = 0.0
 
 
 def parzen(x: Array) -> Array:
@@ -155,6 +181,50 @@ def hac_bandwidth(gamma: Float[Array, "T n n"], n_samples=None, steps: int = 3) 
     return b
 
 
+def sample_differences(x: Float[Array, "T n"], n_samples=None, groups=None) -> Float[Array, "T n"]:
+    """The change of ``x`` per sample: central differences ``(x_{t+1} - x_{t-1}) / 2``,
+    one-sided at the ends of each contiguous log (``groups (T,)``) and of the real samples
+    (``n_samples``, may be traced); 0 on padded rows."""
+    T_pad = x.shape[0]
+    T = T_pad if n_samples is None else n_samples
+    idx = jnp.arange(T_pad)
+    g = jnp.zeros(T_pad, jnp.int32) if groups is None else jnp.asarray(groups)
+    nxt = ((idx + 1 < T) & (jnp.roll(g, -1) == g))[:, None]
+    prv = ((idx >= 1) & (idx < T) & (jnp.roll(g, 1) == g))[:, None]
+    fwd = jnp.roll(x, -1, axis=0) - x
+    bwd = x - jnp.roll(x, 1, axis=0)
+    one_sided = jnp.where(nxt, fwd, jnp.where(prv, bwd, 0.0))
+    return jnp.where(nxt & prv, 0.5 * (fwd + bwd), one_sided)
+
+
+def _rate_variance(r, f, ratio, T, steps: int = 3):
+    """``(omega, Omega_0)`` of ``L_t = Omega_0 + omega f_t f_t^T`` (module docstring).
+
+    The lag-0 products have ``E[r_t r_t^T] = G_0 + s F_t``, ``F_t = f_t f_t^T``: ``G_0`` and ``s``
+    by weighted least squares over the real samples (an intercept per entry, one slope), the
+    weights ``1 / tr(G_0 + s F_t)^2`` (a product's variance grows as the square of its local
+    covariance) refined ``steps`` times from equal ones. Both parts share the filter's
+    autocorrelation shape, so their long-run values are ``ratio`` times the lag-0 ones;
+    ``s >= 0`` and ``G_0`` its positive semi-definite part."""
+    real = (jnp.arange(f.shape[0]) < T).astype(f.dtype)
+    F = f[:, :, None] * f[:, None, :]
+    ell = r[:, :, None] * r[:, None, :]
+    tiny = jnp.finfo(f.dtype).tiny
+    v = real
+    for _ in range(steps + 1):
+        sv = jnp.sum(v)
+        F_mean = jnp.einsum("t,tij->ij", v, F) / sv
+        ell_mean = jnp.einsum("t,tij->ij", v, ell) / sv
+        dF = F - F_mean
+        den = jnp.maximum(jnp.einsum("t,tij,tij->", v, dF, dF), tiny)
+        slope = jnp.maximum(jnp.einsum("t,tij,tij->", v, ell, dF) / den, 0.0)
+        lam, U = jnp.linalg.eigh(ell_mean - slope * F_mean)
+        G0 = (U * jnp.maximum(lam, 0.0)) @ U.T
+        local = jnp.trace(G0) + slope * jnp.einsum("tii->t", F)
+        v = real / jnp.maximum(local, tiny * jnp.trace(ell_mean) + tiny) ** 2
+    return ratio * slope, ratio * G0
+
+
 def hac_covariance(
     Phi: Float[Array, "T n P"],
     residuals: Float[Array, "T n"],
@@ -163,6 +233,7 @@ def hac_covariance(
     n_samples=None,
     groups=None,
     n_groups: int = 1,
+    beta: Float[Array, " P"] | None = None,
 ) -> HacCovariance:
     """Covariance of the least-squares estimate of ``tau = Phi beta`` (rows of joint ``j``
     scaled by ``weights[j]``, ``1 / sigma_j``, or ``(T, n)`` per row; none: unscaled) from its
@@ -172,7 +243,10 @@ def hac_covariance(
     ``bandwidth`` (samples): the Parzen kernel's ``b``; default :func:`hac_bandwidth` of the
     residuals. ``n_samples``: the real sample count when the arrays are padded with zero
     samples (may be traced). ``groups``/``n_groups``: samples from several contiguous logs
-    (no products across them). Pure JAX, jittable (the bandwidth may be traced).
+    (no products across them). ``beta``: the estimate; with it, errors whose variance grows with
+    the modelled torque's rate (a torque read at jittered instants) are accounted for (module
+    docstring; the samples on a uniform time grid, as :func:`dynid.preprocess` leaves them).
+    Pure JAX, jittable (the bandwidth may be traced).
     """
     T_pad, n, P = Phi.shape
     T = T_pad if n_samples is None else n_samples
@@ -201,8 +275,14 @@ def hac_covariance(
     op = jnp.eye(n * n, dtype=Phi.dtype) - kappa * (jnp.kron(G, eye) + jnp.kron(eye, G.T) - D)
     omega = jnp.linalg.solve(op, omega_r.reshape(-1)).reshape(n, n)
     omega = 0.5 * (omega + omega.T)
+    ratio = jnp.trace(omega) / jnp.maximum(jnp.trace(gamma[0]), jnp.finfo(Phi.dtype).tiny)
     M = jnp.einsum("kl,klpq->pq", omega, N)
+    rate_var = jnp.zeros((), Phi.dtype)
+    if beta is not None:
+        f_rate = sample_differences(jnp.einsum("tnp,p->tn", Phi, beta), T, groups) * w
+        rate_var, omega_0 = _rate_variance(r, f_rate, ratio, T)
+        z = jnp.einsum("tkp,tk->tp", A, f_rate)
+        M = jnp.einsum("kl,klpq->pq", omega_0, N) + rate_var * (z.T @ z)
     Binv_M = jax.scipy.linalg.cho_solve(Bc, M)
     cov = jax.scipy.linalg.cho_solve(Bc, Binv_M.T)
-    ratio = jnp.trace(omega) / jnp.maximum(jnp.trace(gamma[0]), jnp.finfo(Phi.dtype).tiny)
-    return HacCovariance(0.5 * (cov + cov.T), omega, b, ratio)
+    return HacCovariance(0.5 * (cov + cov.T), omega, b, ratio, rate_var)

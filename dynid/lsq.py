@@ -257,7 +257,9 @@ def _weighted_least_squares_hac(Phi, tau, n_samples, solver: str, covariance: st
     fit = weighted_least_squares(Phi, tau, n_samples=n_samples, solver=solver)
     if covariance == "white":
         return fit
-    hac = hac_covariance(Phi, fit.wls.residuals, fit.weights, n_samples=n_samples)
+    hac = hac_covariance(
+        Phi, fit.wls.residuals, fit.weights, n_samples=n_samples, beta=fit.wls.beta
+    )
     return fit._replace(hac=hac)
 
 

@@ -12,7 +12,7 @@ import pytest
 from scipy import stats
 
 import dynid
-from dynid.hac import hac_covariance, parzen
+from dynid.hac import hac_covariance, parzen, sample_differences
 from dynid.lsq import least_squares
 from dynid.samples import lowpass
 
@@ -115,7 +115,8 @@ def test_hac_covariance_matches_the_monte_carlo_covariance(process, bandwidth):
 
     def fit(tau):
         ls = least_squares(Phi, tau, weights=w)
-        return ls.beta, ls.covariance, hac_covariance(Phi, ls.residuals, w, bandwidth).covariance
+        h = hac_covariance(Phi, ls.residuals, w, bandwidth, beta=ls.beta)
+        return ls.beta, ls.covariance, h.covariance
 
     beta, white, hac = jax.jit(jax.vmap(fit))(jnp.asarray(errors))  # truth: beta = 0
     chi2 = lambda C: np.einsum("kp,kpq,kq->k", beta, np.linalg.inv(C), beta)  # noqa: E731
@@ -125,6 +126,69 @@ def test_hac_covariance_matches_the_monte_carlo_covariance(process, bandwidth):
     # and the Monte Carlo variances, parameter by parameter (median ratio; sd ~ sqrt(2 / K))
     ratio = np.mean(np.asarray(beta) ** 2, 0) / np.mean(np.diagonal(hac, axis1=1, axis2=2), 0)
     assert abs(np.median(ratio) - 1.0) < 4 * np.sqrt(2 / K)
+
+
+def test_sample_differences_are_central_and_stop_at_each_log():
+    x = jnp.asarray(np.random.default_rng(7).normal(size=(10, 2)))
+    groups = jnp.asarray([0] * 6 + [1] * 4)
+    d = np.asarray(sample_differences(x, n_samples=9, groups=groups))
+    x = np.asarray(x)
+    np.testing.assert_allclose(d[:6], np.gradient(x[:6], axis=0), rtol=1e-14)
+    np.testing.assert_allclose(d[6:9], np.gradient(x[6:9], axis=0), rtol=1e-14)
+    assert np.all(d[9] == 0.0)  # a padded row
+
+
+def test_errors_growing_with_the_torque_rate_are_accounted_for():
+    # The torque read at instants jittered by a filtered white series (one per sample, shared by
+    # the joints): errors f_t delta_t + noise, f_t the true torque's change per sample. Truth for
+    # the rate variance: the jitter's long-run variance, s^2 |H(0)|^2 / 2 (the low-pass has unit
+    # DC gain at 250 Hz; every second sample kept), independent of the estimator. The estimated
+    # omega is unbiased (mean within 4 sd of the mean), the covariance honest (mean chi2 / P is 1
+    # within 4 sd), and it can fail: the stationary estimate is off by over 4 sd on this
+    # regressor (its error depends on how the rate lines up with the columns).
+    T, n, P, K, s = 1500, 3, 12, 300, 10.0
+    rng = np.random.default_rng(1)
+    Phi_np = slow_regressor(T, n, P, seed=5)
+    beta_true = 3.0 * rng.normal(size=P)
+    tau_true = Phi_np @ beta_true
+    f = np.gradient(tau_true, axis=0)
+    keys = jax.random.split(jax.random.PRNGKey(8), K)
+    errors = np.stack(
+        [0.3 * _filtered(k, T, n) + s * f * _filtered(jax.random.fold_in(k, 1), T, 1) for k in keys]
+    )
+    Phi = jnp.asarray(Phi_np)
+    w = jnp.asarray(1.0 / np.sqrt(np.mean(errors**2, axis=(0, 1))))
+
+    def fit(tau):
+        ls = least_squares(Phi, tau, weights=w)
+        h = hac_covariance(Phi, ls.residuals, w, beta=ls.beta)
+        return (
+            ls.beta,
+            h.covariance,
+            h.rate_variance,
+            hac_covariance(Phi, ls.residuals, w).covariance,
+        )
+
+    beta, rate_cov, omega, stationary = jax.jit(jax.vmap(fit))(jnp.asarray(tau_true + errors))
+    omega = np.asarray(omega)
+    assert abs(omega.mean() - s**2 / 2) < 4 * omega.std() / np.sqrt(K), omega.mean()
+    e = np.asarray(beta) - beta_true
+    chi2 = lambda C: np.einsum("kp,kpq,kq->k", e, np.linalg.inv(C), e).mean() / P  # noqa: E731
+    assert abs(chi2(rate_cov) - 1.0) < 4 * np.sqrt(2 / (P * K)), chi2(rate_cov)
+    # along the directions where the two covariances differ most (generalised eigenvectors of
+    # their means, chosen without the errors), the realised variance / the predicted one is 1
+    # within 4 sd (sqrt(2 / K) each) for the rate-aware covariance, not for the stationary one
+    Cr, Cs = np.asarray(rate_cov), np.asarray(stationary)
+    L = np.linalg.cholesky(Cs.mean(0))
+    Li = np.linalg.inv(L)
+    _, U = np.linalg.eigh(Li @ Cr.mean(0) @ Li.T)
+    V = Li.T @ U[:, [0, -1]]  # the smallest and largest ratio
+
+    def realised_over_predicted(C):
+        return np.mean((e @ V) ** 2, 0) / np.mean(np.einsum("pi,kpq,qi->ki", V, C, V), 0)
+
+    assert np.all(np.abs(realised_over_predicted(Cr) - 1.0) < 4 * np.sqrt(2 / K))
+    assert np.any(np.abs(realised_over_predicted(Cs) - 1.0) > 4 * np.sqrt(2 / K))
 
 
 @pytest.fixture(scope="module")
