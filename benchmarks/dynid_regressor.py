@@ -11,7 +11,12 @@ torques), same 100,000 random states, float64:
 * ``robot.inverse_dynamics`` vs a Python loop over ``pin.rnea`` and vs ``pin.rneaInParallel``
   (Pinocchio's own batched call, ``ModelPool``, 2 threads);
 * what identification needs: the normal equations ``W^T W``, ``W^T tau`` accumulated chunk by
-  chunk (``dynid.regressor_normal_equations``), vs the Pinocchio loop plus a numpy accumulation.
+  chunk (``dynid.regressor_normal_equations``, all ``14 n`` columns), vs the Pinocchio pipeline
+  a user would write for the same ``14 n`` columns: ``pin.computeJointTorqueRegressor`` into a
+  preallocated chunk ``[W | tau]`` of ``--pin-chunk`` samples, the armature and friction columns
+  ``[qdd, qd, sgn qd, 1]`` and the torques filled for the whole chunk at once, one BLAS
+  ``W^T W`` per chunk. The per-sample loop ``A += W_i^T W_i`` (inertial columns only) is shown
+  too.
 
 The Python loops are timed on a subset (``--loop-samples``) and scaled to N (said in the output).
 Compile time is reported apart from run time (best of ``--repeat`` runs after compiling).
@@ -50,6 +55,30 @@ def _compile_time(jitted, *args, **kw):
     return time.perf_counter() - t
 
 
+def _pin_chunked_normal_equations(pin, model, data, q, qd, qdd, tau, n_samples, chunk):
+    """``[W | tau]^T [W | tau]`` over the first ``n_samples`` states with Pinocchio: each chunk's
+    regressors written into one preallocated ``(chunk, n, 14 n + 1)`` buffer (inertial columns
+    from ``computeJointTorqueRegressor``, the joint's ``[qdd, qd, sgn qd, 1]`` and ``tau`` filled
+    for the chunk at once), then one BLAS product of the ``(chunk n, 14 n + 1)`` matrix."""
+    n = q.shape[1]
+    P = 14 * n
+    buf = np.zeros((chunk, n, P + 1))
+    G = np.zeros((P + 1, P + 1))
+    rows = np.arange(n)
+    for start in range(0, n_samples, chunk):
+        m = min(chunk, n_samples - start)
+        sl = slice(start, start + m)
+        for k in range(m):
+            i = start + k
+            buf[k, :, : 10 * n] = pin.computeJointTorqueRegressor(model, data, q[i], qd[i], qdd[i])
+        for c, x in enumerate((qdd[sl], qd[sl], np.sign(qd[sl]), np.ones((m, n)))):
+            buf[:m, rows, 10 * n + 4 * rows + c] = x
+        buf[:m, :, P] = tau[sl]
+        Wf = buf[:m].reshape(m * n, P + 1)
+        G += Wf.T @ Wf
+    return G
+
+
 def main(argv=None) -> dict:
     # JAX options here, not at import; the platform comes from JAX_PLATFORMS
     jax.config.update("jax_enable_x64", True)
@@ -57,7 +86,10 @@ def main(argv=None) -> dict:
     ap.add_argument("--n", type=int, default=100_000, help="number of samples")
     ap.add_argument("--loop-samples", type=int, default=5_000, help="subset for Python loops")
     ap.add_argument("--repeat", type=int, default=3)
-    ap.add_argument("--chunk", type=int, default=4096, help="normal-equation chunk")
+    ap.add_argument(
+        "--chunk", type=int, default=None, help="dynid's normal-equation chunk (default: its own)"
+    )
+    ap.add_argument("--pin-chunk", type=int, default=4096, help="Pinocchio pipeline's chunk")
     ap.add_argument("--threads", type=int, default=2, help="rneaInParallel threads")
     args = ap.parse_args(argv)
 
@@ -120,12 +152,14 @@ def main(argv=None) -> dict:
     # --- normal equations (what identification needs)
     taun = np.asarray(tau)
     w1 = jnp.ones(n, qj.dtype)
+    chunk = args.chunk or (R.NE_CHUNK_CPU if jax.default_backend() == "cpu" else R.NE_CHUNK_OTHER)
+    pin_chunk = args.pin_chunk
     res["ne_compile_s"] = _compile_time(
-        R._normal_equations, robot, qj, qdj, qddj, jnp.asarray(taun), w1, chunk=args.chunk
+        R._normal_equations, robot, qj, qdj, qddj, jnp.asarray(taun), w1, chunk=chunk
     )
-    ne = dynid.regressor_normal_equations(robot, q, qd, qdd, taun, chunk=args.chunk)  # warm up
+    ne = dynid.regressor_normal_equations(robot, q, qd, qdd, taun, chunk=chunk)  # warm up
     res["ne_jax_s"], ne = _best(
-        lambda: dynid.regressor_normal_equations(robot, qj, qdj, qddj, taun, chunk=args.chunk),
+        lambda: dynid.regressor_normal_equations(robot, qj, qdj, qddj, taun, chunk=chunk),
         args.repeat,
     )
     P = 14 * n
@@ -137,13 +171,21 @@ def main(argv=None) -> dict:
         A += Wi.T @ Wi
         b += Wi.T @ taun[i]
     res["ne_pin_loop_s"] = (time.perf_counter() - t) * N / n_loop
+    G_pin = _pin_chunked_normal_equations(pin, model, data, q, qd, qdd, taun, n_loop, pin_chunk)
+    t = time.perf_counter()
+    _pin_chunked_normal_equations(pin, model, data, q, qd, qdd, taun, n_loop, pin_chunk)
+    res["ne_pin_chunked_s"] = (time.perf_counter() - t) * N / n_loop
     W_sub = np.asarray(robot.regressor(q[:n_loop], qd[:n_loop], qdd[:n_loop]))[..., : 10 * n]
     W_sub = W_sub.reshape(-1, 10 * n)
     err_ne = np.abs(A - W_sub.T @ W_sub).max() / np.abs(A).max()
     ne_full = dynid.regressor_normal_equations(
-        robot, q[:n_loop], qd[:n_loop], qdd[:n_loop], taun[:n_loop], chunk=args.chunk
+        robot, q[:n_loop], qd[:n_loop], qdd[:n_loop], taun[:n_loop], chunk=chunk
     )
     err_ne2 = np.abs(np.asarray(ne_full.WtW)[: 10 * n, : 10 * n] - A).max() / np.abs(A).max()
+    err_ne3 = max(
+        np.abs(np.asarray(ne_full.WtW) - G_pin[:P, :P]).max() / np.abs(G_pin[:P, :P]).max(),
+        np.abs(np.asarray(ne_full.Wty) - G_pin[:P, P]).max() / np.abs(G_pin[:P, P]).max(),
+    )
 
     us = 1e6 / N
     print(f"\n{'':38s}{'total s':>10s}{'us/sample':>11s}")
@@ -154,7 +196,8 @@ def main(argv=None) -> dict:
         ("inverse dyn., dynid (jit)", res["id_jax_s"]),
         ("inverse dyn., pin.rnea loop (scaled)", res["id_pin_loop_s"]),
         (f"inverse dyn., pin.rneaInParallel({args.threads})", res["id_pin_parallel_s"]),
-        (f"normal eq., dynid (chunk {args.chunk})", res["ne_jax_s"]),
+        (f"normal eq., dynid (chunk {chunk})", res["ne_jax_s"]),
+        (f"normal eq., pin chunk {pin_chunk} + BLAS (scaled)", res["ne_pin_chunked_s"]),
         ("normal eq., pin loop + numpy (scaled)", res["ne_pin_loop_s"]),
     ]
     for name, s in rows:
@@ -167,11 +210,13 @@ def main(argv=None) -> dict:
           f"   (the write alone: {res['W_pin_loop_s'] / res['W_fill_s']:.1f}x)")  # fmt: skip
     print(f"  inverse dyn. vs pin.rnea loop:    {res['id_pin_loop_s'] / res['id_jax_s']:7.1f}x")
     print(f"  inverse dyn. vs rneaInParallel:   {res['id_pin_parallel_s'] / res['id_jax_s']:7.2f}x")
+    print(f"  normal eq. vs pin chunk + BLAS:   {res['ne_pin_chunked_s'] / res['ne_jax_s']:7.1f}x")
     print(f"  normal eq. vs pin loop + numpy:   {res['ne_pin_loop_s'] / res['ne_jax_s']:7.1f}x")
     print(f"normal-equation throughput: {N / res['ne_jax_s']:.3g} samples/s "
           f"({N * n / res['ne_jax_s']:.3g} rows/s, {P} parameters)")  # fmt: skip
     print(f"checks: rneaInParallel vs dynid {err_par:.1e} N m; normal equations vs pin loop "
-          f"{err_ne:.1e} (stacked) {err_ne2:.1e} (chunked), relative")  # fmt: skip
+          f"{err_ne:.1e} (stacked) {err_ne2:.1e} (chunked), vs pin chunk + BLAS {err_ne3:.1e} "
+          "(all columns), relative")  # fmt: skip
     return res
 
 

@@ -4,7 +4,8 @@ ours alone (no peer, so it runs where Pinocchio is not installed, e.g. a GPU mac
 ``benchmarks.dynid_regressor`` compares the same builder with Pinocchio's pipeline; this one
 reports the throughput on whatever device JAX runs on (``JAX_PLATFORMS``), compile time apart.
 
-Run: ``.venv/bin/python -m benchmarks.normal_equations [--n 100000] [--chunk 4096]``
+Run: ``.venv/bin/python -m benchmarks.normal_equations [--n 100000] [--chunk C]`` (default: the
+builder's own chunk for the device, ``dynid.dynamics.NE_CHUNK_CPU`` or ``NE_CHUNK_OTHER``)
 """
 
 from __future__ import annotations
@@ -21,12 +22,15 @@ def main(argv=None) -> dict:
     jax.config.update("jax_enable_x64", True)
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=100_000, help="number of samples")
-    ap.add_argument("--chunk", type=int, default=4096, help="samples per chunk")
+    ap.add_argument("--chunk", type=int, default=None, help="samples per chunk")
     ap.add_argument("--repeat", type=int, default=3)
     args = ap.parse_args(argv)
 
     import dynid
+    from dynid import dynamics as D
 
+    if args.chunk is None:
+        args.chunk = D.NE_CHUNK_CPU if jax.default_backend() == "cpu" else D.NE_CHUNK_OTHER
     robot = dynid.models.tx90()
     N, n = args.n, robot.n_joints
     rng = np.random.default_rng(0)

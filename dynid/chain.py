@@ -240,15 +240,20 @@ def pair_columns(u, s, w, v, dw, dv):
     return out
 
 
-def chain_inertial_regressor(robot, qT, qdT, qddT) -> list:
+def chain_inertial_regressor(robot, qT, qdT, qddT, links_from_row: bool = False) -> list:
     """Inertial part of the regressor of a serial chain: per joint row ``j``, ``Z_j (n, 10, B)``
-    with ``Z_j[i, c] = W[j, 10 i + c]`` (exactly zero for ``i < j``: the screw slots are)."""
+    with ``Z_j[i, c] = W[j, 10 i + c]`` (exactly zero for ``i < j``: the screw slots are).
+
+    ``links_from_row``: ``Z_j (n - j, 10, B)``, links ``i >= j`` only. The zero blocks are then
+    never computed (15 of the 36 link-joint pairs of a 6-joint arm)."""
     ys = chain_forward(robot, qT, qdT, qddT, robot.gravity_vector, transforms=True)
     kin = [_t3(ys, k) for k in (0, 3, 6, 9)]
-    return [
-        jnp.stack(pair_columns(u, s, *kin), axis=1)
-        for u, s in chain_screws(robot, ys[12:21], ys[21:24])
-    ]
+    out = []
+    for j, (u, s) in enumerate(chain_screws(robot, ys[12:21], ys[21:24])):
+        i0 = j if links_from_row else 0
+        args = [tuple(x[i0:] for x in v) for v in (u, s, *kin)]
+        out.append(jnp.stack(pair_columns(*args), axis=1))
+    return out
 
 
 def joint_columns(robot, qT, qdT, qddT):
@@ -327,11 +332,11 @@ def chain_normal_equations_chunk(robot, qT, qdT, qddT, tauT, wv):
     ``n (14 n)^2`` multiply-adds a sample.
     """
     n, nb = qT.shape
-    Z = chain_inertial_regressor(robot, qT, qdT, qddT)
+    Z = chain_inertial_regressor(robot, qT, qdT, qddT, links_from_row=True)
     J = joint_columns(robot, qT, qdT, qddT)
     t = tauT[:, None, :]
     out = []
     for j in range(n):
-        Zj = jnp.concatenate([Z[j][j:].reshape(-1, nb), J[j], t[j]], axis=0) * wv[j]
+        Zj = jnp.concatenate([Z[j].reshape(-1, nb), J[j], t[j]], axis=0) * wv[j]
         out.append(Zj @ Zj.T)
     return out

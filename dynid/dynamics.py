@@ -295,13 +295,19 @@ def _normal_equations(robot, q, qd, qdd, tau, w, chunk):
     return A, b, sum(Gj[-1, -1] for Gj in G)
 
 
+NE_CHUNK_CPU = 1024  # a chunk's regressor blocks (~2 kB a sample) stay in a core's L2 cache
+NE_CHUNK_OTHER = 4096  # accelerators: fewer, larger kernels
+
+
 def regressor_normal_equations(
-    robot, q, qd, qdd, tau, chunk: int = 4096, joint_weights=None
+    robot, q, qd, qdd, tau, chunk: int | None = None, joint_weights=None
 ) -> NormalEquations:
     """Accumulate ``W^T W`` and ``W^T tau`` over samples, chunk by chunk.
 
     Identification only needs these (``14 n x 14 n`` and ``14 n``), not the ``N x n x 14 n``
     stacked regressor: memory stays ``O(chunk)`` and the work is one pass of ``lax.scan``.
+    ``chunk`` (samples a step) defaults to ``NE_CHUNK_CPU`` on the CPU, where the chunk's
+    intermediates should fit the cache, and to ``NE_CHUNK_OTHER`` elsewhere.
     ``joint_weights (n,)`` scales each joint's rows (e.g. ``1 / sigma_j`` for weighted least
     squares). The last chunk is zero-padded with zero weight. The same
     :class:`dynid.lsq.NormalEquations` as :func:`dynid.lsq.normal_equations` of the stacked
@@ -312,6 +318,8 @@ def regressor_normal_equations(
     w = jnp.ones(n, q.dtype) if joint_weights is None else jnp.asarray(joint_weights, q.dtype)
     if w.shape != (n,):
         raise ValueError(f"joint_weights has shape {w.shape}, expected ({n},)")
+    if chunk is None:
+        chunk = NE_CHUNK_CPU if jax.default_backend() == "cpu" else NE_CHUNK_OTHER
     chunk = int(max(1, min(chunk, q.shape[0])))
     A, b, c = _normal_equations(robot, q, qd, qdd, tau, w, chunk)
     return NormalEquations(A, b, c, jnp.asarray(q.shape[0] * n, dtype=q.dtype))
