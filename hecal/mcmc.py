@@ -174,11 +174,22 @@ def sample_ensemble(
         tau = np.asarray(sampler.get_autocorr_time(discard=burn, tol=0), dtype=np.float64)
     too_short = bool(not np.all(np.isfinite(tau)) or n_steps < TAU_FACTOR * np.max(tau))
     if too_short:
+        if np.any(np.isfinite(tau)):
+            t_max = float(np.nanmax(tau))
+            why = (
+                f"the integrated autocorrelation time is up to {t_max:.1f} steps; at least "
+                f"{TAU_FACTOR:.0f} tau = {TAU_FACTOR * t_max:.0f} steps are needed before the "
+                "intervals can be trusted"
+            )
+        else:
+            why = (
+                "no walker moved in any parameter over them (the autocorrelation time is "
+                "undefined): the chain is far too short, the start degenerate or every proposal "
+                "rejected"
+            )
         warnings.warn(
-            f"emcee chain too short: {n_steps} steps kept after burn-in, but the integrated "
-            f"autocorrelation time is up to {np.nanmax(tau):.1f} steps; at least "
-            f"{TAU_FACTOR:.0f} tau = {TAU_FACTOR * np.nanmax(tau):.0f} steps are needed before the "
-            "intervals can be trusted. Increase n_samples (or n_walkers).",
+            f"emcee chain too short: {n_steps} steps kept after burn-in, but {why}. Increase "
+            "n_samples (or n_walkers).",
             ChainTooShortWarning,
             stacklevel=3,
         )
