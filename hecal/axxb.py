@@ -88,6 +88,7 @@ from ._quat import (
     spd_solve,
 )
 from .pairs import PAIR_SCHEMES, pair_indices
+from .se3 import mm, mv
 
 __all__ = [
     "METHODS",
@@ -378,21 +379,35 @@ def solve_indexed(
 PAIR_BLOCK = 16384
 
 
-def _park_moments(qA, RA, tA, qB, RB, tB, q0, i, j, translation=True):
+def _sign_keys(qA: Float[Array, "N 4"], qB: Float[Array, "N 4"], q0: Float[Array, "4"]):
+    """``r_i = q_B,i q_0^* q_A,i^*`` per pose: ``align_signs`` of the pair motions in ``O(N)``.
+
+    ``align_signs(q_a, q_b, q_0)`` of the pair ``q_a = q_A,i^* q_A,j``, ``q_b = q_B,i^* q_B,j``
+    tests the sign of ``q_a . (q_0 q_b q_0^*) = Re(q_a^* q_0 q_b q_0^*)``, and by the cyclic
+    invariance of the real part, ``Re(x y) = Re(y x)``, that is ``r_i . r_j``: four products a
+    pair instead of two quaternion products.
+    """
+    return quat_mul(quat_mul(qB, quat_conj(q0)), quat_conj(qA))
+
+
+def _park_moments(qA, RA, tA, qB, RB, tB, r, i, j, translation=True):
     """Sums over the pairs ``(i, j)`` of what Park-Martin and the translation step need.
 
     ``M = sum alpha beta^T`` (rotation logarithms of ``A_ij`` and ``B_ij``, signs aligned by
-    ``q0``), ``G = sum C^T C`` and ``h = sum C^T t_A`` with ``C = R_A - I`` (formed per pair,
-    as in ``translation_lstsq``), and ``T[r, a, c] = sum C[r, a] t_B[c]``, so that
-    ``sum C^T (R_X t_B - t_A) = T : R_X - h`` once ``R_X`` is known: one pass over the pairs.
-    The padding pair ``(0, 0)`` is the identity motion and adds nothing.
+    ``q0``, through its sign keys ``r = _sign_keys(qA, qB, q0)``), ``G = sum C^T C`` and
+    ``h = sum C^T t_A`` with ``C = R_A - I`` (formed per pair, as in ``translation_lstsq``), and
+    ``T[r, a, c] = sum C[r, a] t_B[c]``, so that ``sum C^T (R_X t_B - t_A) = T : R_X - h`` once
+    ``R_X`` is known: one pass over the pairs. The padding pair ``(0, 0)`` is the identity motion
+    and adds nothing.
     """
     qa = quat_mul(quat_conj(qA[i]), qA[j])
+    qb = quat_mul(quat_conj(qB[i]), qB[j])
     # w >= 0 on the A side, as quat_from_matrix gives for the stacked motions: the logarithm on
     # the principal branch (angle in [0, pi], as OpenCV takes it), B's sign aligned to it
-    qa = qa * jnp.where(qa[:, :1] < 0, -1.0, 1.0).astype(qa.dtype)
-    qb = align_signs(qa, quat_mul(quat_conj(qB[i]), qB[j]), q0)
-    M = quat_rotvec(qa).T @ quat_rotvec(qb)
+    # (align_signs, through the keys)
+    sa = jnp.where(qa[:, 0] < 0, -1.0, 1.0).astype(qa.dtype)
+    sb = jnp.where(sa * jnp.sum(r[i] * r[j], axis=-1) < 0, -1.0, 1.0).astype(qa.dtype)
+    M = quat_rotvec(qa * sa[:, None]).T @ quat_rotvec(qb * sb[:, None])
     if not translation:
         return M, None, None, None
     Ri = RA[i]
@@ -407,44 +422,46 @@ def _park_moments(qA, RA, tA, qB, RB, tB, q0, i, j, translation=True):
     return M, G, h, T
 
 
+#: up to this many poses the prefix sums over the poses are one product with a constant
+#: triangular matrix (one small GEMM for a whole vmapped chunk); jnp.cumsum, a reduce-window on
+#: CPU, measured slower for N = 20 than the rest of the translation step together
+PREFIX_MATMUL = 64
+
+
+def _before(x: Float[Array, "N ..."]) -> Float[Array, "N ..."]:
+    """``sum_{i < j} x_i`` for each ``j`` (exclusive prefix sum over the leading axis)."""
+    n = x.shape[0]
+    if n <= PREFIX_MATMUL:
+        return jnp.tensordot(jnp.asarray(np.tri(n, k=-1), x.dtype), x, axes=1)
+    return jnp.cumsum(x, axis=0) - x
+
+
 def _all_pairs_translation(RA, tA, RB, tB, RX):
     """``t_X`` of the translation equations of all pairs ``i < j``, in ``O(N)``.
 
     With ``C_ij = R_i^T R_j - I``, ``t_Aij = R_i^T (t_j - t_i)``, ``t_Bij = S_i^T (u_j - u_i)``
-    (``S``, ``u`` of ``B``), every sum over the pairs separates into prefix sums over the poses:
-    ``C^T C = 2 I - R_j^T R_i - R_i^T R_j``, ``C^T t_A = (R_j^T - R_i^T)(t_j - t_i)`` and
-    ``C^T R_X t_B = R_j^T P_i (u_j - u_i) - R_X S_i^T (u_j - u_i)`` with ``P_i = R_i R_X S_i^T``.
-    The normal matrix then cancels to ``2 I K - sum (R^T R + ...)``: a relative error of
+    (``S``, ``u`` of ``B``), every sum over the pairs separates into sums over the poses.
+    ``C^T C = 2 I - R_j^T R_i - R_i^T R_j`` and ``C^T t_A = (R_j - R_i)^T (t_j - t_i)`` are
+    symmetric in ``i, j``, so their sums over ``i < j`` are half those over all ``i, j``:
+    ``G = (2 K + N) I - S_R^T S_R`` and ``h = N sum R^T t - S_R^T sum t`` (``S_R = sum R``,
+    ``K = N (N - 1) / 2``). ``C^T R_X t_B = R_j^T P_i (u_j - u_i) - R_X S_i^T (u_j - u_i)`` with
+    ``P_i = R_i R_X S_i^T`` is not (the pair's direction matters), and takes prefix sums
+    (``_before``). ``G`` cancels to what the rotations add: a relative error of
     ``eps K / sum theta^2``, immaterial in float64 and, for rotations above a few degrees, in
     float32 (``solve_on_pairs`` forms ``C`` pair by pair instead).
     """
     n = RA.shape[0]
     dt = RA.dtype
-
-    def before(x):  # sum over i < j, for each j
-        return jnp.cumsum(x, axis=0) - x
-
-    I3 = jnp.eye(3, dtype=dt)
-    count_before = jnp.arange(n, dtype=dt)  # i < j
-    count_after = n - 1 - count_before  # j > i
-    k = n * (n - 1) / 2
-    Q = jnp.einsum("jab,jac->bc", before(RA), RA)  # sum_{i<j} R_i^T R_j
-    G = 2 * k * I3 - Q - Q.T
-    Rt_t = jnp.einsum("jab,ja->jb", RA, tA)  # R_j^T t_j
-    h = (
-        jnp.einsum("j,jb->b", count_before, Rt_t)
-        - jnp.einsum("jab,ja->b", RA, before(tA))
-        - jnp.einsum("jab,ja->b", before(RA), tA)
-        + jnp.einsum("i,ib->b", count_after, Rt_t)
-    )
-    P = jnp.einsum("iab,bc,idc->iad", RA, RX, RB)  # R_i R_X S_i^T
-    Pu = jnp.einsum("iab,ib->ia", P, tB)
-    g = jnp.einsum("jab,ja->b", RA, jnp.einsum("jab,jb->ja", before(P), tB) - before(Pu))
-    St_u = jnp.einsum("iab,ia->ib", RB, tB)  # S_i^T u_i
-    g = g - RX @ (
-        jnp.einsum("jab,ja->b", before(RB), tB) - jnp.einsum("i,ib->b", count_after, St_u)
-    )
-    return spd_solve(G, g - h)
+    # broadcast sums (mm, mv), not einsum: batched 3x3 dots are slow under vmap on CPU
+    RAt, RBt = jnp.swapaxes(RA, -1, -2), jnp.swapaxes(RB, -1, -2)
+    S = RA.sum(0)
+    G = (n * n) * jnp.eye(3, dtype=dt) - S.T @ S  # 2 K + N = N^2
+    h = n * mv(RAt, tA).sum(0) - S.T @ tA.sum(0)
+    P = mm(mm(RA, jnp.broadcast_to(RX, RA.shape)), RBt)  # R_i R_X S_i^T
+    g = mv(RAt, mv(_before(P), tB) - _before(mv(P, tB))).sum(0)
+    count_after = (n - 1 - jnp.arange(n)).astype(dt)  # j > i
+    u = mv(jnp.swapaxes(_before(RB), -1, -2), tB) - count_after[:, None] * mv(RBt, tB)
+    return spd_solve(G, g - h - RX @ u.sum(0))
 
 
 def _park_pairs(A, B, i, j, all_pairs: bool = False):
@@ -456,7 +473,7 @@ def _park_pairs(A, B, i, j, all_pairs: bool = False):
     # under 90 degrees (align_signs), and costs O(N) instead of a pass over all pairs
     s = np.arange(1, A.shape[0])
     q0 = _anchor(quat_mul(quat_conj(qA[:1]), qA[s]), quat_mul(quat_conj(qB[:1]), qB[s]))
-    args = (qA, RA, tA, qB, RB, tB, q0)
+    args = (qA, RA, tA, qB, RB, tB, _sign_keys(qA, qB, q0))
     i, j = jnp.asarray(i), jnp.asarray(j)
     k = i.shape[0]
     if all_pairs:  # the rotation pass over the pairs, the translation from prefix sums
@@ -512,9 +529,10 @@ def solve_pairs(
     stacked motions, without the ``(K, 4, 4)`` stacks in memory. For ``"park"`` the pairs are
     never formed at all: one blocked pass accumulates Park-Martin's ``M`` and the 3x3 normal
     equations of the translation (``_park_moments``; quaternion products for the rotations),
-    about 0.1 us a pair on one CPU core, so all ``N (N - 1) / 2`` pairs, OpenCV's scheme, cost
-    what a few hundred flops should. Other methods form the motions in the kernel and call
-    ``solve``. No validation (``hecal.solve_axxb(..., pairs=...)`` is the checked entry point).
+    about 0.08 us a pair on one CPU core (N = 1000), so all ``N (N - 1) / 2`` pairs, OpenCV's
+    scheme, cost what a few hundred flops should. Other methods form the motions in the kernel
+    and call ``solve``. No validation (``hecal.solve_axxb(..., pairs=...)`` is the checked entry
+    point).
     """
     i, j = pair_indices(A.shape[0], pairs)
     if method == "park":

@@ -179,8 +179,11 @@ def suspect_poses(A, B, noise_factor: float = NOISE_FACTOR):
         finite = jnp.isfinite(T).all(axis=(-2, -1))
         bottom = jnp.abs(T[..., 3, :] - jnp.array([0, 0, 0, 1], dt)).max(-1) > 0.5 * tol
         R = T[..., :3, :3]
-        ortho = jnp.abs(jnp.einsum("...ki,...kj->...ij", R, R) - jnp.eye(3, dtype=dt))
-        det = jnp.einsum("...i,...i->...", R[..., 0, :], jnp.cross(R[..., 1, :], R[..., 2, :]))
+        # R^T R and the triple product as broadcast sums: as einsums they were batched 3x3 dots,
+        # which run one small item at a time under vmap on CPU (a third of this screen's cost)
+        RtR = jnp.sum(R[..., :, :, None] * R[..., :, None, :], axis=-3)
+        ortho = jnp.abs(RtR - jnp.eye(3, dtype=dt))
+        det = jnp.sum(R[..., 0, :] * jnp.cross(R[..., 1, :], R[..., 2, :]), axis=-1)
         return (~finite | bottom | (ortho.max(axis=(-2, -1)) > 5 * tol) | (det < 0.5)).any()
 
     def star(T):

@@ -139,6 +139,23 @@ def test_park_on_all_pairs_in_blocks_equals_one_pass(monkeypatch):
     assert max(_err(blocked, X)) < TOL
 
 
+@pytest.mark.parametrize("kind", KINDS)
+def test_park_pair_pass_equals_the_stacked_motions_near_0_and_pi(kind):
+    """Park-Martin's pass over all pairs (quaternion products per pair, signs by per-pose keys,
+    the translation from sums over the poses) is ``solve`` on the stacked motions, on noisy
+    poses whose motions turn by 2-3 degrees, by nearly or exactly 180 degrees, or at random.
+    Tolerance: the translation's normal matrix, summed over the poses, cancels to a relative
+    error of ``eps K / sum theta^2`` (1e-14 for the small motions here), far under 1e-12."""
+    rng = np.random.default_rng(6)
+    A, B, _, _ = _problem(kind, seed=7, n=12)
+    noise = np.stack([_pose(_rot(rng, 1e-3), rng.normal(size=3) * 1e-3) for _ in range(12)])
+    B = B @ noise
+    fused = np.asarray(axxb.solve_pairs(jnp.asarray(A), jnp.asarray(B), "park", "all"))
+    Am, Bm = hecal.relative_motions(A, B, "all")
+    stacked = np.asarray(axxb.solve(jnp.asarray(Am), jnp.asarray(Bm), "park"))
+    np.testing.assert_allclose(fused, stacked, rtol=0, atol=1e-12)
+
+
 def _refused(A, B):
     """The exception the numpy checks raise on these poses (star motions), or None."""
     try:
