@@ -128,6 +128,12 @@ def relative_motions(
 CHUNK = 512
 
 
+#: pairs per vmapped chunk of a batch of problems: 10,000 problems of N = 20 (190 pairs each)
+#: ran in 0.20-0.27 s at 4096 (16 problems a step), 0.27 s at 2048, 0.39 s at 8192 and
+#: 0.49 s at 16384 (2 cores, float64): the chunk's per-pair arrays stay in the L2 cache
+BATCH_PAIRS = 4096
+
+
 def _batched(core, A, B, index):
     if A.shape[0] > CHUNK:  # static; _pad makes the batch a multiple of CHUNK
         return jax.lax.map(lambda ab: core(ab[0], ab[1], index), (A, B), batch_size=CHUNK)
@@ -146,8 +152,8 @@ def _axxb_pairs_batched(A, B, method, pairs, invert):
     """``X`` and the ``suspect_poses`` flag of each problem of absolute poses; ``invert`` says
     which side is inverted first (the setups of ``calibrate_hand_eye``)."""
     k = len(axxb.pair_indices(A.shape[1], pairs)[0])
-    # about PAIR_BLOCK pairs per vmapped chunk (a power of two of problems, at most CHUNK)
-    size = int(min(CHUNK, 2 ** max(0, int(np.log2(max(1, axxb.PAIR_BLOCK // k))))))
+    # about BATCH_PAIRS pairs per vmapped chunk (a power of two of problems, at most CHUNK)
+    size = int(min(CHUNK, 2 ** max(0, int(np.log2(max(1, BATCH_PAIRS // k))))))
 
     def one(ab):
         A, B = (
