@@ -46,7 +46,7 @@ Design differences from OpenCV (``cv2.calibrateHandEye``, same algorithms otherw
   the same sign, and ``w >= 0`` on both sides fails when a pair turns by nearly 180 degrees
   (``w ~ 0``; the cause of OpenCV's failures before 4.10). A first estimate ``q_0`` (Horaud's
   system weighted by ``w_A w_B``, which gives such pairs no weight) fixes the sign of each
-  ``q_B`` (``hecal._quat.align_signs``); the same choice puts both logarithms of a pair on the
+  ``q_B`` (``hecal.quat.align_signs``); the same choice puts both logarithms of a pair on the
   same branch for Park-Martin.
 * Tsai's Gibbs vector ``tan(theta_X / 2) a_X`` is infinite when ``X`` itself turns by 180
   degrees. We solve Tsai's equations for ``X' = X R_0^T`` with ``R_0 = R(q_0)``
@@ -74,7 +74,8 @@ import numpy as np
 from jaxtyping import Array, Float, Int
 
 from . import screw as screw_mod
-from ._quat import (
+from .pairs import PAIR_SCHEMES, pair_indices
+from .quat import (
     align_signs,
     det3,
     project_so3,
@@ -87,7 +88,6 @@ from ._quat import (
     quat_to_matrix,
     spd_solve,
 )
-from .pairs import PAIR_SCHEMES, pair_indices
 from .se3 import mm, mv
 
 __all__ = [

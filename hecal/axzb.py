@@ -41,7 +41,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float, Int
 
 from . import screw as screw_mod
-from ._quat import (
+from .quat import (
     det3,
     project_so3,
     quat_from_matrix,

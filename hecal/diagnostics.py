@@ -30,9 +30,9 @@ from typing import NamedTuple
 import jax.numpy as jnp
 import numpy as np
 
-from ._quat import quat_conj, quat_from_matrix, quat_mul, quat_rotvec
 from .errors import DegenerateMotionError
 from .lie import check_pose_pairs, pose_tolerance
+from .quat import quat_conj, quat_from_matrix, quat_mul, quat_rotvec
 from .se3 import rotation_vectors
 
 __all__ = ["MotionDiagnostics", "motion_diagnostics", "check_observability", "suspect_poses"]

@@ -92,9 +92,9 @@ import numpy as np
 from jaxtyping import Array, Float, Int
 
 from . import se3
-from ._quat import det3, project_so3, skew, spd_solve
 from .pairs import pair_indices
 from .problem import Problem
+from .quat import det3, project_so3, skew, spd_solve
 
 __all__ = [
     "METHOD",

@@ -1,11 +1,11 @@
-"""``hecal._quat.atan2`` (the branch-free arctangent of the rotation logarithms) against numpy."""
+"""``hecal.quat.atan2`` (the branch-free arctangent of the rotation logarithms) against numpy."""
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from hecal._quat import atan2, quat_rotvec
+from hecal.quat import atan2, quat_rotvec
 
 
 def _ulps(got, ref):
