@@ -74,8 +74,9 @@ dominates it is a small difference of large, noisy numbers and its clipping to p
 semi-definite overstated the covariance by 5-15 %.) Without such errors ``s ~ 0`` gives the
 stationary estimate back. On the default TX90 sweep with 0.1 N m of torque noise and 1 ms of
 read jitter, where this term dominates, the stationary estimate covered the truth in 77 % of
-trials and this one in 93 % (``validation/dynid_covariance_evidence.py``). Logs of different
-sample rates share one ``omega`` per sample^2 (an approximation: pass logs of one rate).
+100 trials and this one in 91 % (``validation/dynid_covariance_evidence.py --trials 100``).
+Logs of different sample rates share one ``omega`` per sample^2 (an approximation: pass logs of
+one rate).
 
 References: U. Grenander, "On the estimation of regression coefficients in the case of an
 autocorrelated disturbance", Ann. Math. Statist. 25 (1954) 252-272; W. K. Newey and K. D. West,
@@ -118,8 +119,8 @@ class HacCovariance(NamedTuple):
     ``bandwidth`` the Parzen kernel's ``b`` (samples) and ``ratio = tr Omega / tr gamma(0)``, the
     factor by which correlation inflates the white-noise variance (an effective sample count
     ``T / ratio``); ``rate_variance`` the ``omega`` of errors that grow with the torque's rate
-    (module docstring; samples^2, 0 when not estimated), ``long_run`` then the time average of
-    ``L_t``."""
+    (module docstring; samples^2, 0 when not estimated). ``long_run`` is always the stationary
+    estimate; with the rate term the covariance uses ``L_t`` instead."""
 
     covariance: Float[Array, "P P"]
     long_run: Float[Array, "n n"]
