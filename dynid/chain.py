@@ -40,7 +40,6 @@ __all__ = [
     "chain_angles",
     "chain_step_transform",
     "chain_forward",
-    "chain_screws",
     "chain_rnea",
     "pair_columns",
     "chain_inertial_regressor",
@@ -153,36 +152,6 @@ def chain_forward(robot, qT, qdT, qddT, g, transforms: bool = False):
     return tuple(ys[:, k] for k in range(ys.shape[1]))
 
 
-def chain_screws(robot, R, p):
-    """The screw ``S_j`` of every joint ``j <= i`` in link ``i``'s frame (zero for ``j > i``):
-    ``S_j^(i) = X_{i <- i-1} S_j^(i-1)`` (motion transform), ``S_i^(i)`` the joint's own.
-
-    ``R`` (9) and ``p`` (3) are the joint transforms from :func:`chain_forward` (materialised, so
-    each of the ``6 n`` outputs of a step costs a few multiply-adds). Returns per joint ``j`` the
-    pair ``u, s`` (angular, linear), each three arrays ``(n_i, B)``.
-    """
-    n = robot.n_joints
-    _, _, _, _, _, Sw, Sv = chain_constants(robot)
-    onehot = jnp.eye(n, dtype=p[0].dtype)
-
-    def step(carry, xs):
-        Ri, pi, sw, sv, oh = (xs[0:3], xs[3:6], xs[6:9]), xs[9:12], xs[12], xs[13], xs[14]
-        new = ()
-        for j in range(n):
-            u, sl = _t3(carry, 6 * j), _t3(carry, 6 * j + 3)
-            u2 = _tmtv(Ri, u)
-            s2 = _tmtv(Ri, _tadd(sl, _tcross(u, pi)))
-            # the joint's own screw enters its slot (oh[j] is 1 there, 0 elsewhere)
-            new += _tadd(u2, _tscale(_t3(sw), oh[j])) + _tadd(s2, _tscale(_t3(sv), oh[j]))
-        new = jnp.stack(new)
-        return new, new
-
-    init = jnp.zeros((6 * n,) + p[0].shape[1:], p[0].dtype)
-    _, ys = jax.lax.scan(step, init, (*R, *p, Sw, Sv, onehot))
-    ys = tuple(ys[:, k] for k in range(6 * n))
-    return [(_t3(ys, 6 * j), _t3(ys, 6 * j + 3)) for j in range(n)]
-
-
 def chain_rnea(robot, qT, qdT, qddT, g):
     """Rigid-body torques ``(n, B)`` of a serial chain (no joint terms)."""
     st = chain_forward(robot, qT, qdT, qddT, g)
@@ -240,19 +209,36 @@ def pair_columns(u, s, w, v, dw, dv):
     return out
 
 
-def chain_inertial_regressor(robot, qT, qdT, qddT, links_from_row: bool = False) -> list:
-    """Inertial part of the regressor of a serial chain: per joint row ``j``, ``Z_j (n, 10, B)``
-    with ``Z_j[i, c] = W[j, 10 i + c]`` (exactly zero for ``i < j``: the screw slots are).
+def chain_inertial_regressor(robot, qT, qdT, qddT) -> list:
+    """Inertial part of the regressor of a serial chain: per link ``i``, ``Z_i (10, i + 1, B)``
+    with ``Z_i[c, j] = W[j, 10 i + c]`` for the joints ``j <= i`` (for ``j > i`` the entry is
+    zero: link ``i`` is not in joint ``j``'s subtree, and it is never computed).
 
-    ``links_from_row``: ``Z_j (n - j, 10, B)``, links ``i >= j`` only. The zero blocks are then
-    never computed (15 of the 36 link-joint pairs of a 6-joint arm)."""
+    The screw ``S_j`` of joint ``j`` in link ``i``'s frame moves out link by link,
+    ``S_j^(i) = X_{i <- i-1} S_j^(i-1)`` (motion transform), ``S_i^(i)`` the joint's own, and
+    ``W[j, 10 i + c] = S_j^(i) . Y_i[:, c]`` (:func:`pair_columns`). The loop over links is
+    unrolled, the joints ``j <= i`` an array axis, and each link's screws ``(6, i, B)`` pass an
+    optimisation barrier: XLA:CPU has no multi-output fusion, so they are materialised once
+    rather than recomputed by every column that reads them, and no ``j > i`` slot is computed.
+    """
+    n, nb = qT.shape
     ys = chain_forward(robot, qT, qdT, qddT, robot.gravity_vector, transforms=True)
-    kin = [_t3(ys, k) for k in (0, 3, 6, 9)]
+    Sw, Sv = motion_subspace(robot)
     out = []
-    for j, (u, s) in enumerate(chain_screws(robot, ys[12:21], ys[21:24])):
-        i0 = j if links_from_row else 0
-        args = [tuple(x[i0:] for x in v) for v in (u, s, *kin)]
-        out.append(jnp.stack(pair_columns(*args), axis=1))
+    u = s = None
+    for i in range(n):
+        own = [jnp.broadcast_to(S[i, k], (1, nb)) for S in (Sw, Sv) for k in range(3)]
+        if i == 0:
+            u, s = tuple(own[:3]), tuple(own[3:])
+        else:
+            R = tuple(tuple(ys[12 + 3 * r + c][i] for c in range(3)) for r in range(3))
+            p = tuple(ys[21 + k][i] for k in range(3))
+            moved = jnp.stack(_tmtv(R, u) + _tmtv(R, _tadd(s, _tcross(u, p))))
+            moved = jax.lax.optimization_barrier(moved)
+            u = tuple(jnp.concatenate([moved[k], own[k]]) for k in range(3))
+            s = tuple(jnp.concatenate([moved[3 + k], own[3 + k]]) for k in range(3))
+        kin = [tuple(ys[m][i] for m in range(k, k + 3)) for k in (0, 3, 6, 9)]
+        out.append(jnp.stack(pair_columns(u, s, *kin)))
     return out
 
 
@@ -266,10 +252,12 @@ def chain_regressor(robot, q, qd, qdd):
     """Full regressor ``(B, n, 14 n)`` of a serial chain for one chunk of samples."""
     nb, n = q.shape
     qT, qdT, qddT = q.T, qd.T, qdd.T
-    Z = jnp.stack(chain_inertial_regressor(robot, qT, qdT, qddT)).reshape(n, 10 * n, nb)
+    Zl = chain_inertial_regressor(robot, qT, qdT, qddT)
+    Z = jnp.stack([jnp.pad(Z, ((0, 0), (0, n - 1 - i), (0, 0))) for i, Z in enumerate(Zl)])
+    Z = jnp.transpose(Z, (3, 2, 0, 1)).reshape(nb, n, 10 * n)
     eye = jnp.eye(n, dtype=q.dtype)[:, :, None, None]
-    J = (eye * joint_columns(robot, qT, qdT, qddT)[None]).reshape(n, 4 * n, nb)
-    return jnp.transpose(jnp.concatenate([Z, J], axis=1), (2, 0, 1))
+    J = jnp.transpose(eye * joint_columns(robot, qT, qdT, qddT)[None], (3, 0, 1, 2))
+    return jnp.concatenate([Z, J.reshape(nb, n, 4 * n)], axis=2)
 
 
 def chain_inverse_dynamics(robot, q, qd, qdd):
@@ -332,11 +320,11 @@ def chain_normal_equations_chunk(robot, qT, qdT, qddT, tauT, wv):
     ``n (14 n)^2`` multiply-adds a sample.
     """
     n, nb = qT.shape
-    Z = chain_inertial_regressor(robot, qT, qdT, qddT, links_from_row=True)
+    Z = chain_inertial_regressor(robot, qT, qdT, qddT)
     J = joint_columns(robot, qT, qdT, qddT)
     t = tauT[:, None, :]
     out = []
     for j in range(n):
-        Zj = jnp.concatenate([Z[j].reshape(-1, nb), J[j], t[j]], axis=0) * wv[j]
+        Zj = jnp.concatenate([Z[i][:, j] for i in range(j, n)] + [J[j], t[j]], axis=0) * wv[j]
         out.append(Zj @ Zj.T)
     return out
