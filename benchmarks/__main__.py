@@ -7,6 +7,7 @@ from benchmarks.runner import run_scripts
 SCRIPTS = {
     "hecal_closed_form": "closed forms vs cv2.calibrateHandEye",
     "hecal_refine": "closed form + ML vs the OpenCV loop",
+    "hecal_latency": "hecal calibrate from the command line: first run, cached, warm",
     "dynid_regressor": "regressor / RNEA / normal equations vs Pinocchio",
     "normal_equations": "dynid's normal equations alone (any device)",
     "sweep": "the sweep engine vs the OpenCV loop",

@@ -44,9 +44,12 @@ def main(argv=None) -> int:
     jax.config.update("jax_enable_x64", True)
     import os
 
-    # opt-in ($ROBOCAL_JAX_CACHE): a cache write occasionally aborts the process on current
-    # jaxlib (0.9.2); a sweep resumes after that, but the default study should not risk it
-    if os.environ.get("ROBOCAL_JAX_CACHE") and not jax.config.jax_compilation_cache_dir:
+    from hecal.cache import cache_disabled
+
+    # opt-in ($ROBOCAL_JAX_CACHE names a folder): a cache write occasionally aborts the process
+    # on current jaxlib (0.9.2); a sweep resumes after that, but the default study should not
+    # risk it
+    if os.environ.get("ROBOCAL_JAX_CACHE") and not cache_disabled():
         from .engine import use_compilation_cache
 
         use_compilation_cache(quiet=True)

@@ -172,8 +172,7 @@ def _rot_tsai(qA, qB, q0):
 def _E() -> np.ndarray:
     """``E[i, j] = Q(e_i)^T W(e_j)``: ``Q(a)^T W(b) = sum_ij a_i b_j E[i, j]`` (bilinear)."""
     e = np.eye(4)
-    L = np.asarray(quat_left(jnp.asarray(e)))
-    R = np.asarray(quat_right(jnp.asarray(e)))
+    L, R = quat_left(e), quat_right(e)
     return np.einsum("iab,jac->ijbc", L, R)
 
 

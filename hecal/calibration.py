@@ -18,9 +18,9 @@ The steps, each of which refuses or flags what it cannot vouch for:
    for motions. ``robust="ransac"`` starts from consensus over minimal sets instead.
 4. **ML refinement** (``hecal.ml.refine_arrays``: Levenberg-Marquardt or Gauss-Newton, optimistix
    or jaxopt) with the Laplace covariance; ``refine=False`` returns the closed form alone, with the
-   Laplace covariance at it. The measurements are padded to a size bucket (16, 32, 64, ...) with
-   zero-weight copies, so one compiled program serves every number of poses in a bucket
-   (``robust="ransac"`` runs on the measurements as they are).
+   Laplace covariance at it. The measurements are padded to a size bucket (256, 512, then
+   multiples of 512) with zero-weight copies, so one compiled program serves every number of
+   poses in a bucket (``robust="ransac"`` runs on the measurements as they are).
 5. **Time model** (problems of ``hecal.from_streams(..., time_model=...)``): the joint ML of
    ``X``, ``Z`` and the clock offset (and drift), ``hecal.ml.refine_time``, started from step 4's
    estimate on the pairs at the start offset, with the joint Laplace covariance; a singular joint
@@ -54,6 +54,7 @@ from .estimate import Estimate, describe_directions
 from .guard import convention_message, diagnose_problem
 from .padding import bucket, pad_measurements, pad_pairs
 from .problem import Problem
+from .programs import persistent_jit
 
 __all__ = [
     "calibrate",
@@ -82,9 +83,9 @@ def default_method(problem: Problem) -> str:
 
 def _far_off(reading, dof: int, noise_known: bool) -> bool:
     if noise_known:
-        from scipy.stats import chi2
+        from scipy.special import chdtrc  # the chi-square survival function (scipy.stats: 0.4 s)
 
-        return bool(chi2.sf(reading.chi2_dof * dof, dof) < P_FAR)
+        return bool(chdtrc(dof, reading.chi2_dof * dof) < P_FAR)
     return reading.rms_rotation_deg > UNKNOWN_NOISE_FAR_DEG
 
 
@@ -130,15 +131,20 @@ def _closed_form(problem: Problem, method: str, A=None, B=None, weights=None):
     return X, _z_from_x_jit(A, B, X, weights)
 
 
-_axxb_jit = jax.jit(axxb.solve, static_argnames="method")
-_axzb_jit = jax.jit(axzb.solve, static_argnames="method")
-_pairs_jit = jax.jit(axxb.solve_on_pairs, static_argnames="method")
-_z_from_x_jit = jax.jit(axzb.z_from_x)
+_axxb_jit = persistent_jit(axxb.solve, static_argnames="method")
+_axzb_jit = persistent_jit(axzb.solve, static_argnames="method")
+_pairs_jit = persistent_jit(axxb.solve_on_pairs, static_argnames="method")
+_z_from_x_jit = persistent_jit(axzb.z_from_x)
 
 
 def _unpad(est: Estimate, n: int) -> Estimate:
     """``est`` without the zero-weight measurements that padded ``n`` to its bucket."""
-    return dataclasses.replace(est, residuals=est.residuals[: 6 * n], inliers=est.inliers[:n])
+    # sliced in numpy: an eager slice would compile once per n
+    return dataclasses.replace(
+        est,
+        residuals=jnp.asarray(np.asarray(est.residuals)[: 6 * n]),
+        inliers=jnp.asarray(np.asarray(est.inliers)[:n]),
+    )
 
 
 def _finite(X, Z) -> bool:
@@ -217,14 +223,15 @@ def calibrate(
     # 2. identifiability of the motions
     degenerate = None
     try:
-        check_observability(*((A, B) if not absolute else relative_motions(A, B, "star")))
+        An, Bn = np.asarray(A), np.asarray(B)  # numpy: no program compiled per number of poses
+        check_observability(*((An, Bn) if not absolute else relative_motions(An, Bn, "star")))
     except DegenerateMotionError as err:
         if on_degenerate == "raise":
             raise
         degenerate = err
 
     # 3. start
-    weights = jnp.ones(n, dtype)
+    weights = np.ones(n, dtype)
     # padded to a size bucket with zero-weight copies of the first measurement: one compiled
     # program serves nearby numbers of poses; the estimate is that of the n real ones
     Ap, Bp, noise_p, wp = pad_measurements(A, B, noise, np.ones(n, dtype))
@@ -247,7 +254,7 @@ def calibrate(
         weights = jnp.asarray(cons.inliers, dtype)
         if degenerate is not None and not _finite(X0, Z0):  # no minimal set is determined
             X0, Z0 = _closed_form(problem, "daniilidis", Ap, Bp, wp)
-            weights = jnp.ones(n, dtype)
+            weights = np.ones(n, dtype)
     else:
         X0, Z0 = _closed_form(problem, method, Ap, Bp, wp)
         if degenerate is not None and not _finite(X0, Z0):

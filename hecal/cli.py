@@ -51,7 +51,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 import warnings
 from pathlib import Path
@@ -226,6 +225,9 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--out", required=True, type=Path, help="result JSON file")
     c.add_argument("--report", type=Path, default=None, help="HTML uncertainty report")
     c.add_argument("--quiet", action="store_true", help="no progress messages")
+    from .cache import add_cache_argument
+
+    add_cache_argument(c)
     from .plan_command import add_parser as add_plan_parser
 
     add_plan_parser(sub)
@@ -338,14 +340,14 @@ def _noise_model(args):
 
 
 def _transform_entry(T, cov6, frame: str) -> dict:
-    from .lie import so3_log
+    from .se3 import rotation_vectors
 
     sd = np.sqrt(np.clip(np.diag(cov6), 0.0, None))
     return {
         "frame": frame,
         "matrix": np.asarray(T).tolist(),
         "translation_mm": (1e3 * np.asarray(T)[:3, 3]).tolist(),
-        "rotation_vector_deg": np.rad2deg(np.asarray(so3_log(np.asarray(T)[:3, :3]))).tolist(),
+        "rotation_vector_deg": np.rad2deg(rotation_vectors(np.asarray(T)[:3, :3])).tolist(),
         "std_translation_mm": (1e3 * sd[:3]).tolist(),
         "std_rotation_deg": np.rad2deg(sd[3:]).tolist(),
     }
@@ -364,9 +366,11 @@ def _posterior_entry(stats: dict) -> dict:
 
 
 def _residual_summary(X, Z, A, B) -> dict:
-    from .losses import absolute_residuals
+    from .se3 import numpy_inverse, numpy_log
 
-    e = np.asarray(absolute_residuals(X, Z, A, B))
+    # e_k = log((Z B_k)^-1 A_k X), in numpy: a summary is not worth a compiled program
+    X, Z, A, B = (np.asarray(T, np.float64) for T in (X, Z, A, B))
+    e = numpy_log(numpy_inverse(Z @ B) @ A @ X)
     rot = np.rad2deg(np.linalg.norm(e[:, 3:], axis=1))
     tr = 1e3 * np.linalg.norm(e[:, :3], axis=1)
     return {
@@ -643,16 +647,14 @@ def main(argv: list[str] | None = None) -> int:
 
     import hecal
 
+    from .cache import cache_disabled, use_compilation_cache
+
     # An application, not a library call: calibrate in double precision (the library itself
     # follows the dtype of its inputs).
     jax.config.update("jax_enable_x64", True)
-    # The persistent compilation cache is opt-in ($ROBOCAL_JAX_CACHE, or JAX's own
-    # JAX_COMPILATION_CACHE_DIR): on current jaxlib (0.9.2) a cache write occasionally aborts
-    # the process (seen twice in ~6000 compilations of the test suite), which a calibration
-    # must not risk by default.
-    if os.environ.get("ROBOCAL_JAX_CACHE") and not jax.config.jax_compilation_cache_dir:
-        from .cache import use_compilation_cache
-
+    # The caches of compiled programs are on by default (hecal.cache): a new process then
+    # loads its programs instead of tracing and compiling them (about 3 s instead of 30 s).
+    if not (getattr(args, "no_cache", False) or cache_disabled()):
         use_compilation_cache(quiet=True)
     try:
         if args.command == "plan":

@@ -84,9 +84,9 @@ class Estimate(eqx.Module):
 
     def chi2_pvalue(self) -> np.ndarray:
         """Probability of a chi-square at least this large under the stated noise model."""
-        from scipy.stats import chi2
+        from scipy.special import chdtrc  # chi2.sf, without importing scipy.stats (0.4 s)
 
-        return chi2.sf(np.asarray(self.chi2), np.asarray(self.dof))
+        return chdtrc(np.asarray(self.dof), np.asarray(self.chi2))
 
     def unobservable(self) -> str:
         """The directions the data leave undetermined, in words (``""`` when identifiable)."""

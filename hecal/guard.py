@@ -36,6 +36,7 @@ import numpy as np
 from . import axxb, axzb, losses
 from .padding import pad_measurements
 from .problem import ARGUMENTS, Problem, build
+from .programs import persistent_jit
 from .se3 import numpy_inverse
 
 __all__ = ["Reading", "Diagnosis", "diagnose", "READINGS"]
@@ -93,7 +94,7 @@ class Diagnosis(NamedTuple):
         return "\n".join(rows)
 
 
-@jax.jit
+@persistent_jit
 def _score_absolute(A, B, noise, w):
     """Closed form (Shah) and residuals of ``A_i X = Z B_i`` for a stack of padded readings."""
 
@@ -106,7 +107,7 @@ def _score_absolute(A, B, noise, w):
     return jax.vmap(one)(A, B)
 
 
-@jax.jit
+@persistent_jit
 def _score_motions(A, B, noise, w):
     def one(A, B):
         X = axxb.solve(A, B, "park")  # the padding is identity motions: they add nothing

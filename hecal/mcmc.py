@@ -21,7 +21,6 @@ import warnings
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
-import emcee
 import jax
 import numpy as np
 from jaxtyping import Float
@@ -79,6 +78,8 @@ def default_moves():
     not scale invariant, and on the tangent-space posterior with a noise scale (a funnel in
     ``(delta, eta)``) it returned variances 2x too small where DE and stretch agree.
     """
+    import emcee  # half a second to import: only when sampling
+
     return [(emcee.moves.DEMove(), 0.8), (emcee.moves.StretchMove(), 0.2)]
 
 
@@ -146,6 +147,8 @@ def sample_ensemble(
         # NaN is the signature of a numerical failure; emcee refuses it, a zero-probability
         # point is the honest reading (the walker will not move there).
         return np.where(np.isnan(lp), -np.inf, lp)
+
+    import emcee
 
     n_steps = int(math.ceil(n_samples / n_walkers))
     if moves is None:

@@ -46,6 +46,7 @@ from functools import partial
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 import optimistix as optx
 from jaxtyping import Array, Float
 
@@ -54,6 +55,7 @@ from . import robust as robust_mod
 from .bound import default_rtol, laplace_covariance
 from .estimate import Estimate
 from .noise import NoiseModel
+from .programs import persistent_jit
 from .timing import TimeModel
 
 __all__ = [
@@ -138,7 +140,7 @@ def _solve(res, y0, args, solver, backend, max_steps, rtol, atol):
     raise ValueError(f"backend={backend!r}; use one of {BACKENDS}.")
 
 
-@partial(jax.jit, static_argnames=("solver", "backend", "max_steps", "robust", "rtol", "atol"))
+@persistent_jit(static_argnames=("solver", "backend", "max_steps", "robust", "rtol", "atol"))
 def _solve_chart(A, B, X0, Z0, noise, w, c2, solver, backend, max_steps, robust, rtol, atol):
     p = 6 if Z0 is None else 12
     rtol, atol = _tolerances(A.dtype, rtol, atol)
@@ -157,7 +159,7 @@ def _solve_chart(A, B, X0, Z0, noise, w, c2, solver, backend, max_steps, robust,
     return X, Z, ok, steps
 
 
-@partial(jax.jit, static_argnames=("robust",))
+@persistent_jit(static_argnames=("robust",))
 def _laplace(A, B, X, Z, noise, w, c2, robust):
     """Residuals, cost and Laplace covariance in the tangent space of the estimate itself.
 
@@ -176,8 +178,8 @@ def _laplace(A, B, X, Z, noise, w, c2, robust):
     # the Gauss-Newton step delta = J^+ r and its predicted decrease 0.5 |J delta|^2.
     delta = jnp.linalg.lstsq(J, r)[0]
     dec = 0.5 * jnp.sum((J @ delta) ** 2)
-    stationary = first_order_stationary(cost, delta, dec, A.dtype)
-    return r, cost, sigma2, laplace_covariance(J, sigma2), stationary, dof
+    stationary = first_order_stationary(cost, delta, dec, A.dtype) & jnp.isfinite(cost)
+    return r, cost, sigma2, laplace_covariance(J, sigma2), stationary, dof.astype(jnp.int32), w > 0
 
 
 def first_order_stationary(f, delta, dec, dtype, rtol=None):
@@ -214,18 +216,18 @@ def refine_arrays(
     """
     n = A.shape[0]
     w = jnp.ones(n, A.dtype) if weights is None else jnp.asarray(weights, A.dtype)
-    c2 = jnp.asarray(c2, A.dtype)
+    c2 = np.asarray(c2, A.dtype) if not isinstance(c2, jax.core.Tracer) else c2.astype(A.dtype)
     X, Z, ok, steps = _solve_chart(
         A, B, X0, Z0, noise, w, c2, solver, backend, max_steps, robust, rtol, atol
     )
-    r, cost, sigma2, cov, stationary, dof = _laplace(A, B, X, Z, noise, w, c2, robust)
+    r, cost, sigma2, cov, stationary, dof, inliers = _laplace(A, B, X, Z, noise, w, c2, robust)
     del ok  # LM's own step test can miss a stall at the optimum; one criterion for every solver
-    return _laplace_estimate(
-        X, Z, cov, stationary & jnp.isfinite(cost), cost, steps, dof, r, sigma2, w
-    )
+    return _laplace_estimate(X, Z, cov, stationary, cost, steps, dof, r, sigma2, inliers)
 
 
-def _laplace_estimate(X, Z, cov, converged, cost, steps, dof, r, sigma2, w, **extra) -> Estimate:
+def _laplace_estimate(
+    X, Z, cov, converged, cost, steps, dof, r, sigma2, inliers, **extra
+) -> Estimate:
     """The :class:`Estimate` of a point with its Laplace covariance ``cov`` (``extra``: the
     time fields of a timed problem, whose ``covariance`` is the joint one's (X, Z) block)."""
     return Estimate(
@@ -235,13 +237,13 @@ def _laplace_estimate(X, Z, cov, converged, cost, steps, dof, r, sigma2, w, **ex
         converged=converged,
         cost=cost,
         num_steps=steps,
-        dof=dof.astype(jnp.int32),
+        dof=dof,
         residuals=r,
         sigma2=sigma2,
         rank=cov.rank,
         identifiable=cov.identifiable,
         null_space=cov.null_space,
-        inliers=w > 0,
+        inliers=inliers,
         **extra,
     )
 
@@ -260,9 +262,9 @@ def evaluate(
     n = A.shape[0]
     w = jnp.ones(n, A.dtype) if weights is None else jnp.asarray(weights, A.dtype)
     c2 = jnp.asarray(robust_mod.CHI2_6[0.95], A.dtype)
-    r, cost, sigma2, cov, _, dof = _laplace(A, B, X, Z, noise, w, c2, None)
+    r, cost, sigma2, cov, _, dof, inliers = _laplace(A, B, X, Z, noise, w, c2, None)
     steps = jnp.zeros((), jnp.int32)
-    return _laplace_estimate(X, Z, cov, jnp.isfinite(cost), cost, steps, dof, r, sigma2, w)
+    return _laplace_estimate(X, Z, cov, jnp.isfinite(cost), cost, steps, dof, r, sigma2, inliers)
 
 
 def refine_fast(
@@ -540,10 +542,10 @@ def refine_time(
         stationary & jnp.isfinite(cost),
         cost,
         steps,
-        dof,
+        dof.astype(jnp.int32),
         r,
         sigma2,
-        w,
+        w > 0,
         covariance=joint[:12, :12],
         time_offset=theta[0],
         clock_drift=theta[1],

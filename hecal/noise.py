@@ -188,18 +188,27 @@ class NoiseModel(eqx.Module):
 
     def side_covariances(self, which: str, n: int, dtype=None) -> Float[Array, "n 6 6"]:
         """The ``(n, 6, 6)`` covariances of side ``which`` (``"A"`` or ``"B"``) in its own
-        frame (``frame_A`` / ``frame_B``), whatever that frame is."""
-        dtype = dtype or jnp.result_type(self.rot_A, self.trans_A, self.rot_B, self.trans_B)
+        frame (``frame_A`` / ``frame_B``), whatever that frame is. A numpy array for a concrete
+        model (no program compiled per ``n`` at the data boundary), a jax one under tracing."""
+        xp = self._namespace()
+        dtype = jax.dtypes.canonicalize_dtype(
+            dtype or jnp.result_type(self.rot_A, self.trans_A, self.rot_B, self.trans_B)
+        )
         full = getattr(self, f"cov_{which}")
         if full is not None:
-            return jnp.broadcast_to(jnp.asarray(full, dtype), (n, 6, 6))
-        rot = jnp.broadcast_to(jnp.asarray(getattr(self, f"rot_{which}"), dtype), (n,))
-        trans = jnp.broadcast_to(jnp.asarray(getattr(self, f"trans_{which}"), dtype), (n,))
-        var = jnp.concatenate(
-            [jnp.repeat(trans[:, None] ** 2, 3, axis=1), jnp.repeat(rot[:, None] ** 2, 3, axis=1)],
+            return xp.broadcast_to(xp.asarray(full, dtype), (n, 6, 6))
+        rot = xp.broadcast_to(xp.asarray(getattr(self, f"rot_{which}"), dtype), (n,))
+        trans = xp.broadcast_to(xp.asarray(getattr(self, f"trans_{which}"), dtype), (n,))
+        var = xp.concatenate(
+            [xp.repeat(trans[:, None] ** 2, 3, axis=1), xp.repeat(rot[:, None] ** 2, 3, axis=1)],
             axis=1,
         )
-        return jax.vmap(jnp.diag)(var)
+        return var[:, :, None] * xp.eye(6, dtype=dtype)
+
+    def _namespace(self):
+        """numpy when every field is concrete, jax.numpy under tracing."""
+        fields = (self.rot_A, self.trans_A, self.rot_B, self.trans_B, self.cov_A, self.cov_B)
+        return jnp if any(isinstance(v, jax.core.Tracer) for v in fields) else np
 
     def _require_pose_frames(self):
         if self.frame_A != "pose" or self.frame_B != "pose":
@@ -212,16 +221,15 @@ class NoiseModel(eqx.Module):
 
     @property
     def is_unspecified(self) -> jax.Array:
-        """True (as a traced bool) when every standard deviation is zero and no covariance given."""
-        total = (
-            jnp.sum(self.rot_A)
-            + jnp.sum(self.trans_A)
-            + jnp.sum(self.rot_B)
-            + jnp.sum(self.trans_B)
+        """True (a traced bool under tracing) when every standard deviation is zero and no
+        covariance is given."""
+        xp = self._namespace()
+        total = sum(
+            xp.sum(xp.asarray(v)) for v in (self.rot_A, self.trans_A, self.rot_B, self.trans_B)
         )
         for c in (self.cov_A, self.cov_B):
             if c is not None:
-                total = total + jnp.sum(jnp.abs(c))
+                total = total + xp.sum(xp.abs(xp.asarray(c)))
         return total == 0
 
     def covariances(

@@ -54,6 +54,9 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, type=Path, help="result JSON")
     p.add_argument("--poses-out", type=Path, default=None, help="planned poses, JSON 4x4 list")
     p.add_argument("--quiet", action="store_true")
+    from .cache import add_cache_argument
+
+    add_cache_argument(p)
     return p
 
 

@@ -85,13 +85,14 @@ def quat_to_matrix(q: Float[Array, "... 4"]) -> Float[Array, "... 3 3"]:
 
 def quat_left(p: Float[Array, "... 4"]) -> Float[Array, "... 4 4"]:
     """``L(p)`` with ``L(p) q = p q`` (Horaud & Dornaika's ``Q(p)``)."""
+    xp = np if isinstance(p, np.ndarray) else jnp  # numpy in, numpy out: no compilation
     w, x, y, z = p[..., 0], p[..., 1], p[..., 2], p[..., 3]
-    return jnp.stack(
+    return xp.stack(
         [
-            jnp.stack([w, -x, -y, -z], -1),
-            jnp.stack([x, w, -z, y], -1),
-            jnp.stack([y, z, w, -x], -1),
-            jnp.stack([z, -y, x, w], -1),
+            xp.stack([w, -x, -y, -z], -1),
+            xp.stack([x, w, -z, y], -1),
+            xp.stack([y, z, w, -x], -1),
+            xp.stack([z, -y, x, w], -1),
         ],
         axis=-2,
     )
@@ -99,13 +100,14 @@ def quat_left(p: Float[Array, "... 4"]) -> Float[Array, "... 4 4"]:
 
 def quat_right(p: Float[Array, "... 4"]) -> Float[Array, "... 4 4"]:
     """``R(p)`` with ``R(p) q = q p`` (Horaud & Dornaika's ``W(p)``)."""
+    xp = np if isinstance(p, np.ndarray) else jnp  # numpy in, numpy out: no compilation
     w, x, y, z = p[..., 0], p[..., 1], p[..., 2], p[..., 3]
-    return jnp.stack(
+    return xp.stack(
         [
-            jnp.stack([w, -x, -y, -z], -1),
-            jnp.stack([x, w, z, -y], -1),
-            jnp.stack([y, -z, w, x], -1),
-            jnp.stack([z, y, -x, w], -1),
+            xp.stack([w, -x, -y, -z], -1),
+            xp.stack([x, w, z, -y], -1),
+            xp.stack([y, -z, w, x], -1),
+            xp.stack([z, y, -x, w], -1),
         ],
         axis=-2,
     )

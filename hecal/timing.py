@@ -73,7 +73,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
-from scipy.stats import chi2
 
 from .pairing import GAP_FACTOR, PoseSpline, angular_speed, check_stream, interpolate_poses
 from .se3 import inverse, mm, numpy_inverse, numpy_log
@@ -348,6 +347,8 @@ def unobservable_reason(
     P0, v0 = interpolate_poses(t_r, T_r, tp - 0.5 * H)
     P1, v1 = interpolate_poses(t_r, T_r, tp + 0.5 * H)
     d = numpy_log(numpy_inverse(P0) @ P1)
+    from scipy.stats import chi2  # scipy.stats costs a second to import
+
     q = chi2.ppf(_MOVING_QUANTILE, 3)
     moving = (np.sum(d[:, 3:] ** 2, -1) > 2 * q * s_rot**2) | (
         np.sum(d[:, :3] ** 2, -1) > 2 * q * s_trans**2

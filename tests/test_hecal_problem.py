@@ -294,10 +294,10 @@ def test_names_resolve():
 
 
 def test_padding_to_a_size_bucket_does_not_change_the_estimate():
-    """calibrate pads N = 12 to 16 with zero-weight copies: the same optimum, covariance, dof."""
+    """calibrate pads N = 12 to 256 with zero-weight copies: the same optimum, covariance, dof."""
     from hecal.calibration import bucket
 
-    assert [bucket(n) for n in (3, 16, 17, 200, 513)] == [16, 16, 32, 256, 1024]
+    assert [bucket(n) for n in (3, 16, 256, 257, 513)] == [256, 256, 256, 512, 1024]
     p, A, B = _rig(9)
     noise = hecal.NoiseModel(**NOISE)
     est = hecal.calibrate(hecal.eye_to_hand(A, B, noise=noise))
@@ -309,7 +309,7 @@ def test_padding_to_a_size_bucket_does_not_change_the_estimate():
 
 
 def test_nearby_numbers_of_poses_reuse_every_compiled_program():
-    """N = 12 and N = 14 (one size bucket, 16): the convention guard's score, the closed forms
+    """N = 12 and N = 14 (one size bucket, 256): the convention guard's score, the closed forms
     (Shah, an AX=XB method on the absolute poses, one on motions), Z from X and the refinement
     compile once for both; the estimate of N = 14 is that of its own poses (unpadded check)."""
     from hecal import calibration, guard, ml
