@@ -15,8 +15,10 @@ torques), same 100,000 random states, float64:
   a user would write for the same ``14 n`` columns: ``pin.computeJointTorqueRegressor`` into a
   preallocated chunk ``[W | tau]`` of ``--pin-chunk`` samples, the armature and friction columns
   ``[qdd, qd, sgn qd, 1]`` and the torques filled for the whole chunk at once, one BLAS
-  ``W^T W`` per chunk. The per-sample loop ``A += W_i^T W_i`` (inertial columns only) is shown
-  too.
+  ``W^T W`` per chunk (its BLAS on as many threads as OpenBLAS is given). Ours runs a long log
+  as ``dynid.dynamics.NE_PARTS_CPU`` (2) concurrent parts, one core each; its time on one core
+  (one part) is shown beside. The per-sample loop ``A += W_i^T W_i`` (inertial columns only) is
+  shown too.
 
 The Python loops are timed on a subset (``--loop-samples``) and scaled to N (said in the output).
 Compile time is reported apart from run time (best of ``--repeat`` runs after compiling).
@@ -155,13 +157,30 @@ def main(argv=None) -> dict:
     chunk = args.chunk or (R.NE_CHUNK_CPU if jax.default_backend() == "cpu" else R.NE_CHUNK_OTHER)
     pin_chunk = args.pin_chunk
     res["ne_compile_s"] = _compile_time(
-        R._normal_equations, robot, qj, qdj, qddj, jnp.asarray(taun), w1, chunk=chunk
+        R._normal_equations,
+        robot,
+        qj,
+        qdj,
+        qddj,
+        jnp.asarray(taun),
+        w1,
+        jnp.ones(qj.shape[0], qj.dtype),
+        chunk=chunk,
     )
     ne = dynid.regressor_normal_equations(robot, q, qd, qdd, taun, chunk=chunk)  # warm up
     res["ne_jax_s"], ne = _best(
         lambda: dynid.regressor_normal_equations(robot, qj, qdj, qddj, taun, chunk=chunk),
         args.repeat,
     )
+    # the same on one core: one part (the default runs R.NE_PARTS_CPU parts at once)
+    parts, R.NE_PARTS_CPU = R.NE_PARTS_CPU, 1
+    try:
+        res["ne_jax_one_s"], _ = _best(
+            lambda: dynid.regressor_normal_equations(robot, qj, qdj, qddj, taun, chunk=chunk),
+            args.repeat,
+        )
+    finally:
+        R.NE_PARTS_CPU = parts
     P = 14 * n
     A = np.zeros((10 * n, 10 * n))
     b = np.zeros(10 * n)
@@ -196,7 +215,8 @@ def main(argv=None) -> dict:
         ("inverse dyn., dynid (jit)", res["id_jax_s"]),
         ("inverse dyn., pin.rnea loop (scaled)", res["id_pin_loop_s"]),
         (f"inverse dyn., pin.rneaInParallel({args.threads})", res["id_pin_parallel_s"]),
-        (f"normal eq., dynid (chunk {chunk})", res["ne_jax_s"]),
+        (f"normal eq., dynid (chunk {chunk}, {parts} parts)", res["ne_jax_s"]),
+        ("normal eq., dynid on one core (1 part)", res["ne_jax_one_s"]),
         (f"normal eq., pin chunk {pin_chunk} + BLAS (scaled)", res["ne_pin_chunked_s"]),
         ("normal eq., pin loop + numpy (scaled)", res["ne_pin_loop_s"]),
     ]
@@ -212,6 +232,8 @@ def main(argv=None) -> dict:
     print(f"  inverse dyn. vs rneaInParallel:   {res['id_pin_parallel_s'] / res['id_jax_s']:7.2f}x")
     print(f"  normal eq. vs pin chunk + BLAS:   {res['ne_pin_chunked_s'] / res['ne_jax_s']:7.1f}x")
     print(f"  normal eq. vs pin loop + numpy:   {res['ne_pin_loop_s'] / res['ne_jax_s']:7.1f}x")
+    print(f"  normal eq. on one core vs pin chunk + BLAS: "
+          f"{res['ne_pin_chunked_s'] / res['ne_jax_one_s']:.1f}x")  # fmt: skip
     print(f"normal-equation throughput: {N / res['ne_jax_s']:.3g} samples/s "
           f"({N * n / res['ne_jax_s']:.3g} rows/s, {P} parameters)")  # fmt: skip
     print(f"checks: rneaInParallel vs dynid {err_par:.1e} N m; normal equations vs pin loop "

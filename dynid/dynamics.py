@@ -259,7 +259,8 @@ def _vmap_normal_equations_chunk(robot, q, qd, qdd, tau, wv):
 
 
 @functools.partial(jax.jit, static_argnames=("chunk",))
-def _normal_equations(robot, q, qd, qdd, tau, w, chunk):
+def _normal_equations(robot, q, qd, qdd, tau, w, valid, chunk):
+    """The normal equations of the samples where ``valid (N,)`` is 1 (0: padding)."""
     N, n = q.shape
     n_chunks = -(-N // chunk)
     pad = n_chunks * chunk - N
@@ -272,7 +273,7 @@ def _normal_equations(robot, q, qd, qdd, tau, w, chunk):
         # the chain kernels take samples last: transposed once here, not chunk by chunk
         return jnp.swapaxes(x, 1, 2) if chain and x.ndim == 3 else x
 
-    valid = padded(jnp.ones(N, dtype=q.dtype))
+    valid = padded(valid)
     P = 14 * n
     if chain:
         chunk_fn, blocks = chain_normal_equations_chunk, chain_row_blocks(n)
@@ -297,6 +298,49 @@ def _normal_equations(robot, q, qd, qdd, tau, w, chunk):
 
 NE_CHUNK_CPU = 1024  # a chunk's regressor blocks (~2 kB a sample) stay in a core's L2 cache
 NE_CHUNK_OTHER = 4096  # accelerators: fewer, larger kernels
+#: On the CPU a long log is cut into this many parts, run at once from as many host threads and
+#: summed in order: XLA:CPU runs one program's scan on one core, two programs dispatched from
+#: two threads run on two (100,000 TX90 samples: 1.82 -> 1.31 us a sample on 2 cores). A fixed
+#: number, not the machine's core count, so that the sum is the same on every machine.
+NE_PARTS_CPU = 2
+_POOL: list = []
+
+
+def _parts(N: int, chunk: int) -> int:
+    """How many concurrent parts the normal equations of ``N`` samples run in."""
+    return NE_PARTS_CPU if jax.default_backend() == "cpu" and N >= NE_PARTS_CPU * chunk else 1
+
+
+def _run_parts(robot, q, qd, qdd, tau, w, chunk, parts: int):
+    """:func:`_normal_equations` of ``parts`` equal slices of the samples (the last padded with
+    zero-weight zero states, so all share one program), run from host threads, summed in
+    order."""
+    N = q.shape[0]
+    valid = jnp.ones(N, q.dtype)
+    if parts == 1:
+        return _normal_equations(robot, q, qd, qdd, tau, w, valid, chunk)
+    size = -(-N // (parts * chunk)) * chunk  # whole chunks: only the last part is padded
+    pad = parts * size - N
+
+    def split(x):
+        x = jnp.concatenate([x, jnp.zeros((pad,) + x.shape[1:], x.dtype)])
+        return [x[k * size : (k + 1) * size] for k in range(parts)]
+
+    slices = [split(x) for x in (q, qd, qdd, tau, valid)]
+    if not _POOL:
+        from concurrent.futures import ThreadPoolExecutor
+
+        _POOL.append(ThreadPoolExecutor(NE_PARTS_CPU, thread_name_prefix="dynid-ne"))
+
+    def one(k):
+        args = [s[k] for s in slices]
+        return jax.block_until_ready(_normal_equations(robot, *args[:4], w, args[4], chunk))
+
+    results = [f.result() for f in [_POOL[0].submit(one, k) for k in range(parts)]]
+    A, b, c = results[0]
+    for Ak, bk, ck in results[1:]:
+        A, b, c = A + Ak, b + bk, c + ck
+    return A, b, c
 
 
 def regressor_normal_equations(
@@ -309,7 +353,8 @@ def regressor_normal_equations(
     ``chunk`` (samples a step) defaults to ``NE_CHUNK_CPU`` on the CPU, where the chunk's
     intermediates should fit the cache, and to ``NE_CHUNK_OTHER`` elsewhere.
     ``joint_weights (n,)`` scales each joint's rows (e.g. ``1 / sigma_j`` for weighted least
-    squares). The last chunk is zero-padded with zero weight. The same
+    squares). The last chunk is zero-padded with zero weight. On the CPU a log of at least
+    ``NE_PARTS_CPU`` chunks runs as that many concurrent parts (one core each). The same
     :class:`dynid.lsq.NormalEquations` as :func:`dynid.lsq.normal_equations` of the stacked
     ``regressor(robot, q, qd, qdd)``, without stacking it.
     """
@@ -321,5 +366,7 @@ def regressor_normal_equations(
     if chunk is None:
         chunk = NE_CHUNK_CPU if jax.default_backend() == "cpu" else NE_CHUNK_OTHER
     chunk = int(max(1, min(chunk, q.shape[0])))
-    A, b, c = _normal_equations(robot, q, qd, qdd, tau, w, chunk)
+    concrete = not any(isinstance(x, jax.core.Tracer) for x in (q, qd, qdd, tau, w))
+    parts = _parts(q.shape[0], chunk) if concrete else 1
+    A, b, c = _run_parts(robot, q, qd, qdd, tau, w, chunk, parts)
     return NormalEquations(A, b, c, jnp.asarray(q.shape[0] * n, dtype=q.dtype))

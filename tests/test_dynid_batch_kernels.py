@@ -78,7 +78,8 @@ def test_weighted_normal_equations_match_stacked_regressor(case):
     n = robot.n_joints
     tau = np.asarray(robot.inverse_dynamics(q, qd, qdd)) + 0.1
     w = np.arange(1.0, n + 1)
-    # chunk 3: two full chunks and a zero-weight padded one
+    # chunk 3: two concurrent parts (dynid.dynamics.NE_PARTS_CPU), the second ending in
+    # zero-weight padding
     ne = dynid.regressor_normal_equations(robot, q, qd, qdd, tau, chunk=3, joint_weights=w)
     Wf = (np.asarray(robot.regressor(q, qd, qdd)) * w[None, :, None]).reshape(-1, 14 * n)
     tf = (tau * w).reshape(-1)
@@ -87,3 +88,24 @@ def test_weighted_normal_equations_match_stacked_regressor(case):
     np.testing.assert_allclose(ne.Wty, Wf.T @ tf, rtol=0, atol=1e-12 * np.abs(Wf.T @ tf).max())
     np.testing.assert_allclose(ne.yty, tf @ tf, rtol=1e-12)
     assert float(ne.n_rows) == N_STATES * n
+
+
+def test_normal_equations_in_concurrent_parts_are_those_of_one_pass(case, monkeypatch):
+    """The parts run from two threads and are summed in a fixed order: the result is that of
+    one sequential pass up to the rounding of a different summation order, and the same bits
+    on every call."""
+    from dynid import dynamics
+
+    robot, q, qd, qdd, _ = case
+    tau = np.asarray(robot.inverse_dynamics(q, qd, qdd)) + 0.1
+    parts = [dynid.regressor_normal_equations(robot, q, qd, qdd, tau, chunk=2) for _ in range(3)]
+    assert dynamics._parts(q.shape[0], 2) == dynamics.NE_PARTS_CPU > 1
+    for ne in parts[1:]:
+        np.testing.assert_array_equal(ne.WtW, parts[0].WtW)
+        np.testing.assert_array_equal(ne.Wty, parts[0].Wty)
+    monkeypatch.setattr(dynamics, "NE_PARTS_CPU", 1)
+    one = dynid.regressor_normal_equations(robot, q, qd, qdd, tau, chunk=2)
+    eps = np.finfo(np.float64).eps * q.shape[0]  # one reordered sum over the samples
+    scale = np.abs(one.WtW).max()
+    np.testing.assert_allclose(parts[0].WtW, one.WtW, rtol=0, atol=8 * eps * scale)
+    np.testing.assert_allclose(parts[0].Wty, one.Wty, rtol=0, atol=8 * eps * np.abs(one.Wty).max())

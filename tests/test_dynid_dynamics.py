@@ -191,7 +191,7 @@ def test_normal_equations_match_stacked_regressor(tx90):
     tau = np.asarray(tx90.inverse_dynamics(q, qd, qdd))
     ne = dynid.regressor_normal_equations(
         tx90, q, qd, qdd, tau, chunk=3
-    )  # 3 chunks, the last padded
+    )  # two concurrent parts of one chunk each (dynid.dynamics.NE_PARTS_CPU)
     W = np.asarray(tx90.regressor(q, qd, qdd)).reshape(-1, 84)
     np.testing.assert_allclose(ne.WtW, W.T @ W, rtol=1e-12, atol=1e-9)
     np.testing.assert_allclose(ne.Wty, W.T @ tau.ravel(), rtol=1e-12, atol=1e-9)
