@@ -164,7 +164,7 @@ def main(argv=None) -> dict:
         qddj,
         jnp.asarray(taun),
         w1,
-        jnp.ones(qj.shape[0], qj.dtype),
+        None,
         chunk=chunk,
     )
     ne = dynid.regressor_normal_equations(robot, q, qd, qdd, taun, chunk=chunk)  # warm up

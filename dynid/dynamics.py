@@ -260,7 +260,8 @@ def _vmap_normal_equations_chunk(robot, q, qd, qdd, tau, wv):
 
 @functools.partial(jax.jit, static_argnames=("chunk",))
 def _normal_equations(robot, q, qd, qdd, tau, w, valid, chunk):
-    """The normal equations of the samples where ``valid (N,)`` is 1 (0: padding)."""
+    """The normal equations of the samples where ``valid (N,)`` is 1 (0: padding; ``None``:
+    every sample)."""
     N, n = q.shape
     n_chunks = -(-N // chunk)
     pad = n_chunks * chunk - N
@@ -273,7 +274,7 @@ def _normal_equations(robot, q, qd, qdd, tau, w, valid, chunk):
         # the chain kernels take samples last: transposed once here, not chunk by chunk
         return jnp.swapaxes(x, 1, 2) if chain and x.ndim == 3 else x
 
-    valid = padded(valid)
+    valid = padded(jnp.ones(N, dtype=q.dtype) if valid is None else valid)
     P = 14 * n
     if chain:
         chunk_fn, blocks = chain_normal_equations_chunk, chain_row_blocks(n)
@@ -315,17 +316,19 @@ def _run_parts(robot, q, qd, qdd, tau, w, chunk, parts: int):
     """:func:`_normal_equations` of ``parts`` equal slices of the samples (the last padded with
     zero-weight zero states, so all share one program), run from host threads, summed in
     order."""
-    N = q.shape[0]
-    valid = jnp.ones(N, q.dtype)
     if parts == 1:
-        return _normal_equations(robot, q, qd, qdd, tau, w, valid, chunk)
+        return _normal_equations(robot, q, qd, qdd, tau, w, None, chunk)
+    N = q.shape[0]
     size = -(-N // (parts * chunk)) * chunk  # whole chunks: only the last part is padded
     pad = parts * size - N
 
     def split(x):
-        x = jnp.concatenate([x, jnp.zeros((pad,) + x.shape[1:], x.dtype)])
+        # in numpy: eager jax pads and slices would compile once per log length
+        x = np.asarray(x)
+        x = np.concatenate([x, np.zeros((pad,) + x.shape[1:], x.dtype)])
         return [x[k * size : (k + 1) * size] for k in range(parts)]
 
+    valid = np.ones(N, q.dtype)
     slices = [split(x) for x in (q, qd, qdd, tau, valid)]
     if not _POOL:
         from concurrent.futures import ThreadPoolExecutor

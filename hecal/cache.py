@@ -74,7 +74,7 @@ def use_compilation_cache(path=None, quiet: bool = False, programs: bool = True)
         jax.config.update("jax_logging_level", "CRITICAL")
 
     path = cache_folder(path)
-    if not jax.config.jax_compilation_cache_dir:  # JAX_COMPILATION_CACHE_DIR, if set, wins
+    if not os.environ.get("JAX_COMPILATION_CACHE_DIR"):  # JAX's own variable, if set, wins
         jax.config.update("jax_compilation_cache_dir", path)
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     if programs:

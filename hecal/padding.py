@@ -32,8 +32,8 @@ def bucket(n: int) -> int:
 
     One bucket for every ``n <= 256`` (what a calibration records): its programs are exported
     and compiled once (``hecal.programs``), and then serve any such ``n`` in any later process.
-    The zero-weight rows cost nothing that shows: a warm ``hecal.calibrate`` takes about 30 ms
-    at ``n = 20`` (padded to 32) and at ``n = 200`` (padded to 256) on two cores.
+    The zero-weight rows cost nothing that shows: a warm ``hecal.calibrate`` takes 30-50 ms
+    on two cores whether 20 or 200 of its 256 rows are real.
     """
     if n > 512:
         return -(-n // 512) * 512
