@@ -19,17 +19,12 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(BIN)/python -m experiments default
 
-# No persistent XLA compilation cache for the tests: on jaxlib 0.9.2 a cache write occasionally
-# aborts a worker (Fatal Python error in compilation_cache.put_executable_and_time, seen twice
-# in two full runs), which fails the run; compiling in each process costs minutes, not a crash.
-# A worker also died once without the cache, inside XLA, in a test that passes on its own. A test
-# whose worker dies is run once more in a fresh worker (pytest-rerunfailures' crash recovery;
-# the summary counts it as "rerun"); --only-rerun matches no error text, so a test that fails
-# by itself (an assertion, an exception) is never rerun.
+# No persistent compilation cache for the tests: each worker compiles its own programs (the
+# caches' own behaviour is tested in tests/test_hecal_programs.py). No rerun of any kind: a
+# worker that dies fails the run, so a crash is seen, never hidden.
 test: $(STAMP)
 	$(BIN)/ruff check hecal dynid experiments benchmarks validation tests
-	$(BIN)/python -m pytest -q -n 2 --durations=20 --reruns 1 \
-		--only-rerun "a worker crash, never a test's own error" tests --nbmake notebooks
+	$(BIN)/python -m pytest -q -n 2 --durations=20 tests --nbmake notebooks
 
 lint: $(STAMP)
 	$(BIN)/ruff check hecal dynid experiments benchmarks validation tests

@@ -22,120 +22,132 @@ later ones; tests/test_layers.py checks that the imports form no cycle):
   high-order neural residual beside the rigid body), :mod:`dynid.selection` (cutoff, Coulomb
   smoothing and friction model by blocked cross-validation), :mod:`dynid.identification`
   (the result), :mod:`dynid.physical_fit`, :mod:`dynid.estimate` (:func:`identify`),
+  :mod:`dynid.quasistatic` (:func:`identify_static`: logs without time, gravity and friction),
   :mod:`dynid.posterior`; :mod:`dynid.cli`.
 """
 
-# --- models, kinematics, dynamics, regressor, base parameters (issue 4) ----------------------
-from dynid import models
-from dynid.base import BaseParameters, base_parameters
-from dynid.dh import robot_from_dh
-from dynid.dynamics import (
-    coriolis,
-    coriolis_matrix,
-    forward_dynamics,
-    forward_kinematics,
-    gravity,
-    inverse_dynamics,
-    jacobian,
-    mass_matrix,
-    regressor,
-    regressor_normal_equations,
-)
-from dynid.lsq import (
-    LeastSquares,
-    NormalEquations,
-    WeightedLeastSquares,
-    least_squares,
-    normal_equations,
-    weighted_least_squares,
-)
-from dynid.robot import Robot
-from dynid.urdf import robot_from_urdf, robot_to_urdf
+from typing import TYPE_CHECKING
 
-# isort: split
-# --- excitation, logs, preprocessing, identification (issue 5) -------------------------------
-from dynid.estimate import identify, relative_error, rmse
-from dynid.excitation import (
-    ExcitationResult,
-    FourierTrajectory,
-    fourier_trajectory,
-    load_gaz_trajectory,
-    optimize_excitation,
-)
-from dynid.friction import FrictionModel, friction_model
-from dynid.identification import Identification
-from dynid.log import JointLog, SamplingModel, simulate_controller_log
-from dynid.posterior import IdentificationPosterior, identification_posterior
-from dynid.problem import NotExcitedError, identification_setup
-from dynid.residual import (
-    HighOrderResidual,
-    OnlineResidual,
-    ResidualFit,
-    ResidualNotHelpfulWarning,
-    online_residual,
-    online_step,
-)
-from dynid.samples import Samples, estimate_torque_delay, preprocess
-from dynid.selection import Selection, select_defaults
-from dynid.transmission import Transmission
+# hecal first: it sets the XLA flag this jaxlib's results need before jax starts a backend
+from hecal.lazy import attribute as _attribute
 
-__all__ = [
-    # --- issue 4
-    "Robot",
-    "models",
-    "robot_from_urdf",
-    "robot_from_dh",
-    "robot_to_urdf",
-    "base_parameters",
-    "BaseParameters",
-    "NormalEquations",
-    "forward_kinematics",
-    "jacobian",
-    "inverse_dynamics",
-    "regressor",
-    "regressor_normal_equations",
-    "mass_matrix",
-    "gravity",
-    "coriolis",
-    "coriolis_matrix",
-    "forward_dynamics",
-    "normal_equations",
-    "least_squares",
-    "LeastSquares",
-    "weighted_least_squares",
-    "WeightedLeastSquares",
-    # --- issue 5
-    "fourier_trajectory",
-    "FourierTrajectory",
-    "load_gaz_trajectory",
-    "optimize_excitation",
-    "ExcitationResult",
-    "JointLog",
-    "SamplingModel",
-    "simulate_controller_log",
-    "preprocess",
-    "estimate_torque_delay",
-    "Samples",
-    "identify",
-    "Identification",
-    "NotExcitedError",
-    "identification_setup",
-    "identification_posterior",
-    "IdentificationPosterior",
-    "FrictionModel",
-    "friction_model",
-    "relative_error",
-    "rmse",
-    # --- the high-order neural residual
-    "HighOrderResidual",
-    "ResidualFit",
-    "ResidualNotHelpfulWarning",
-    "OnlineResidual",
-    "online_residual",
-    "online_step",
-    # --- motors, gears and coupled wrists
-    "Transmission",
-    # --- defaults chosen by blocked cross-validation
-    "select_defaults",
-    "Selection",
-]
+#: each public name and the module that defines it (imported when first read: hecal.lazy)
+_EXPORTS = {
+    "Robot": ".robot",
+    "models": ".models",
+    "robot_from_urdf": ".urdf",
+    "robot_from_dh": ".dh",
+    "robot_to_urdf": ".urdf",
+    "base_parameters": ".base",
+    "BaseParameters": ".base",
+    "NormalEquations": ".lsq",
+    "forward_kinematics": ".dynamics",
+    "jacobian": ".dynamics",
+    "inverse_dynamics": ".dynamics",
+    "regressor": ".dynamics",
+    "regressor_normal_equations": ".dynamics",
+    "mass_matrix": ".dynamics",
+    "gravity": ".dynamics",
+    "coriolis": ".dynamics",
+    "coriolis_matrix": ".dynamics",
+    "forward_dynamics": ".dynamics",
+    "normal_equations": ".lsq",
+    "least_squares": ".lsq",
+    "LeastSquares": ".lsq",
+    "weighted_least_squares": ".lsq",
+    "WeightedLeastSquares": ".lsq",
+    "fourier_trajectory": ".excitation",
+    "FourierTrajectory": ".excitation",
+    "load_gaz_trajectory": ".excitation",
+    "optimize_excitation": ".excitation",
+    "ExcitationResult": ".excitation",
+    "JointLog": ".log",
+    "SamplingModel": ".log",
+    "simulate_controller_log": ".log",
+    "preprocess": ".samples",
+    "estimate_torque_delay": ".samples",
+    "Samples": ".samples",
+    "identify": ".estimate",
+    "identify_static": ".quasistatic",
+    "Identification": ".identification",
+    "NotExcitedError": ".problem",
+    "TorqueUnitError": ".problem",
+    "identification_setup": ".problem",
+    "identification_posterior": ".posterior",
+    "IdentificationPosterior": ".posterior",
+    "FrictionModel": ".friction",
+    "friction_model": ".friction",
+    "relative_error": ".estimate",
+    "rmse": ".estimate",
+    "HighOrderResidual": ".residual",
+    "ResidualFit": ".residual",
+    "ResidualNotHelpfulWarning": ".residual",
+    "OnlineResidual": ".residual",
+    "online_residual": ".residual",
+    "online_step": ".residual",
+    "Transmission": ".transmission",
+    "select_defaults": ".selection",
+    "Selection": ".selection",
+}
+
+if TYPE_CHECKING:
+    from dynid import models
+    from dynid.base import BaseParameters, base_parameters
+    from dynid.dh import robot_from_dh
+    from dynid.dynamics import (
+        coriolis,
+        coriolis_matrix,
+        forward_dynamics,
+        forward_kinematics,
+        gravity,
+        inverse_dynamics,
+        jacobian,
+        mass_matrix,
+        regressor,
+        regressor_normal_equations,
+    )
+    from dynid.lsq import (
+        LeastSquares,
+        NormalEquations,
+        WeightedLeastSquares,
+        least_squares,
+        normal_equations,
+        weighted_least_squares,
+    )
+    from dynid.robot import Robot
+    from dynid.urdf import robot_from_urdf, robot_to_urdf
+    from dynid.estimate import identify, relative_error, rmse
+    from dynid.excitation import (
+        ExcitationResult,
+        FourierTrajectory,
+        fourier_trajectory,
+        load_gaz_trajectory,
+        optimize_excitation,
+    )
+    from dynid.friction import FrictionModel, friction_model
+    from dynid.identification import Identification
+    from dynid.log import JointLog, SamplingModel, simulate_controller_log
+    from dynid.posterior import IdentificationPosterior, identification_posterior
+    from dynid.problem import NotExcitedError, TorqueUnitError, identification_setup
+    from dynid.quasistatic import identify_static
+    from dynid.residual import (
+        HighOrderResidual,
+        OnlineResidual,
+        ResidualFit,
+        ResidualNotHelpfulWarning,
+        online_residual,
+        online_step,
+    )
+    from dynid.samples import Samples, estimate_torque_delay, preprocess
+    from dynid.selection import Selection, select_defaults
+    from dynid.transmission import Transmission
+
+__all__ = list(_EXPORTS)
+
+
+def __getattr__(name: str):
+    return _attribute(__name__, _EXPORTS, globals(), name)
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))

@@ -22,6 +22,11 @@ robots", J. Robotic Systems 8(4), 1991):
 ``include`` selects the parameter kinds that enter (``"inertial"``, ``"armature"``,
 ``"friction"``, ``"offset"``); columns that are left out do not appear in ``K``, and then
 ``W_base K p`` equals the torque of the included parameters only.
+
+``static=True`` stacks states at rest (``qd = qdd = 0``): the regressor is then that of the
+gravity torques, ``g(q) = W(q, 0, 0) p``, in which only each link's mass and first moment
+``m c`` act (the inertia tensors and rotor inertias have no effect), so the base set is that of
+the gravity subspace: what a quasi-static log determines (:mod:`dynid.quasistatic`).
 """
 
 from __future__ import annotations
@@ -55,6 +60,7 @@ class BaseParameters(eqx.Module):
     include: tuple[str, ...] = eqx.field(static=True)
     rank_tol: float = eqx.field(static=True)
     condition_number: float = eqx.field(static=True)
+    static: bool = eqx.field(static=True, default=False)
 
     @property
     def count(self) -> int:
@@ -76,8 +82,10 @@ class BaseParameters(eqx.Module):
 
     def report(self) -> str:
         """Human-readable account: counts, unidentifiable parameters and the regrouped sets."""
+        rest = ", at rest: gravity only" if self.static else ""
         lines = [
-            f"Base parameters of {self.robot.name!r} ({', '.join(self.include)}): {self.count} "
+            f"Base parameters of {self.robot.name!r} ({', '.join(self.include)}{rest}): "
+            f"{self.count} "
             f"of {len(self.robot.parameter_names)} "
             f"(rank tol {self.rank_tol:g}, condition number of the scaled stack "
             f"{self.condition_number:.3g})",
@@ -122,11 +130,13 @@ def base_parameters(
     seed: int = 0,
     tol: float = 1e-8,
     include: Sequence[str] = ("inertial",),
+    static: bool = False,
 ) -> BaseParameters:
     """Numerical base parameters of ``robot`` (Gautier's QR method, see the module docstring).
 
     ``include``: the parameter kinds considered, any of ``"inertial"``, ``"armature"``,
-    ``"friction"`` (viscous and Coulomb), ``"offset"``, or ``"all"``.
+    ``"friction"`` (viscous and Coulomb), ``"offset"``, or ``"all"``. ``static=True``: states
+    at rest, the base parameters of the gravity torques alone (module docstring).
     """
     if isinstance(include, str):
         include = (include,)
@@ -146,6 +156,8 @@ def base_parameters(
     names_all = robot.parameter_names
     n_samples = -(-int(n_samples) // _CHUNK) * _CHUNK  # round up to whole chunks
     q, qd, qdd = random_states(robot, n_samples, seed)
+    if static:
+        qd, qdd = np.zeros_like(qd), np.zeros_like(qdd)
     # fixed-size chunks: one compiled regressor serves every n_samples
     chunks = [
         robot.regressor(*(x[k : k + _CHUNK] for x in (q, qd, qdd)))
@@ -202,4 +214,5 @@ def base_parameters(
         include=include,
         rank_tol=tol,
         condition_number=float(np.sqrt(ev[-1] / ev[0])),
+        static=bool(static),
     )

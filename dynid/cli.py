@@ -18,16 +18,21 @@ from pathlib import Path
 
 import numpy as np
 
+from hecal.runtime import package_version
+
 __all__ = ["main"]
 
 
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="dynid", description="Dynamic identification of robots.")
+    p.add_argument("--version", action="version", version=f"%(prog)s {package_version()}")
     sub = p.add_subparsers(dest="command", required=True)
 
     def common(sp):
         sp.add_argument("--urdf", required=True, help="robot description (URDF)")
-        sp.add_argument("--log", required=True, help="joint log: CSV file or Gaz-format folder")
+        sp.add_argument(
+            "--log", required=True, help="joint log: CSV file ('-': stdin) or Gaz-format folder"
+        )
         sp.add_argument("--cutoff", type=float, default=10.0, help="low-pass cutoff, Hz (10)")
         sp.add_argument(
             "--velocity",
@@ -40,7 +45,7 @@ def _parser() -> argparse.ArgumentParser:
 
     ident = sub.add_parser("identify", help="identify base parameters from a log")
     common(ident)
-    ident.add_argument("--out", required=True, help="output JSON")
+    ident.add_argument("--out", required=True, help="output JSON ('-': stdout)")
     ident.add_argument("--method", choices=("ols", "wls", "physical"), default="wls")
     ident.add_argument("--friction", default="viscous+coulomb", help="e.g. viscous+coulomb, none")
     ident.add_argument("--eps", type=float, default=0.01, help="Coulomb smoothing, rad/s")
@@ -115,7 +120,13 @@ def _load(args):
         raise ValueError(f"--urdf {urdf}: no such file")
     robot = dynid.robot_from_urdf(urdf)
     path = Path(args.log)
-    if path.is_dir():
+    if args.log == "-":
+        import tempfile
+
+        with tempfile.TemporaryDirectory() as tmp:
+            (Path(tmp) / "stdin.csv").write_bytes(sys.stdin.buffer.read())
+            log = dynid.JointLog.from_csv(Path(tmp) / "stdin.csv")
+    elif path.is_dir():
         log = dynid.JointLog.from_gaz(path)
     elif path.is_file():
         log = dynid.JointLog.from_csv(path)
@@ -148,17 +159,23 @@ def _identify(args) -> int:
         friction=args.friction,
         eps=args.eps,
         offsets=not args.no_offsets,
-        progress=not args.quiet,
+        progress=not args.quiet and sys.stderr.isatty(),
     )
-    Path(args.out).write_text(est.to_json())
+    to_stdout = args.out == "-"
+    if to_stdout:  # the JSON alone on stdout; the summary goes to stderr
+        sys.stdout.write(est.to_json() + "\n")
+    else:
+        Path(args.out).write_text(est.to_json())
+    say = sys.stderr if to_stdout else sys.stdout
     pred = est.predict(samples.q, samples.qd, samples.qdd)
     print(
         f"identified {len(est.base_names)} base parameters ({args.method}), condition number "
         f"{est.condition_number:.4g}; fit relative error "
-        f"{100 * dynid.relative_error(pred, samples.tau):.3f} %"
+        f"{100 * dynid.relative_error(pred, samples.tau):.3f} %",
+        file=say,
     )
     if est.active_constraints:
-        print("physical optimum on the boundary: " + "; ".join(est.active_constraints))
+        print("physical optimum on the boundary: " + "; ".join(est.active_constraints), file=say)
     if est.converged is False:
         print(
             f"warning: the physical estimate stopped after {est.n_steps} Newton steps with a "
@@ -166,7 +183,8 @@ def _identify(args) -> int:
             "dynid.physical_fit.COST_TOL): raise max_steps in dynid.identify",
             file=sys.stderr,
         )
-    print(f"wrote {args.out}")
+    if not to_stdout:
+        print(f"wrote {args.out}")
     return 0
 
 

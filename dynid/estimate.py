@@ -32,6 +32,15 @@ residual is identified jointly with the base parameters, by regularised least sq
 prior chosen on these samples (:mod:`dynid.residual`); where blocked cross-validation finds that
 it does not lower the held-out error, a :class:`dynid.residual.ResidualNotHelpfulWarning` says so
 and the rigid-body estimate is returned unchanged (with the fit's figures in ``.residual``).
+
+Before any estimate the data are checked at the boundary, because a wrong input fits as well as
+a right one: non-finite values are refused with the column and the first bad row
+(:class:`dynid.JointLog`, :func:`dynid.problem.check_sample_states`), and the torques' scale is
+compared with the gravity torques of the robot's nominal inertials at the logged positions
+(:func:`dynid.problem.check_torque_scale`; a torque log in mN m fits to 0.07 % with every
+parameter 1000 times too large). A ratio beyond 30 either way raises
+:class:`dynid.problem.TorqueUnitError` naming the likely factor; ``check_units=False`` skips the
+check for a robot whose nominal inertials are known to be far off.
 """
 
 from __future__ import annotations
@@ -55,6 +64,7 @@ from dynid.problem import (
     base_selection,
     check_excitation,
     check_sample_states,
+    check_torque_scale,
     condition_number,
     identification_regressor,
     identification_setup,
@@ -92,6 +102,7 @@ def identify(
     selection: Selection | None = None,
     covariance: str = "hac",
     bandwidth: float | None = None,
+    check_units: bool = True,
 ) -> Identification:
     """Identify the base parameters of ``robot`` from ``samples`` (see the module docstring).
 
@@ -131,8 +142,18 @@ def identify(
     estimate for residuals correlated in time or independent (module docstring); ``bandwidth``
     the HAC's Parzen bandwidth in samples (default: from the residuals, :mod:`dynid.hac`).
     ``Identification.covariance_kind`` says which was used.
-    Raises ``ValueError`` for wrong shapes, NaN, and :class:`NotExcitedError` for data that
-    leave base parameters unexcited.
+    ``check_units`` (default ``True``): refuse torques whose scale is not that of the robot's
+    nominal gravity torques (median over the gravity-loaded joints of the ratio of RMS measured
+    to RMS nominal gravity torque outside ``[1 / 30, 30]``: 10 for nominal masses within an
+    order of magnitude, times 3 for the dynamic and friction share; a unit prefix error is 1000)
+    with :class:`dynid.problem.TorqueUnitError`, which names the likely factor (1000: mN m given
+    for N m; for currents, mA or gains in the wrong unit). It runs on every log, on the raw log
+    before the cross-validation, and on currents times the stated ``gains``; currents without
+    gains (gains identified) have no scale to check. Pass ``False`` when the nominal inertials
+    are known to be far off.
+    Raises ``ValueError`` for wrong shapes, NaN or inf (naming the column and the first bad
+    row), :class:`dynid.problem.TorqueUnitError` for torques in an implausible unit and
+    :class:`NotExcitedError` for data that leave base parameters unexcited.
     """
     if covariance not in COVARIANCES:
         raise ValueError(f"covariance must be one of {COVARIANCES}, got {covariance!r}")
@@ -144,11 +165,15 @@ def identify(
                 "currents, payloads and log_offsets take preprocessed samples: choose the "
                 "defaults with dynid.select_defaults(robot, log) and pass selection.preprocess(log)"
             )
+        if check_units and isinstance(samples, JointLog):
+            # on the raw log, before the cross-validation spends minutes on it
+            q, tau = check_sample_states(robot, q=samples.q, tau=samples.tau)
+            check_torque_scale(robot, q, tau)
         return _identify_log(
             robot, samples, method, friction, eps, offsets, base, setup, selection,
             dict(initial=initial, prior_std=prior_std, rcond=rcond, max_steps=max_steps,
                  progress=progress, residual=residual, covariance=covariance,
-                 bandwidth=bandwidth),
+                 bandwidth=bandwidth, check_units=False),
         )  # fmt: skip
     friction = "viscous+coulomb" if friction is None else friction
     eps = 0.01 if eps is None else eps
@@ -167,6 +192,11 @@ def identify(
         setup = identification_setup(robot, friction, eps=eps, offsets=offsets, base=base)
     elif setup.robot.n_joints != robot.n_joints:
         raise ValueError("setup was built for another robot")
+    elif setup.static is not None:
+        raise ValueError(
+            "setup is that of a log without time (dynid.problem.static_setup): identify it "
+            "with dynid.identify_static(robot, q, tau, setup=setup)"
+        )
     if currents or payloads is not None:
         logs = list(samples) if isinstance(samples, list | tuple) else [samples]
         payloads = _check_payloads(payloads, len(logs), robot.n_joints)
@@ -188,11 +218,19 @@ def identify(
         logs = [
             _joint_torques(robot, setup, smp, g, pl) for smp, pl in zip(logs, payloads, strict=True)
         ]
+        if check_units:
+            # the joint torques the currents and gains stand for, payloads removed
+            for k, lg in enumerate(logs):
+                where = f"log {k + 1} of {len(logs)}: " if len(logs) > 1 else ""
+                check_torque_scale(
+                    robot, lg.q, lg.tau, setup.friction, currents=g is not None, where=where
+                )
         samples = logs if isinstance(samples, list | tuple) else logs[0]
         est = identify(
             robot, samples, method, setup=setup, initial=initial, prior_std=prior_std,
             rcond=rcond, max_steps=max_steps, progress=progress, residual=residual,
             log_offsets=log_offsets, covariance=covariance, bandwidth=bandwidth,
+            check_units=False,
         )  # fmt: skip
         if g is None:
             return est
@@ -211,7 +249,7 @@ def identify(
         return _identify_logs(
             robot, list(samples), method, setup, log_offsets, initial, prior_std, rcond,
             max_steps, _progress(progress, 4 if method == "physical" else 3),
-            covariance=covariance, bandwidth=bandwidth,
+            covariance=covariance, bandwidth=bandwidth, check_units=check_units,
         )  # fmt: skip
     if log_offsets:
         raise ValueError("log_offsets=True needs several logs: pass samples as a list")
@@ -225,6 +263,8 @@ def identify(
             f"{T} samples x {n} joints = {T * n} equations for {P} base parameters: need more "
             "samples than parameters (and many more for a useful estimate)"
         )
+    if check_units:
+        check_torque_scale(robot, q, tau, setup.friction)
     bar = _progress(progress, 4 if method == "physical" else 3)
     Phi_full = identification_regressor(setup, q, qd, qdd, full=True)
     Phi = Phi_full[..., jnp.asarray(base_selection(setup))]
@@ -293,7 +333,7 @@ def _covariance(
 
 def _identify_logs(
     robot, logs, method, setup, log_offsets, initial, prior_std, rcond, steps, bar,
-    covariance="white", bandwidth=None,
+    covariance="white", bandwidth=None, check_units=True,
 ):  # fmt: skip
     """Identification from ``L`` logs (Gautier's WLS with a noise level per log and joint).
 
@@ -315,6 +355,11 @@ def _identify_logs(
             )
         except (TypeError, ValueError) as e:
             raise type(e)(f"log {k + 1} of {len(logs)}: {e}") from None
+        if check_units:
+            q_k, tau_k = arrays[-1][0], arrays[-1][3]
+            check_torque_scale(
+                robot, q_k, tau_k, setup.friction, where=f"log {k + 1} of {len(logs)}: "
+            )
     L = len(arrays)
     q, qd, qdd, tau = (jnp.concatenate([a[i] for a in arrays]) for i in range(4))
     groups = np.concatenate([np.full(a[0].shape[0], k) for k, a in enumerate(arrays)])
@@ -424,8 +469,10 @@ def _current_columns(robot, current):
 
 def _joint_torques(robot, setup, smp, gains, payload) -> _Torques:
     """The joint torques of the payload-free robot from a log's torques or currents."""
+    # the tau arrays hold currents when gains convert them: say so in a refusal's message
+    names = ("q", "qd", "qdd", "tau" if gains is None else "current")
     q, qd, qdd, tau = check_sample_states(
-        robot, **dict(zip(("q", "qd", "qdd", "tau"), sample_arrays(smp), strict=True))
+        robot, **dict(zip(names, sample_arrays(smp), strict=True))
     )
     if gains is not None:
         tau = jnp.einsum("tjk,k->tj", _current_columns(robot, tau), jnp.asarray(gains, tau.dtype))
@@ -459,7 +506,7 @@ def _identify_drive_gains(robot, setup, logs, payloads, method, rcond) -> Identi
         )
     arrays = [
         check_sample_states(
-            robot, **dict(zip(("q", "qd", "qdd", "tau"), sample_arrays(smp), strict=True))
+            robot, **dict(zip(("q", "qd", "qdd", "current"), sample_arrays(smp), strict=True))
         )
         for smp in logs
     ]

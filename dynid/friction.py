@@ -20,6 +20,34 @@ its own coefficient:
 A model is named by a ``+``-joined string such as ``"viscous+coulomb"`` (the default),
 ``"none"``, ``"viscous"``, ``"viscous+coulomb+stribeck"``. The physically consistent estimator
 keeps the viscous and Coulomb coefficients non-negative; ``stribeck`` and ``offset`` are signed.
+
+Logs without time (rows of positions and torques in time order, a quasi-static log:
+:mod:`dynid.quasistatic`) have no velocity, only the position change between consecutive rows,
+``dq_t = q_t - q_(t-1)``. There the Coulomb column is a *friction state* ``s_t`` in
+``[-1, 1]`` (:func:`friction_state`), ``tau_f = f_c s_t``:
+
+- a joint moves at row ``t`` when ``|dq_t| > threshold``; the default threshold
+  (:func:`motion_threshold`) is 100 times the position resolution, the smallest non-zero
+  ``|dq|`` of the joint in the log (its encoder's step when the positions are quantised). A
+  position-controlled joint held still dithers by a few steps, while slow motion moves
+  thousands per row: on the KUKA Med 7 log of ``validation/dynid_med7.py`` (steps of 6e-8
+  rad) 24-28 % of each joint's position changes are zero and 10-15 % 1 to 10 steps (held
+  still), 1-5 % 10 to 1,000 steps (settling, starting, reversing) and the rest 10^3 to 10^6
+  steps (moving). The factor lies between dither and motion, and the held-out error there
+  changes little for thresholds from 30 to 3,000 steps;
+- moving: ``s_t = sign(dq_t)`` (Coulomb), or with a pre-sliding length ``x0 > 0`` (rad) Dahl's
+  model, ``df / dq = sigma (1 - f sign(dq) / f_c)`` with ``x0 = f_c / sigma``, integrated
+  exactly over the step: ``s_t = sign(dq_t) + (s_(t-1) - sign(dq_t)) exp(-|dq_t| / x0)``.
+  The friction then builds up over a displacement ``~x0`` after a reversal instead of
+  jumping; it is rate-independent, so it needs no time (P. R. Dahl, "A solid friction model",
+  Aerospace Corp. TOR-0158(3107-18)-1, 1968; Armstrong-Helouvry, Dupont and Canudas de Wit,
+  "A survey of models, analysis tools and compensation methods for the control of machines
+  with friction", Automatica 30(7), 1994, section 3);
+- at rest: ``"zero"``, no Coulomb term (``s_t = 0``: the friction of a joint at rest is
+  anywhere within its stiction band, so the row says nothing about ``f_c``), or ``"hold"``, the
+  state of the last motion kept (``s_t = s_(t-1)``: stiction keeps the torque that the sliding
+  friction had when the joint stopped, as a position-controlled joint shows).
+  The first row has no previous one: state 0.
 """
 
 from __future__ import annotations
@@ -27,11 +55,22 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Float
 
 from dynid.transmission import Transmission, motor_columns
 
-__all__ = ["FrictionModel", "friction_model", "friction_regressor", "gaz_friction"]
+__all__ = [
+    "FrictionModel",
+    "friction_model",
+    "friction_regressor",
+    "gaz_friction",
+    "AT_REST",
+    "MOTION_THRESHOLD_STEPS",
+    "position_resolution",
+    "motion_threshold",
+    "friction_state",
+]
 
 _TERMS = ("viscous", "coulomb", "stribeck")
 #: terms whose coefficient is non-negative for a dissipative joint
@@ -129,3 +168,69 @@ def gaz_friction(
     """
     qd = jnp.asarray(qd)
     return phi1 / (1.0 + jnp.exp(-phi2 * (qd + phi3))) - phi1 / (1.0 + jnp.exp(-phi2 * phi3))
+
+
+# --------------------------------------------------------------------------------------------
+# Logs without time: the friction state from the position changes (module docstring)
+
+AT_REST = ("zero", "hold")
+"""The Coulomb term of a joint at rest in a log without time: none, or the last motion's."""
+
+MOTION_THRESHOLD_STEPS = 100.0
+"""Default motion threshold in position-resolution steps (module docstring)."""
+
+
+def position_resolution(q: Float[Array, "T n"]) -> np.ndarray:
+    """The position resolution of each joint of a log ``q (T, n)`` (rad): the smallest non-zero
+    ``|q_t - q_(t-1)|``, the encoder's step when the positions are quantised; ``inf`` for a joint
+    whose position never changes."""
+    dq = np.abs(np.diff(np.asarray(q, dtype=np.float64), axis=0))
+    return np.where(dq > 0, dq, np.inf).min(axis=0, initial=np.inf)
+
+
+def motion_threshold(q: Float[Array, "T n"], steps: float = MOTION_THRESHOLD_STEPS) -> np.ndarray:
+    """The position change (rad, per joint) above which a joint counts as moving between two
+    rows: ``steps`` times its :func:`position_resolution` (module docstring). Positions that
+    are not quantised (filtered, simulated) have no resolution to read: pass a threshold."""
+    return steps * position_resolution(q)
+
+
+def friction_state(
+    q: Float[Array, "T n"],
+    threshold,
+    at_rest: str = "zero",
+    presliding: float = 0.0,
+) -> np.ndarray:
+    """The friction state ``s (T, n)`` in ``[-1, 1]`` of rows of positions ``q (T, n)`` in time
+    order (module docstring): ``threshold`` (rad, scalar or per joint) the position change
+    of a moving joint, ``at_rest`` one of :data:`AT_REST`, ``presliding`` Dahl's ``x0`` (rad;
+    0: Coulomb's ``sign``). The Coulomb torque of joint ``j`` at row ``t`` is ``f_c,j s_tj``."""
+    if at_rest not in AT_REST:
+        raise ValueError(f"at_rest must be one of {AT_REST}, got {at_rest!r}")
+    if not presliding >= 0:
+        raise ValueError(f"presliding (Dahl's x0, rad) must be >= 0, got {presliding}")
+    q = np.asarray(q, dtype=np.float64)
+    T, n = q.shape
+    thr = np.broadcast_to(np.asarray(threshold, dtype=np.float64), (n,))
+    if np.any(np.isnan(thr)) or np.any(thr < 0):
+        raise ValueError(f"threshold must be >= 0 rad per joint, got {thr.tolist()}")
+    dq = np.zeros((T, n))
+    dq[1:] = np.diff(q, axis=0)
+    moving = np.abs(dq) > thr
+    step = np.sign(dq)
+    if presliding == 0.0:
+        if at_rest == "zero":
+            return np.where(moving, step, 0.0)
+        # the last moving row's sign, carried forward (0 before the first motion)
+        last = np.where(moving, np.arange(T)[:, None], -1)
+        last = np.maximum.accumulate(last, axis=0)
+        held = np.take_along_axis(step, np.maximum(last, 0), axis=0)
+        return np.where(last >= 0, held, 0.0)
+    decay = np.exp(-np.abs(dq) / presliding)
+    s = np.zeros((T, n))
+    cur = np.zeros(n)
+    for t in range(T):  # a recursion over rows: Dahl's state after each step
+        new = step[t] + (cur - step[t]) * decay[t]
+        cur = np.where(moving[t], new, cur if at_rest == "hold" else 0.0)
+        s[t] = cur
+    return s

@@ -15,9 +15,11 @@ from dynid.friction import FrictionModel
 from dynid.lsq import NormalEquations
 from dynid.problem import (
     IdentificationSetup,
+    StaticModel,
     check_sample_states,
     full_layout,
     identification_regressor,
+    static_regressor,
 )
 from dynid.residual import ResidualFit
 from dynid.robot import Robot
@@ -70,6 +72,11 @@ class Identification(eqx.Module):
       Coulomb smoothing and friction model chosen by blocked cross-validation on the log
       (:class:`dynid.selection.Selection`: every candidate's score, the choice); ``None`` when
       preprocessed samples were given.
+    * A log without time (:func:`dynid.identify_static`, ``setup.static`` set): the base
+      parameters are the gravity base, the friction (Coulomb on the friction state, offsets)
+      and ``inertia.kappa`` when asked for; :meth:`predict` and :meth:`predict_std` take the
+      positions alone, ``predict(q)`` of rows in time order (the friction state and the
+      differences of each row come from its neighbours: :func:`dynid.problem.static_regressor`).
     """
 
     setup: IdentificationSetup
@@ -119,9 +126,22 @@ class Identification(eqx.Module):
         """Whether predictions include a residual model (one was fitted and it helps)."""
         return self.residual is not None and self.residual.helps
 
-    def predict(self, q, qd, qdd) -> Float[Array, "T n"]:
+    def _static_rows(self, q, qd, qdd):
+        # a log without time: the regressor of the position sequence alone
+        if qd is not None or qdd is not None:
+            raise ValueError(
+                "a quasi-static identification predicts from positions alone: predict(q) with "
+                "the rows (T, n) in time order, no qd or qdd"
+            )
+        return static_regressor(self.setup, q)
+
+    def predict(self, q, qd=None, qdd=None) -> Float[Array, "T n"]:
         """Joint torques ``Phi_base(q, qd, qdd) beta`` (plus the residual ``r(q, qd)`` when
-        :attr:`uses_residual`) for states ``(T, n)`` (or ``(n,)``), N m."""
+        :attr:`uses_residual`) for states ``(T, n)`` (or ``(n,)``), N m. For a log without
+        time (``setup.static``): ``predict(q)``, positions ``(T, n)`` in time order."""
+        if self.setup.static is not None:
+            Phi = self._static_rows(q, qd, qdd)
+            return jnp.einsum("tnp,p->tn", Phi, self.base_parameters.astype(Phi.dtype))
         single = np.ndim(q) == 1  # before the check, which makes every input (T, n)
         q, qd, qdd = check_sample_states(self.setup.robot, q=q, qd=qd, qdd=qdd)
         Phi = identification_regressor(self.setup, q, qd, qdd)
@@ -130,7 +150,7 @@ class Identification(eqx.Module):
             out = out + self.residual.torque(q, qd).astype(out.dtype)
         return out[0] if single else out
 
-    def predict_std(self, q, qd, qdd) -> Float[Array, "T n"]:
+    def predict_std(self, q, qd=None, qdd=None) -> Float[Array, "T n"]:
         """Predictive standard deviation (N m) of a *measured* torque at states ``(T, n)``:
         ``sqrt(a^T C a + sigma_j^2)`` with ``a`` the sample's regressor row, ``C`` the
         covariance of the estimate and ``sigma_j`` the noise of joint ``j`` (``residual_std``).
@@ -138,10 +158,14 @@ class Identification(eqx.Module):
         posterior, :mod:`dynid.residual`). The Gaussian interval ``predict +- 1.96 std`` is the
         95 % predictive interval. ``C`` accounts for the residuals' correlation in time where
         :attr:`covariance_kind` is ``"hac"``; ``sigma_j`` is one sample's noise (a single
-        measured torque), and the intervals of neighbouring samples are correlated."""
-        single = np.ndim(q) == 1  # before the check, which makes every input (T, n)
-        q, qd, qdd = check_sample_states(self.setup.robot, q=q, qd=qd, qdd=qdd)
-        Phi = identification_regressor(self.setup, q, qd, qdd)
+        measured torque), and the intervals of neighbouring samples are correlated. For a log
+        without time (``setup.static``): ``predict_std(q)``, positions in time order."""
+        single = np.ndim(q) == 1 and self.setup.static is None
+        if self.setup.static is not None:
+            Phi = self._static_rows(q, qd, qdd)
+        else:
+            q, qd, qdd = check_sample_states(self.setup.robot, q=q, qd=qd, qdd=qdd)
+            Phi = identification_regressor(self.setup, q, qd, qdd)
         dt = Phi.dtype
         if self.uses_residual:
             var = self.residual.predictive_variance(Phi, self.residual.features(q, qd))
@@ -221,6 +245,8 @@ class Identification(eqx.Module):
             "covariance_kind": self.covariance_kind,
             "hac_bandwidth": self.hac_bandwidth,
         }
+        if self.setup.static is not None:
+            d["static"] = self.setup.static.to_dict()
         if self.normal_equations is not None:
             d["normal_equations"] = {k: f(v) for k, v in self.normal_equations._asdict().items()}
         if self.residual is not None:
@@ -255,6 +281,7 @@ class Identification(eqx.Module):
             tuple(int(i) for i in d["base_columns"]),
             model,
             tuple(d["rb_names"]),
+            None if d.get("static") is None else StaticModel.from_dict(d["static"]),
         )
         a = lambda k: jnp.asarray(np.asarray(d[k], dtype=np.float64), dtype)  # noqa: E731
         return cls(

@@ -17,6 +17,15 @@ length (``n_samples``), so it runs under ``jax.vmap`` over random keys *and* ove
 parameters (a :class:`SamplingModel` of arrays) for Monte Carlo studies.
 
 Units are SI throughout (s, rad, N m); readers that take other units say so.
+
+Time is float64 end to end. A controller stamps its rows with its own clock, often Unix time
+(``1.7e9`` s), where float32 (JAX's default dtype without x64) resolves 128 s and even an offset
+of 16,000 s leaves 1 ms: the rows would merge or move by a fraction of a period, and the
+identified parameters with them. So a concrete :class:`JointLog` keeps ``t`` as a float64
+numpy array, whatever JAX's default dtype, and :func:`dynid.preprocess` works on
+``t - t[0]`` computed in float64 numpy before anything else: a log at an offset gives the
+samples, and so the parameters, of the same log started at 0 (exactly when the offset adds no
+rounding, i.e. when the times are on a grid that float64 holds at the offset's magnitude).
 """
 
 from __future__ import annotations
@@ -53,9 +62,12 @@ class JointLog(eqx.Module):
     (rad/s), one row per query.
 
     Concrete arrays are validated on construction (shapes, finite values, time order) with a
-    ``ValueError`` naming the problem; equal consecutive timestamps are allowed here (a log may
-    hold them; :func:`dynid.preprocess` decides what to do with them), decreasing ones are not.
-    Inside ``jit``/``vmap`` (tracers) no check runs.
+    ``ValueError`` naming the problem (for NaN or inf: the column, as :meth:`to_csv` names it,
+    and the first bad row); equal consecutive timestamps are allowed here (a log may hold them;
+    :func:`dynid.preprocess` decides what to do with them), decreasing ones are not. A concrete
+    ``t`` is kept as a float64 numpy array (module docstring: absolute clock times need it);
+    ``q``, ``tau``, ``qd`` are JAX arrays of the default dtype. Inside ``jit``/``vmap``
+    (tracers) no check runs and ``t`` stays as given.
     """
 
     t: Float[Array, " T"]
@@ -64,11 +76,13 @@ class JointLog(eqx.Module):
     qd: Float[Array, "T n"] | None = None
 
     def __init__(self, t, q, tau, qd=None):
-        self.t = jnp.asarray(t)
+        concrete = _is_concrete(t, q, tau, qd)
+        # float64 numpy for concrete times: jnp.asarray would round them to float32 without x64
+        self.t = np.array(t, dtype=np.float64) if concrete else jnp.asarray(t)
         self.q = jnp.asarray(q)
         self.tau = jnp.asarray(tau)
         self.qd = None if qd is None else jnp.asarray(qd)
-        if _is_concrete(self.t, self.q, self.tau, self.qd):
+        if concrete:
             _validate(self)
 
     @property
@@ -201,11 +215,20 @@ def _validate(log: JointLog) -> None:
     if T < 2:
         raise ValueError(f"JointLog: need at least 2 rows, got {T}")
     for name, x in (("t", t), ("q", q), ("tau", tau), ("qd", qd)):
-        if x is not None and not bool(jnp.all(jnp.isfinite(x))):
-            rows = np.unique(np.nonzero(~np.isfinite(np.asarray(x)))[0])
+        if x is None:
+            continue
+        x = np.asarray(x)
+        bad = ~np.isfinite(x)
+        if bad.any():
+            rows = np.unique(np.nonzero(bad)[0])
+            # the first bad row, and in it the first bad column (row-major order), named as in
+            # the CSV header: t, q1..qn, tau1..taun, qd1..qdn
+            k, *j = (int(i[0]) for i in np.nonzero(bad))
+            column = name if not j else f"{name}{j[0] + 1}"
+            value = x[k] if not j else x[k, j[0]]
             raise ValueError(
-                f"JointLog: {name} holds NaN or inf in {rows.size} rows (first: row {rows[0]}); "
-                "drop or repair those rows before building the log"
+                f"JointLog: column {column} is {value} at row {k} (NaN or inf in {rows.size} "
+                f"row(s) of {name}); drop or repair those rows before building the log"
             )
     dt = np.diff(np.asarray(t))
     if np.any(dt < 0):

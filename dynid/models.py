@@ -1,4 +1,5 @@
-"""Shipped robot models, as data files in ``dynid/data`` with their sources cited.
+"""Robot models with their sources cited: shipped ones as data files in ``dynid/data``, and
+the Panda read from a package installed beside this one.
 
 * :func:`tx90`: Staubli TX90, transcribed from ros-industrial's URDF (Apache-2.0); see
   ``dynid/data/staubli_tx90.json`` for the source, licence and conventions; with
@@ -7,12 +8,22 @@
   with Corke's corrections (Corke and Armstrong-Helouvry 1994; Robotics Toolbox
   ``mdl_puma560.m``), motor inertias and friction reflected to the joints; see
   ``dynid/data/puma560.json``.
+* :func:`panda`: Franka Emika Panda (7 revolute joints, no hand) with Gaz et al.'s identified
+  inertials, read from the installed ``example-robot-data`` package (not shipped here: the
+  ``test`` extra installs it); the hand is cut off in :func:`panda_urdf`.
+
+The Panda is derived, not transcribed, so that the file nobody here wrote stays the source: the
+subtree below ``panda_link8`` is removed and the rest written back by ElementTree, which
+reproduces, byte for byte, the ``robots/panda_gaz_nohand.urdf`` of the recorded-data folder
+(:data:`PANDA_URDF_SHA256`).
 """
 
 from __future__ import annotations
 
+import io
 import json
-from importlib import resources
+import xml.etree.ElementTree as ET
+from importlib import metadata, resources
 
 import numpy as np
 
@@ -20,11 +31,17 @@ from dynid.dh import robot_from_dh
 from dynid.robot import Robot
 from dynid.transmission import Transmission
 from dynid.tree import robot_from_tree
+from dynid.urdf import robot_from_urdf
 
 __all__ = [
     "tx90",
     "tx90_wrist_transmission",
     "puma560",
+    "panda",
+    "panda_urdf",
+    "panda_source",
+    "PANDA_DISTRIBUTION",
+    "PANDA_URDF_SHA256",
     "load_json",
     "data_path",
     "reflect_motor",
@@ -153,3 +170,87 @@ def puma560() -> Robot:
     SymPyBotics' and Corke's ``rne`` reference figures use.
     """
     return load_json(data_path("puma560.json"))
+
+
+#: the PyPI distribution that holds the Panda URDF (Gepetto's example-robot-data, BSD-3-Clause)
+PANDA_DISTRIBUTION = "example-robot-data"
+# its place in the wheel: a cmeel wheel ships data only, under site-packages/cmeel.prefix, and no
+# Python module to import, so the file is found through the distribution's own file list
+_PANDA_MEMBER = "robots/panda_description/urdf/panda.urdf"
+#: SHA-256 of :func:`panda_urdf`, the digest of ``robots/panda_gaz_nohand.urdf`` in the
+#: recorded-data folder (derived from example-robot-data 6.0.0; its data README)
+PANDA_URDF_SHA256 = "3d09886725b0a27b16165a8da17ce15b09a64f62c4c637c5153d17a820e148b0"
+# the hand's root link: it and every link below it, with their joints, are cut off
+_PANDA_HAND = "panda_hand"
+
+
+def panda_source():
+    """Path of ``panda_description/urdf/panda.urdf`` in the installed example-robot-data
+    (inside site-packages; found through :mod:`importlib.metadata`, nothing is downloaded).
+
+    Raises ImportError naming the fix when the package is not installed or lacks the file.
+    """
+    fix = f"pip install {PANDA_DISTRIBUTION} (or pip install robocal[test])"
+    try:
+        dist = metadata.distribution(PANDA_DISTRIBUTION)
+    except metadata.PackageNotFoundError:
+        raise ImportError(
+            f"dynid.models.panda() reads the Panda URDF of the {PANDA_DISTRIBUTION} package, "
+            f"which is not installed: {fix}"
+        ) from None
+    hits = [f for f in dist.files or () if str(f).endswith(_PANDA_MEMBER)]
+    path = dist.locate_file(hits[0]) if len(hits) == 1 else None
+    if path is None or not path.is_file():
+        raise ImportError(
+            f"{PANDA_DISTRIBUTION} {dist.version} is installed but holds no single "
+            f"{_PANDA_MEMBER} (found {len(hits)}, file present: {path is not None}): {fix}"
+        )
+    return path
+
+
+def panda_urdf() -> str:
+    """The Panda's URDF without the hand: ``panda.urdf`` of example-robot-data (see
+    :func:`panda_source`) with the link ``panda_hand``, every link below it (``panda_hand_tcp``
+    and the two fingers) and their joints (``panda_hand_joint``, ``panda_hand_tcp_joint``, the
+    two prismatic finger joints) removed; the chain ends at the flange frame ``panda_link8``.
+
+    Written back by ElementTree (comments and the unused ``xacro`` namespace dropped), which
+    reproduces the recorded-data folder's ``robots/panda_gaz_nohand.urdf`` byte for byte
+    (:data:`PANDA_URDF_SHA256`).
+    """
+    tree = ET.parse(panda_source())
+    root = tree.getroot()
+    hand = {_PANDA_HAND}
+    joints = [e for e in root if e.tag == "joint"]
+    grew = True
+    while grew:  # the subtree below the hand, whatever order the file lists its joints in
+        grew = False
+        for j in joints:
+            parent, child = j.find("parent").get("link"), j.find("child").get("link")
+            if parent in hand and child not in hand:
+                hand.add(child)
+                grew = True
+    for e in list(root):
+        if (e.tag == "link" and e.get("name") in hand) or (
+            e.tag == "joint" and e.find("child").get("link") in hand
+        ):
+            root.remove(e)
+    out = io.BytesIO()
+    tree.write(out, encoding="utf-8", xml_declaration=True)
+    return out.getvalue().decode()
+
+
+def panda() -> Robot:
+    """Franka Emika Panda, 7 revolute joints, no hand: kinematics, limits and ``<dynamics
+    damping>`` of franka_ros' description, with the inertial parameters identified by Gaz,
+    Cognetti, Oliva, Robuffo Giordano and De Luca ("Dynamic identification of the Franka Emika
+    Panda robot with retrieval of feasible parameters using penalty-based optimization", RA-L
+    2019). Extra frame: ``panda_link8`` (the flange, 0.107 m along joint 7's axis).
+
+    Source: the PyPI package ``example-robot-data`` 6.0.0 (Gepetto, BSD-3-Clause; upstream
+    Gepetto/example-robot-data), file ``robots/panda_description/urdf/panda.urdf`` (that folder's
+    own LICENSE is franka_ros' Apache-2.0), with the hand removed (:func:`panda_urdf`). Not
+    shipped in this package: install ``example-robot-data`` (the ``test`` extra does); without
+    it, ImportError names the fix.
+    """
+    return robot_from_urdf(panda_urdf())

@@ -28,6 +28,11 @@ The pipeline (Gautier's recipe for identification data, adapted to asynchronous 
    ``cutoff`` carry little new information, and fewer, less correlated rows keep least-squares
    covariances honest and identification fast.
 
+Time is float64 and relative to the log's first row: ``t - t[0]`` is taken in float64 numpy
+before any spline, grid or filter sees it, so a log stamped with Unix times or any other offset
+gives the samples of the same log started at 0; :attr:`Samples.t` adds ``t[0]`` back (a float64
+numpy array, as :attr:`dynid.JointLog.t`).
+
 The defaults (10 Hz cutoff as in Gaz et al.'s processing of the Panda log, 4th order, 1 kHz
 grid for a 1 kHz log, decimation to 100 Hz) make ``dynid.identify(robot, dynid.preprocess(log))``
 right for a log like the Panda one.
@@ -58,7 +63,8 @@ __all__ = [
 
 
 class Samples(eqx.Module):
-    """Identification samples on a uniform grid: ``t`` ``(N,)`` (s), ``q``, ``qd``, ``qdd``,
+    """Identification samples on a uniform grid: ``t`` ``(N,)`` (s, the log's clock; float64
+    numpy from :func:`preprocess`), ``q``, ``qd``, ``qdd``,
     ``tau`` ``(N, n)`` (rad, rad/s, rad/s^2, N m), with what preprocessing did: ``rate`` (Hz, of
     the samples), ``cutoff`` (Hz), ``n_repeated_q`` / ``n_repeated_tau`` (stale rows dropped) and
     ``n_raw`` (rows in the log)."""
@@ -152,12 +158,13 @@ def central_differences(q: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray
     return qd, qdd
 
 
-def _fresh_series(t, x, remove_repeats: bool, name: str, hold: float = np.inf):
+def _fresh_series(t, x, remove_repeats: bool, name: str, hold: float = np.inf, t0: float = 0.0):
     """Rows of ``x`` to trust, with their times: stale repeats and exact duplicates dropped.
 
     A run of equal rows lasting longer than ``hold`` seconds is not a stale read but a signal
     that stayed put (at rest, or within one quantisation step): all its rows are kept, so the
-    interpolation follows the plateau to where it ends.
+    interpolation follows the plateau to where it ends. ``t`` are relative to ``t0``, which
+    messages add back to name the log's own time stamps.
     """
     rep = find_repeated_rows(x) if remove_repeats else np.zeros(len(t), bool)
     if np.isfinite(hold) and rep.any():
@@ -173,9 +180,9 @@ def _fresh_series(t, x, remove_repeats: bool, name: str, hold: float = np.inf):
     if np.any(same_t):
         k = int(np.argmax(same_t))
         raise ValueError(
-            f"preprocess: two rows with the same time stamp t = {tk[k]} carry different {name} "
-            f"(rows {np.nonzero(keep)[0][k]} and {np.nonzero(keep)[0][k + 1]}); the log's clock "
-            "is too coarse or rows were merged: fix the time stamps"
+            f"preprocess: two rows with the same time stamp t = {t0 + tk[k]} carry different "
+            f"{name} (rows {np.nonzero(keep)[0][k]} and {np.nonzero(keep)[0][k + 1]}); the log's "
+            "clock is too coarse or rows were merged: fix the time stamps"
         )
     if tk.shape[0] < 4:
         raise ValueError(f"preprocess: fewer than 4 distinct {name} rows in the log")
@@ -223,7 +230,9 @@ def preprocess(
         )
     if order < 1:
         raise ValueError(f"order must be >= 1, got {order}")
-    t = np.asarray(log.t, dtype=float)
+    t_log = np.asarray(log.t, dtype=np.float64)
+    t0 = float(t_log[0])
+    t = t_log - t0  # float64, before any spline or grid (module docstring)
     q = np.asarray(log.q, dtype=float)
     tau = np.asarray(log.tau, dtype=float)
     dtype = log.q.dtype
@@ -231,16 +240,16 @@ def preprocess(
 
     max_gap = 1.0 / cutoff if max_gap is None else max_gap
     hold = max_gap / 2
-    tq, qf, n_rep_q = _fresh_series(t, q, remove_repeats, "positions", hold)
-    tt, tauf, n_rep_tau = _fresh_series(t, tau, remove_repeats, "torques", hold)
+    tq, qf, n_rep_q = _fresh_series(t, q, remove_repeats, "positions", hold, t0)
+    tt, tauf, n_rep_tau = _fresh_series(t, tau, remove_repeats, "torques", hold, t0)
     for name, ts in (("position", tq), ("torque", tt)):
         gaps = np.diff(ts)
         if gaps.max() > max_gap:
             k = int(np.argmax(gaps))
             raise ValueError(
                 f"preprocess: a {gaps[k] * 1e3:.1f} ms gap between fresh {name} rows at t = "
-                f"{ts[k]:.4f} s exceeds max_gap = {max_gap * 1e3:.1f} ms; split the log there or "
-                "lower the cutoff"
+                f"{t0 + ts[k]:.4f} s exceeds max_gap = {max_gap * 1e3:.1f} ms; split the log "
+                "there or lower the cutoff"
             )
 
     if rate is None:
@@ -268,7 +277,8 @@ def preprocess(
     elif velocity == "logged":
         if log.qd is None:
             raise ValueError("velocity='logged' but the log has no qd")
-        tv, qdf, _ = _fresh_series(t, np.asarray(log.qd, float), remove_repeats, "velocities", hold)
+        qd_log = np.asarray(log.qd, float)
+        tv, qdf, _ = _fresh_series(t, qd_log, remove_repeats, "velocities", hold, t0)
         qd = lowpass(scipy.interpolate.CubicSpline(tv, qdf, axis=0)(grid), cutoff, rate, order)
         qdd = np.gradient(qd, h, axis=0, edge_order=2)
     else:
@@ -293,7 +303,7 @@ def preprocess(
         return jnp.asarray(x[sel], dtype=dtype)
 
     return Samples(
-        t=out(grid),
+        t=t0 + grid[sel],  # float64 numpy: the log's clock, which the default dtype may not hold
         q=out(q_filt),
         qd=out(qd),
         qdd=out(qdd),
@@ -358,13 +368,15 @@ def estimate_torque_delay(
     W = W.reshape(-1, W.shape[-1])
     U, sv, _ = np.linalg.svd(W, full_matrices=False)
     U = U[:, sv > sv[0] * 1e-10]
-    t = np.asarray(log.t, float)
+    # relative to the first row, in float64, as preprocess (module docstring)
+    t0 = float(np.asarray(log.t, np.float64)[0])
+    t = np.asarray(log.t, np.float64) - t0
     hold = (kw.get("max_gap") or 1.0 / cutoff) / 2
     tt, tauf, _ = _fresh_series(
-        t, np.asarray(log.tau, float), kw.get("remove_repeats", True), "torques", hold
+        t, np.asarray(log.tau, float), kw.get("remove_repeats", True), "torques", hold, t0
     )
     spline = scipy.interpolate.CubicSpline(tt, tauf, axis=0)
-    ts = np.asarray(s.t, float)
+    ts = np.asarray(s.t, np.float64) - t0
     # The re-timed torques go through the same low-pass as the positions, on a dense grid
     # (the log's rate), before they are read at the sample instants: the filter removes most of
     # the torque noise, which would otherwise blur the minimum.

@@ -23,6 +23,15 @@ number list, an element that may appear once given several times, and two links 
 the same name. The conversion rules (fixed joints merged, continuous joints, the refusals of the
 model) are those of :func:`dynid.tree.robot_from_tree`; ``<dynamics damping friction>`` are the
 viscous and Coulomb friction, and the URDF has no armature, so it starts at zero.
+
+Files written from a xacro that was only partly expanded (as URDFs found in the wild often are)
+are read as they are where what is left is harmless: a name such as ``$(arg robot_name)_joint``
+is a name like any other, and comments (where such leftovers often sit) are not read. What
+cannot be read is refused, naming it: a ``${...}`` or ``$(...)`` substitution where a number
+must be (the value exists only once xacro evaluates it) and a ``<xacro:...>`` element that
+writes links or joints (a macro call, an include, a conditional), each with the fix, ``xacro
+robot.urdf.xacro > robot.urdf``; the declarations ``<xacro:property>``, ``<xacro:arg>`` and
+``<xacro:macro>`` write nothing by themselves and are ignored.
 """
 
 from __future__ import annotations
@@ -55,6 +64,22 @@ def _attr(elem: ET.Element, key: str, where: str) -> str:
     return value
 
 
+_XACRO_NS = "http://www.ros.org/wiki/xacro"
+_EXPAND = "expand it first: xacro robot.urdf.xacro > robot.urdf"
+# declarations write nothing by themselves (a use of them is a substitution, refused where read)
+_XACRO_DECLARATIONS = frozenset({"property", "arg", "macro"})
+
+
+def _not_a_number(elem: ET.Element, key: str, value: str, where: str) -> ValueError:
+    if "${" in value or "$(" in value:
+        return ValueError(
+            f"{where}: <{elem.tag} {key}={value!r}> is an unexpanded xacro substitution, not a "
+            f"number (the file was written from a xacro that was only partly expanded); "
+            f"{_EXPAND}"
+        )
+    return ValueError(f"{where}: <{elem.tag} {key}={value!r}> is not a number")
+
+
 def _float(elem: ET.Element, key: str, where: str, default: float | None = None) -> float | None:
     value = elem.get(key)
     if value is None:
@@ -64,7 +89,7 @@ def _float(elem: ET.Element, key: str, where: str, default: float | None = None)
     try:
         return float(value)
     except ValueError:
-        raise ValueError(f"{where}: <{elem.tag} {key}={value!r}> is not a number") from None
+        raise _not_a_number(elem, key, value, where) from None
 
 
 def _vector3(elem: ET.Element | None, key: str, where: str) -> list[float] | None:
@@ -74,6 +99,8 @@ def _vector3(elem: ET.Element | None, key: str, where: str) -> list[float] | Non
     try:
         v = [float(x) for x in text.split()]
     except ValueError:
+        if "${" in text or "$(" in text:
+            raise _not_a_number(elem, key, text, where) from None
         v = []
     if len(v) != 3:
         raise ValueError(f"{where}: <{elem.tag} {key}={text!r}> needs three numbers")
@@ -151,9 +178,26 @@ def parse_urdf(text: str | bytes, where: str = "URDF") -> dict:
     try:
         root = ET.fromstring(text)
     except ET.ParseError as e:
+        raw = text.decode(errors="replace") if isinstance(text, bytes) else text
+        if "unbound prefix" in str(e) and "<xacro:" in raw:
+            # a xacro element without the xacro namespace declared: not URDF yet
+            raise ValueError(
+                f"could not parse {where}: {e}: it holds <xacro:...> elements, a xacro file "
+                f"rather than URDF; {_EXPAND}"
+            ) from None
         raise ValueError(f"could not parse {where}: {e}") from None
     if root.tag != "robot":
         raise ValueError(f"{where}: the root element is <{root.tag}>, not <robot>")
+    ns = f"{{{_XACRO_NS}}}"
+    left = sorted(
+        {e.tag[len(ns) :] for e in root.iter() if e.tag.startswith(ns)} - _XACRO_DECLARATIONS
+    )
+    if left:
+        # macro calls, includes and conditionals stand for links and joints only xacro writes
+        raise ValueError(
+            f"{where}: unexpanded xacro elements {', '.join(f'<xacro:{t}>' for t in left)} (the "
+            f"links and joints they stand for exist only once xacro runs); {_EXPAND}"
+        )
     links: dict[str, dict | None] = {}
     for link in root.findall("link"):
         name = _attr(link, "name", where)

@@ -9,8 +9,32 @@
 * :mod:`experiments.default`: the default study (``python -m experiments default``).
 """
 
-from .engine import make_plan, run
-from .spec import SweepSpec, load_spec, spec_from_dict
-from .store import open_results
+from typing import TYPE_CHECKING
 
-__all__ = ["SweepSpec", "load_spec", "spec_from_dict", "run", "make_plan", "open_results"]
+# hecal first: it sets the XLA flag this jaxlib's results need before jax starts a backend
+from hecal.lazy import attribute as _attribute
+
+#: each public name and the module that defines it (imported when first read: hecal.lazy)
+_EXPORTS = {
+    "SweepSpec": ".spec",
+    "load_spec": ".spec",
+    "spec_from_dict": ".spec",
+    "run": ".engine",
+    "make_plan": ".engine",
+    "open_results": ".store",
+}
+
+if TYPE_CHECKING:
+    from .engine import make_plan, run
+    from .spec import SweepSpec, load_spec, spec_from_dict
+    from .store import open_results
+
+__all__ = list(_EXPORTS)
+
+
+def __getattr__(name: str):
+    return _attribute(__name__, _EXPORTS, globals(), name)
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))

@@ -16,9 +16,12 @@ import argparse
 import sys
 from pathlib import Path
 
+from hecal.runtime import package_version
+
 
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m experiments", description=__doc__.split("\n")[0])
+    p.add_argument("--version", action="version", version=f"%(prog)s {package_version()}")
     sub = p.add_subparsers(dest="command", required=True)
     r = sub.add_parser("run", help="run or resume a sweep from a TOML specification")
     r.add_argument("spec", help="TOML specification (see experiments.spec)")
@@ -39,6 +42,9 @@ def _parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     args = _parser().parse_args(sys.argv[1:] if argv is None else argv)
+    # no progress bars in a log file or a pipe
+    args.no_progress = args.no_progress if "no_progress" in args else True
+    args.no_progress = args.no_progress or not sys.stderr.isatty()
     import jax
 
     jax.config.update("jax_enable_x64", True)

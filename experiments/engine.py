@@ -16,8 +16,12 @@
   depend on nothing else, so results are the same for any chunk size, device count or scheduler.
 * Devices. Chunks go round-robin to ``jax.devices()`` with one chunk in flight per device (JAX
   dispatches asynchronously); the OpenCV peers run on the host while the devices compute.
-* Storage and resume: :mod:`experiments.store`. A chunk counts only once its completion record is
-  on disk; a restarted sweep computes exactly the chunks without one.
+* Storage, resume and sharing: :mod:`experiments.store`. A chunk counts once its completion record
+  is on disk and its data reads back as recorded; a restarted sweep computes exactly the chunks
+  that are not complete, naming any recorded chunk whose data is gone. Several processes (devices,
+  machines on a shared disk) may run one sweep into one folder: each claims a chunk before it
+  computes it, so every chunk is computed once, and each returns the whole sweep, waiting at the
+  end for the chunks the others still compute (``run(wait=False)`` returns instead).
 * Beyond one machine: ``scheduler="tcp://host:8786"`` submits the pending chunks as Dask tasks
   (``dask.distributed.Client``); this process collects the results and writes them.
 """
@@ -27,7 +31,9 @@ from __future__ import annotations
 import dataclasses
 import functools
 import os
+import socket
 import sys
+import time
 from collections import deque
 from pathlib import Path
 
@@ -37,7 +43,7 @@ import xarray as xr
 from hecal.cache import use_compilation_cache
 
 from .spec import SweepSpec, spec_from_dict
-from .store import Store, open_results
+from .store import NO_RECORD, Store, open_results
 from .task import chunk_arguments  # re-exported: every task builds its chunk call with it
 
 __all__ = [
@@ -191,6 +197,12 @@ def _progress(total: int, initial: int, name: str, enabled: bool):
     )
 
 
+def _chunk_list(ks) -> str:
+    ks = sorted(ks)
+    head = ", ".join(str(k) for k in ks[:8])
+    return head + (f" and {len(ks) - 8} more" if len(ks) > 8 else "")
+
+
 def run(
     spec: SweepSpec,
     out,
@@ -198,8 +210,16 @@ def run(
     progress: bool = True,
     devices=None,
     max_chunks: int | None = None,
+    wait: bool = True,
 ) -> xr.Dataset | None:
     """Run (or resume) ``spec`` into the folder ``out``; return the labelled results.
+
+    Several processes may run one sweep into one folder at once (a second device or machine,
+    or a sweep started twice): each computes the chunks it claims first
+    (:meth:`~experiments.store.Store.claim`), so every chunk is computed once and the results
+    are those of a single process. A chunk whose claim belongs to a process that is gone (on
+    this host) is taken over. A chunk recorded as done whose data is missing or damaged is
+    named on stderr and recomputed.
 
     Args:
         spec: a validated :class:`~experiments.spec.SweepSpec`.
@@ -210,6 +230,12 @@ def run(
         progress: show a tqdm progress bar (trials, with the estimated time left).
         devices: JAX devices to spread chunks over (default ``jax.devices()``).
         max_chunks: stop after this many new chunks (returns ``None``; for staged runs).
+        wait: when every chunk left is claimed by another process, wait for that process to
+            finish them (polling the folder, at most every 2 s; a line on stderr says which
+            chunks and processes) and return the whole sweep, as a researcher who started two
+            runs on one folder expects of each. ``False`` returns ``None`` at once instead,
+            with a line naming them. A claim from another host is waited for until its
+            process removes it: delete its file under ``out/claims`` if that process is gone.
     """
     import jax
 
@@ -221,53 +247,158 @@ def run(
     store = Store.create_or_open(
         out, spec.to_dict(), spec.science_hash(), plan.layout, lambda: _template(spec, plan, task)
     )
-    done = store.done_chunks()
-    pending = [k for k in range(len(plan.chunks)) if k not in done]
-    if max_chunks is not None:
-        pending = pending[:max_chunks]
 
     def n_valid(k):
         _, a, b = plan.chunks[k]
         return int(plan.slot_valid[a:b].sum())
 
+    def damaged_line(k, why):
+        _, a, b = plan.chunks[k]
+        return f"chunk {k} (slots {a}-{b}) is recorded as done but {why}: recomputing it."
+
+    complete, damaged, _ = store.verify()
+    for k, why in sorted(damaged.items()):
+        print(damaged_line(k, why), file=sys.stderr)
+    todo = [k for k in range(len(plan.chunks)) if k not in complete]  # by anyone, in order
     total = int(plan.slot_valid.sum())
-    bar = _progress(
-        total,
-        total - sum(n_valid(k) for k in range(len(plan.chunks)) if k not in done),
-        spec.name,
-        progress,
-    )
+    bar = _progress(total, total - sum(n_valid(k) for k in todo), spec.name, progress)
+    mine: set[int] = set()  # claimed by this process, not yet written
+    busy: set[int] = set()  # claimed by others when last tried
+    started = 0  # chunks this process took on (what max_chunks counts)
+
+    def say(line):
+        bar.write(line, file=sys.stderr)
+
+    def finished(k):
+        todo.remove(k)
+        bar.update(n_valid(k))
+
+    def take():
+        """Claim the next chunk to compute; ``None`` when every chunk left is someone's."""
+        nonlocal started
+        if max_chunks is not None and started >= max_chunks:
+            return None
+        for k in list(todo):
+            if k in mine or k in busy:
+                continue
+            ok, stale = store.claim(k)
+            if not ok:
+                busy.add(k)
+                continue
+            if stale is not None:
+                say(
+                    f"chunk {k}: its claim by pid {stale.get('pid')} on {stale.get('host')} is "
+                    "stale (that process is gone): taking it over."
+                )
+            # another process may have written it between the verification and the claim
+            why = store.check_chunk(k)
+            if why is None:
+                store.release(k)
+                finished(k)
+                continue
+            if why != NO_RECORD:
+                if k not in damaged:
+                    say(damaged_line(k, why))
+                store.log(f"chunk {k}: recorded as done but {why}; recomputing it")
+                store.discard_record(k)
+            mine.add(k)
+            started += 1
+            return k
+        return None
 
     def write(k, data, where):
         _, a, b = plan.chunks[k]
-        store.write_chunk(k, a, b, data, {"pid": os.getpid(), "device": where})
-        bar.update(n_valid(k))
+        store.write_chunk(
+            k, a, b, data, {"pid": os.getpid(), "host": socket.gethostname(), "device": where}
+        )
+        store.release(k)
+        mine.discard(k)
+        finished(k)
 
-    try:
-        if scheduler is not None:
-            _run_dask(spec, scheduler, pending, write)
-        else:
-            devs = list(devices) if devices is not None else jax.devices()
-            inflight: deque = deque()
-            for i, k in enumerate(pending):
-                dev = devs[i % len(devs)]
-                inflight.append((k, _launch(task, plan, k, dev), str(dev)))
-                if len(inflight) >= len(devs):
-                    kk, h, where = inflight.popleft()
-                    write(kk, task.finish(h), where)
-            while inflight:
+    devs = list(devices) if devices is not None else jax.devices()
+    n_launched = 0
+
+    def compute_here() -> int:
+        """Claim and compute chunks, one in flight per device, until none is left to claim."""
+        nonlocal n_launched
+        count = 0
+        inflight: deque = deque()
+        while (k := take()) is not None:
+            dev = devs[n_launched % len(devs)]
+            n_launched += 1
+            count += 1
+            inflight.append((k, _launch(task, plan, k, dev), str(dev)))
+            if len(inflight) >= len(devs):
                 kk, h, where = inflight.popleft()
                 write(kk, task.finish(h), where)
+        while inflight:
+            kk, h, where = inflight.popleft()
+            write(kk, task.finish(h), where)
+        return count
+
+    def compute_dask() -> int:
+        batch = []
+        while (k := take()) is not None:
+            batch.append(k)
+        if batch:
+            _run_dask(spec, scheduler, batch, write)
+        return len(batch)
+
+    delay, announced = 0.05, False
+    try:
+        while True:
+            computed = compute_dask() if scheduler is not None else compute_here()
+            if not todo or (max_chunks is not None and started >= max_chunks):
+                break
+            # the rest is claimed by others: look which they finished, try the rest again
+            # (a claim whose process has gone is taken over then)
+            for k in list(todo):
+                if store.check_chunk(k) is None:
+                    finished(k)
+            busy.clear()
+            if not todo:
+                break
+            if computed:
+                delay = 0.05
+                continue
+            holders = sorted(
+                {
+                    f"pid {c.get('pid')} on {c.get('host')}"
+                    for k, c in store.claims().items()
+                    if k in todo
+                }
+            )
+            who = ", ".join(holders) or "another process"
+            held = f"chunk(s) {_chunk_list(todo)} claimed by {who}"
+            if not wait:
+                say(
+                    f"{held}: not waiting for them (wait=False). Run again later to collect "
+                    f"the whole sweep, or read what is there with open_results({str(out)!r}, "
+                    "complete=False)."
+                )
+                break
+            if not announced:
+                say(
+                    f"waiting for {held}: that process computes them. If it is gone for good "
+                    f"(on another host, where this one cannot tell), delete its claim files in "
+                    f"{out / 'claims'}."
+                )
+                announced = True
+            time.sleep(delay)
+            delay = min(2 * delay, 2.0)
     except KeyboardInterrupt:
         bar.close()
         print(
-            f"\ninterrupted: {len(store.done_chunks())} of {len(plan.chunks)} chunks are on "
-            f"disk in {out}; run the same command again to resume.",
+            f"\ninterrupted: {len(plan.chunks) - len(todo)} of {len(plan.chunks)} chunks are "
+            f"on disk in {out}; run the same command again to resume.",
             file=sys.stderr,
         )
         raise
+    finally:
+        for k in list(mine):  # chunks claimed and not written go back to whoever comes next
+            store.release(k)
     bar.close()
-    if len(store.done_chunks()) < len(plan.chunks):
+    if todo:
         return None
     return open_results(out)
 

@@ -4,7 +4,8 @@ A specification is a frozen dataclass (:class:`SweepSpec`), read from TOML with
 :func:`load_spec` / :func:`spec_from_dict` or built in Python. Units are SI (rad, m); no reader
 guesses degrees. A TOML file looks like::
 
-    name = "my_study"
+    name = "my_study"       # the results folder, results/<name>: a plain name ([A-Za-z0-9_.-],
+                            # no leading dot, no "..")
     seed = 0
     trials = 200            # trials per cell
     chunk_size = 64         # trials per compiled batch (results do not depend on it)
@@ -70,6 +71,7 @@ import dataclasses
 import hashlib
 import itertools
 import json
+import re
 import tomllib
 from pathlib import Path
 from typing import Any
@@ -254,9 +256,35 @@ class SweepSpec:
         return self.task.quick(self)
 
 
+# A name is the results folder's (``results/<name>``): a plain file name, nothing that a path
+# would read as a folder (a separator, ``..``) or a hidden file (a leading dot)
+_NAME = re.compile(r"[A-Za-z0-9_.-]+")
+
+
+def _check_name(name) -> None:
+    if not isinstance(name, str) or not name:
+        raise ValueError(f"name = {name!r}: give the sweep a non-empty name.")
+    if "/" in name or "\\" in name:
+        problem = "contains a path separator"
+    elif ".." in name:
+        problem = "contains '..'"
+    elif name.startswith("."):
+        problem = "starts with a dot (a hidden folder)"
+    elif not _NAME.fullmatch(name):
+        bad = "".join(sorted(set(re.sub(r"[A-Za-z0-9_.-]", "", name))))
+        problem = f"contains characters outside [A-Za-z0-9_.-] ({bad!r})"
+    else:
+        return
+    plain = re.sub(r"\.\.+", ".", re.sub(r"[^A-Za-z0-9_.-]+", "_", name)).strip("._") or "sweep"
+    raise ValueError(
+        f"name = {name!r} {problem}: the name is the results folder's (results/<name>), so it "
+        f"must be a plain name of letters, digits, '_', '-' and '.' (no leading dot, no '..'), "
+        f"e.g. name = {plain!r}; pass --out to choose where the results go."
+    )
+
+
 def _validate(s: SweepSpec) -> None:
-    if not isinstance(s.name, str) or not s.name:
-        raise ValueError(f"name = {s.name!r}: give the sweep a non-empty name.")
+    _check_name(s.name)
     for field, lo, hi in (("seed", 0, 2**31 - 1), ("trials", 1, 10**8), ("chunk_size", 1, 65536)):
         v = getattr(s, field)
         if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:

@@ -71,6 +71,10 @@ class Covariance(NamedTuple):
     identifiable: Bool[Array, ""]
 
 
+# by name, so that hecal.programs can keep programs that return it (no pickle on disk)
+jax.export.register_namedtuple_serialization(Covariance, serialized_name="hecal.bound.Covariance")
+
+
 def default_rtol(dtype, p: int) -> float:
     return float(100 * p * jnp.finfo(dtype).eps)
 

@@ -4,9 +4,13 @@ r"""``hecal.calibrate``: one path from a :class:`~hecal.problem.Problem` to an
 The steps, each of which refuses or flags what it cannot vouch for:
 
 1. **Conventions** (``hecal.guard``): the closed form of every reading of the data (either pose
-   stack inverted, the other setup) is scored against the noise; when the data as given are far
-   outside their chi-square distribution and a one-side-inverted reading fits at least 100 times
-   better, ``hecal.InconsistentDataError`` names that reading and the fix.
+   stack inverted, the other setup, one file's translations in mm or m, its quaternions in the
+   other order) is scored against the noise; when the data as given are far outside their
+   chi-square distribution and another reading fits at least 100 times better,
+   ``hecal.InconsistentDataError`` names that reading and the fix, unless that reading's motions
+   are degenerate too (rotation about a single axis, for one, is degenerate in every reading:
+   its closed forms are arbitrary along the free direction and their fits say nothing about the
+   conventions), which step 2 then names.
 2. **Identifiability** (``hecal.diagnostics.check_observability`` on the motions, then the rank of
    the information matrix at the result): by default ``hecal.DegenerateMotionError`` names the
    unobservable direction; ``on_degenerate="warn"`` returns the estimate with
@@ -26,9 +30,39 @@ The steps, each of which refuses or flags what it cannot vouch for:
    estimate on the pairs at the start offset, with the joint Laplace covariance; a singular joint
    information along a time direction raises ``hecal.TimingNotObservableError`` (or warns, with
    ``on_degenerate="warn"``). A fixed offset (``on_unobservable="fix"``) is carried as given.
-6. **Fit**: ``Estimate.chi2`` against ``Estimate.dof``; a p-value below 1e-6 under a stated noise
-   model is reported by a ``hecal.ModelMismatchWarning`` (the noise is understated, or outliers:
-   try ``robust=``).
+6. **Fit**: ``Estimate.chi2`` against ``Estimate.dof`` under a stated noise model.
+
+   * Above its distribution (upper-tail p-value below ``P_FAR = 1e-6``): the other
+     explanations are fitted by maximum likelihood too, the two stacks swapped
+     (``hecal.guard.swapped_problem``: the same equation with X and Z inverted, the noise model
+     on the other stacks) and the noise of either stack read in its other frame (``frame_A`` /
+     ``frame_B``: the same numbers as a left perturbation instead of a right one). An
+     explanation fits when its chi2 lies within its distribution (upper-tail p-value at least
+     ``P_FITS = 1e-3``: below ``chi2.ppf(0.999, dof)``). When the swap alone fits,
+     ``hecal.InconsistentDataError`` says to swap the two; a frame fits the same data as often
+     (a swap and a misplaced frame both move the tracker's rotation noise across the lever arm
+     of X), and then the data cannot tell them apart. Otherwise a
+     ``hecal.ModelMismatchWarning`` gives the factor ``sqrt(chi2 / dof)`` between the
+     residuals and the stated noise, per block (rotation, translation) too, the explanations
+     that fit, and the likely causes: understated noise, outliers (``robust=``), translations
+     in mm read as m (``units=``), the quaternion order (``quat_order=``), inverted or swapped
+     stacks.
+   * Below it (lower-tail p-value below ``P_LOW = 1e-3``: chi2 under ``chi2.ppf(1e-3, dof)``): a
+     ``hecal.errors.NoiseOverstatedWarning``: the stated noise looks too large by about
+     ``1 / sqrt(chi2 / dof)`` on the standard deviations, and so is the covariance. It names
+     the unit slips that explain it, the fewest changes of the stated model (rotation noise in
+     degrees, a factor 180 / pi = 57.3 on the standard deviation, the usual cause; translation
+     noise in mm, a factor 1000; on the robot's side, the sensor's or both) under which the
+     rotation and the translation block chi2 both lie within their central 0.998 interval.
+
+   The per-block chi2 is ``sum_k e_k^T S_k^-1 e_k`` over the rotation (translation) rows of the
+   residual ``e_k`` and its 3x3 block of the residual covariance ``S_k``
+   (``hecal.losses.residual_covariances``), against ``3 n - p / 2`` degrees of freedom (each
+   block carries half of the ``p`` estimated parameters, an approximation the 0.998 interval
+   absorbs).
+
+An estimate called identifiable is finite: a non-finite ``X``, ``Z`` or covariance with full
+rank (which only overflowing input can give: the builders refuse it) raises ``ValueError``.
 """
 
 from __future__ import annotations
@@ -47,13 +81,20 @@ from .diagnostics import check_observability
 from .errors import (
     DegenerateMotionError,
     InconsistentDataError,
+    NoiseOverstatedWarning,
     NotIdentifiableWarning,
     TimingNotObservableError,
 )
 from .estimate import Estimate, describe_directions
-from .guard import convention_message, diagnose_problem
+from .guard import (
+    convention_message,
+    diagnose_problem,
+    reading_poses,
+    swap_message,
+    swapped_problem,
+)
 from .padding import bucket, pad_measurements, pad_pairs
-from .problem import Problem
+from .problem import ARGUMENTS, Problem
 from .programs import persistent_jit
 
 __all__ = [
@@ -68,12 +109,19 @@ __all__ = [
 ON_DEGENERATE = ("raise", "warn")
 #: p-value of the chi-square statistic below which the data are called far outside the model
 P_FAR = 1e-6
+#: upper-tail p-value at or above which a fit lies within its chi-square distribution
+P_FITS = 1e-3
+#: lower-tail p-value below which the residuals are far smaller than the stated noise
+P_LOW = 1e-3
 #: with unknown noise, an RMS rotation residual above this (deg) is far outside any pose sensor
 UNKNOWN_NOISE_FAR_DEG = 0.5
+#: with unknown noise, an RMS translation residual above this (mm) is too: a pose sensor fit
+#: for hand-eye calibration errs by millimetres (a file in mm read as m, by metres)
+UNKNOWN_NOISE_FAR_MM = 50.0
 
 
 class ModelMismatchWarning(UserWarning):
-    """The residuals are far outside their chi-square distribution under the stated noise."""
+    """The residuals are far above their chi-square distribution under the stated noise."""
 
 
 def default_method(problem: Problem) -> str:
@@ -86,7 +134,183 @@ def _far_off(reading, dof: int, noise_known: bool) -> bool:
         from scipy.special import chdtrc  # the chi-square survival function (scipy.stats: 0.4 s)
 
         return bool(chdtrc(dof, reading.chi2_dof * dof) < P_FAR)
-    return reading.rms_rotation_deg > UNKNOWN_NOISE_FAR_DEG
+    return (
+        reading.rms_rotation_deg > UNKNOWN_NOISE_FAR_DEG
+        or reading.rms_translation_mm > UNKNOWN_NOISE_FAR_MM
+    )
+
+
+def _degenerate_reading(problem: Problem, name: str) -> bool:
+    """Whether the motions of ``problem``'s poses under the reading ``name`` are degenerate
+    (``hecal.diagnostics.check_observability``), so that no closed form's fit of them means
+    anything."""
+    A, B = reading_poses(problem, name)
+    try:
+        check_observability(*((A, B) if not problem.absolute else relative_motions(A, B, "star")))
+    except DegenerateMotionError:
+        return True
+    return False
+
+
+def _block_chi2(problem: Problem, est: Estimate):
+    """``(chi2_rotation, chi2_translation, chi2, dof_block)`` of the estimate (module docstring,
+    step 6; ``chi2`` of all six rows, the estimate's own under the problem's noise), in numpy;
+    ``None`` where the problem's poses are not those of the estimate (a time model pairs them
+    anew)."""
+    from .se3 import numpy_adjoint, numpy_inverse, numpy_log
+
+    if problem.timing is not None:
+        return None
+    X = np.asarray(est.X, np.float64)
+    A, B = np.asarray(problem.A, np.float64), np.asarray(problem.B, np.float64)
+    if problem.absolute:
+        Z = np.asarray(est.Z, np.float64)
+        e = numpy_log(numpy_inverse(Z @ B) @ A @ X)
+    else:
+        e = numpy_log(numpy_inverse(A @ X) @ X @ B)
+    SA, SB = (np.asarray(S, np.float64) for S in problem.noise.covariances(problem.n, np.float64))
+    Ad = numpy_adjoint(numpy_inverse(X))
+    S = Ad @ SA @ Ad.T + SB
+    w = np.asarray(est.inliers, np.float64)
+
+    def block(sl):
+        u = np.linalg.solve(S[:, sl, sl], e[:, sl, None])[..., 0]
+        return float(np.sum(w * np.sum(e[:, sl] * u, -1)))
+
+    p = 12 if problem.absolute else 6
+    d = max(int(3 * w.sum() - p // 2), 1)
+    return block(slice(3, 6)), block(slice(0, 3)), block(slice(0, 6)), d
+
+
+def _within(chi2: float, dof: int, q: float = P_LOW) -> bool:
+    """``chi2`` lies within the central ``1 - 2 q`` interval of its distribution."""
+    from scipy.special import chdtri  # the inverse survival function (scipy.stats: 0.4 s)
+
+    return bool(chdtri(dof, 1 - q) <= chi2 <= chdtri(dof, q))
+
+
+def _factors_words(blocks) -> str:
+    if blocks is None:
+        return ""
+    chi2_r, chi2_t, _, d = blocks
+    return (
+        f"; per block, the rotation residuals are {np.sqrt(chi2_r / d):.3g} times and the "
+        f"translation residuals {np.sqrt(chi2_t / d):.3g} times their stated noise"
+    )
+
+
+def _far_above_message(est: Estimate, pval: float, blocks, fits=()) -> str:
+    chi2, dof = float(est.chi2), int(est.dof)
+    fit = ""
+    if len(fits) == 1:
+        fit = f" The data fit their distribution with {fits[0]} instead: check whether it holds."
+    elif fits:
+        fit = (
+            " The data fit their distribution with " + ", or with ".join(fits) + " instead: the "
+            "data cannot tell these apart, so check which holds."
+        )
+    mm = ""
+    if blocks is not None and _within(blocks[1] / 1e6, blocks[3]):
+        mm = (
+            " The translation residuals are about 1000 times their stated noise: translations in "
+            "millimetres read as metres (give every pose in metres: units='mm' in the hecal.io "
+            "readers, hecal calibrate --units mm)."
+        )
+    return (
+        f"hecal.calibrate: the whitened residuals are far outside their chi-square distribution "
+        f"(chi2 {chi2:.4g} for {dof} degrees of freedom, p = {pval:.2g}): the residuals are "
+        f"about {np.sqrt(chi2 / dof):.3g} times the stated noise (sqrt(chi2/dof))"
+        f"{_factors_words(blocks)}.{mm}{fit} Likely causes: the noise model is understated "
+        "(or stated in the wrong frame, frame_A / frame_B); some "
+        "measurements are outliers (try robust='ransac'); translations in millimetres read as "
+        "metres (units='mm'); quaternions read in the wrong order (quat_order='wxyz' or "
+        "'xyzw'); a pose stack inverted or the two swapped (hecal.diagnose prints how each "
+        "reading fits). The covariance assumes the stated noise."
+    )
+
+
+#: the unit slips a noise model is checked for when the residuals are far below it: the block
+#: of the standard deviations, the factor that undoes the slip, and its words
+_UNIT_SLIPS = {
+    "rot": (1 / np.rad2deg(1.0), "in degrees where radians are expected (180/pi = 57.3 times)"),
+    "trans": (1e-3, "in millimetres where metres are expected (1000 times)"),
+}
+
+
+def _scaled_noise(noise, changes):
+    """``noise`` with, for each ``(block, sides)`` of ``changes``, the ``block`` (``"rot"`` or
+    ``"trans"``) standard deviations of ``sides`` (``"A"``, ``"B"`` or ``"AB"``) multiplied by
+    that block's :data:`_UNIT_SLIPS` factor."""
+    from .noise import NoiseModel
+
+    kw = {k: getattr(noise, k) for k in ("rot_A", "trans_A", "rot_B", "trans_B", "cov_A", "cov_B")}
+    for block, sides in changes:
+        factor = _UNIT_SLIPS[block][0]
+        for side in sides:
+            kw[f"{block}_{side}"] = np.asarray(kw[f"{block}_{side}"]) * factor
+            cov = kw[f"cov_{side}"]
+            if cov is not None:  # D Sigma D with D scaling that block's axes
+                d = np.ones(6)
+                d[slice(3, 6) if block == "rot" else slice(0, 3)] = factor
+                kw[f"cov_{side}"] = np.asarray(cov) * d[:, None] * d[None, :]
+    return NoiseModel(**kw, frame_A=noise.frame_A, frame_B=noise.frame_B)
+
+
+def _unit_slips(problem: Problem, est: Estimate) -> list[str]:
+    """The noise fields that, given in the wrong units (:data:`_UNIT_SLIPS`), explain residuals
+    far below the stated noise: the fewest changes of the stated model (one block of one or
+    both sides, then one rotation and one translation change) under which the estimate's
+    rotation and translation block chi2 both lie within the central 0.998 interval of their
+    distribution (each block: a slip elsewhere leaves a block far below, and the total of six
+    rows, three of them near zero, is too close to its own lower quantile to tell)."""
+    robot, sensor = ARGUMENTS[problem.setup]
+    who = {"A": f"the robot's, {robot}", "B": f"the sensor's, {sensor}"}
+
+    def words(block, sides):
+        fields = " and ".join(f"{block}_{s} ({who[s]})" for s in sides)
+        return f"{fields} {_UNIT_SLIPS[block][1]}"
+
+    singles = [((block, sides),) for block in _UNIT_SLIPS for sides in ("AB", "A", "B")]
+    pairs = [(("rot", r), ("trans", t)) for r in ("AB", "A", "B") for t in ("AB", "A", "B")]
+    for candidates in (singles, pairs):
+        found = []
+        for changes in candidates:
+            try:
+                trial = problem.with_noise(_scaled_noise(problem.stated_noise, changes))
+            except ValueError:  # e.g. a model left without noise on some block
+                continue
+            chi2_r, chi2_t, _, d = _block_chi2(trial, est)
+            if _within(chi2_r, d) and _within(chi2_t, d):
+                found.append(" with ".join(words(*c) for c in changes))
+        if found:
+            return found
+    return []
+
+
+def _far_below_message(problem: Problem, est: Estimate, pval: float) -> str:
+    chi2, dof = float(est.chi2), int(est.dof)
+    f = np.sqrt(chi2 / dof)
+    blocks = _block_chi2(problem, est)
+    causes = [] if blocks is None else _unit_slips(problem, est)
+    cause = (
+        " It fits with " + "; or with ".join(causes) + ": pass radians and metres."
+        if causes
+        else " The usual cause is noise given in the wrong units (degrees for radians: a factor "
+        "near 57.3 on the rotation residuals; millimetres for metres: 1000 on the translation)."
+    )
+    return (
+        f"hecal.calibrate: the whitened residuals are far below their chi-square distribution "
+        f"(chi2 {chi2:.4g} for {dof} degrees of freedom, below its {P_LOW:g} quantile "
+        f"{_quantile(dof, P_LOW):.4g}): the stated noise looks about {1 / f:.3g} times too large "
+        f"on the standard deviations, and the reported uncertainty with it (the residuals are "
+        f"sqrt(chi2/dof) = {f:.3g} times the stated noise{_factors_words(blocks)}).{cause}"
+    )
+
+
+def _quantile(dof: int, q: float) -> float:
+    from scipy.special import chdtri
+
+    return float(chdtri(dof, 1 - q))
 
 
 def _check_choices(method, robust, solver, backend, on_degenerate, problem):
@@ -215,10 +439,16 @@ def calibrate(
     noise_known = not bool(noise.is_unspecified)
 
     # 1. conventions, before anything that would refuse inconsistent data for another reason
+    diag = None
     if check_conventions and start is None:
         diag = diagnose_problem(problem)
-        if diag.inverted_fits() and _far_off(diag.given(), max(6 * n - p, 1), noise_known):
-            raise InconsistentDataError(convention_message(diag), diag.best.name, diag)
+        alt = diag.alternative()
+        if (
+            alt is not None
+            and _far_off(diag.given(), max(6 * n - p, 1), noise_known)
+            and not _degenerate_reading(problem, alt.name)
+        ):
+            raise InconsistentDataError(convention_message(diag, alt), alt.name, diag)
 
     # 2. identifiability of the motions
     degenerate = None
@@ -319,20 +549,106 @@ def calibrate(
             RuntimeWarning,
             stacklevel=2,
         )
+    if bool(est.identifiable) and not _finite_estimate(est):
+        raise ValueError(
+            "hecal.calibrate: the estimate is not finite although the data determine it (X, Z "
+            "or their covariance holds NaN or infinity): the poses' values overflow the "
+            "arithmetic. Check the inputs for corrupt values or wrong units."
+        )
     if noise_known and robust is None and bool(est.identifiable):
         pval = float(est.chi2_pvalue())
         if pval < P_FAR:
+            fits = []
+            if check_conventions and start is None and problem.timing is None:
+                fits = _other_fits(problem, est, method, kw, diag)
             warnings.warn(
-                f"hecal.calibrate: the whitened residuals are far outside their chi-square "
-                f"distribution (chi2 {float(est.chi2):.4g} for {int(est.dof)} degrees of freedom, "
-                f"p = {pval:.2g}): the residuals are about "
-                f"{np.sqrt(float(est.chi2) / int(est.dof)):.3g} times the stated noise. The noise "
-                "model is understated, or some measurements are outliers (try robust='ransac'); "
-                "the covariance assumes the stated noise.",
+                _far_above_message(est, pval, _block_chi2(problem, est), fits),
                 ModelMismatchWarning,
                 stacklevel=2,
             )
+        else:
+            from scipy.special import chdtr  # the chi-square distribution function
+
+            plow = float(chdtr(int(est.dof), float(est.chi2)))
+            if plow < P_LOW:
+                warnings.warn(
+                    _far_below_message(problem, est, plow),
+                    NoiseOverstatedWarning,
+                    stacklevel=2,
+                )
     return est
+
+
+def _finite_estimate(est: Estimate) -> bool:
+    cov = None if est.covariance is None else np.asarray(est.covariance)
+    return _finite(np.asarray(est.X), None if est.Z is None else np.asarray(est.Z)) and (
+        cov is None or bool(np.all(np.isfinite(cov)))
+    )
+
+
+def _fits(est: Estimate) -> bool:
+    """An identifiable fit within its chi-square distribution (upper-tail p-value >= P_FITS)."""
+    from scipy.special import chdtrc
+
+    return bool(est.identifiable) and float(chdtrc(int(est.dof), float(est.chi2))) >= P_FITS
+
+
+def _frame_flipped(noise, which: str):
+    """The stated noise with side ``which``'s covariance read in its other frame (the same
+    numbers as a left perturbation instead of a right one, or back), or ``None`` when that side
+    has no noise. Both sides as full covariances: one compiled program for either flip."""
+    from .noise import FRAMES, NoiseModel
+
+    levels = ("rot_A", "trans_A", "rot_B", "trans_B", "cov_A", "cov_B")
+    if any(
+        np.ndim(getattr(noise, k)) not in (0, 2) for k in levels if getattr(noise, k) is not None
+    ):
+        return None  # per-measurement noise: left as it is
+    SA, SB = (np.asarray(noise.side_covariances(s, 1, np.float64))[0] for s in "AB")
+    if not np.any(SA if which == "A" else SB):
+        return None
+    frames = {"A": noise.frame_A, "B": noise.frame_B}
+    frames[which] = FRAMES[1 - FRAMES.index(frames[which])]
+    return NoiseModel(cov_A=SA, cov_B=SB, frame_A=frames["A"], frame_B=frames["B"])
+
+
+def _other_fits(problem: Problem, est: Estimate, method, kw, diag) -> list[str]:
+    """The maximum-likelihood fits of the other explanations of data far above their
+    distribution (module docstring, step 6): the two stacks swapped, and the noise of either
+    stack stated in the other frame (``frame_A`` / ``frame_B``: the same data can fit a swap
+    and a misplaced frame alike). Raises ``hecal.InconsistentDataError`` when the swap alone
+    fits; returns the explanations that fit (words for the warning), else nothing."""
+    robot, sensor = ARGUMENTS[problem.setup]
+    quiet = dict(check_conventions=False, on_degenerate="warn", **kw)
+
+    def fitted(build, **extra):
+        """The estimate of the explanation when it fits its distribution, else ``None``."""
+        try:  # an explanation that is not a problem of its own gives no verdict
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                alt = calibrate(build(), **quiet, **extra)
+        except ValueError:
+            return None
+        return alt if _fits(alt) else None
+
+    swapped = fitted(lambda: swapped_problem(problem), method=method)
+    frames = []
+    for which, name in (("A", robot), ("B", sensor)):
+        flipped = _frame_flipped(problem.stated_noise, which)
+        if flipped is None:
+            continue
+        # started at the estimate as given: the frame changes the weights, not the geometry
+        if fitted(lambda f=flipped: problem.with_noise(f), start=(est.X, est.Z)) is not None:
+            frame = getattr(flipped, f"frame_{which}")
+            frames.append(f"the noise of {name} stated in frame_{which}='{frame}'")
+    if swapped is not None and not frames:
+        raise InconsistentDataError(
+            "hecal.calibrate: "
+            + swap_message(problem.setup, float(est.chi2), float(swapped.chi2), int(swapped.dof)),
+            "robot and sensor swapped",
+            diag,
+        )
+    return frames + (["the robot and sensor poses swapped"] if swapped is not None else [])
 
 
 def _with_time(est: Estimate, problem: Problem, refine, robust, kw, on_degenerate) -> Estimate:

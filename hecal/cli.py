@@ -44,7 +44,10 @@ tangent component (mm, deg), the full covariance (m, rad, layout of
 ``--posterior N`` emcee's summaries. Bad input prints ``hecal: error: ...`` and exits with 2;
 motions that do not determine X and Z exit with 3 (``--on-degenerate warn`` writes the estimate
 instead), data that fit only another reading of the conventions (an inverted pose stack, the
-other setup) with 4.
+other setup, the robot and tracker files swapped, a file's translations in mm, its quaternions in
+the other order) with 4. ``-`` for ``--robot`` or ``--tracker`` reads that file from standard
+input (with ``--format``); ``--out -`` writes the JSON to standard output. The JSON's ``format``
+field names its layout (``hecal.calibrate/1``).
 """
 
 from __future__ import annotations
@@ -56,6 +59,8 @@ import warnings
 from pathlib import Path
 
 import numpy as np
+
+from .runtime import package_version
 
 __all__ = ["main", "build_parser", "calibrate"]
 
@@ -98,6 +103,7 @@ def _methods():
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="hecal", description="Hand-eye calibration with uncertainty.")
+    p.add_argument("--version", action="version", version=f"%(prog)s {package_version()}")
     sub = p.add_subparsers(dest="command", required=True)
     c = sub.add_parser(
         "calibrate",
@@ -105,8 +111,12 @@ def build_parser() -> argparse.ArgumentParser:
         description="Reads robot and tracker poses, solves A_k X = Z B_k in closed form, refines "
         "by maximum likelihood and writes X and Z with their uncertainty (JSON, optional HTML).",
     )
-    c.add_argument("--robot", required=True, type=Path, help="robot poses T_base_gripper")
-    c.add_argument("--tracker", required=True, type=Path, help="tracker poses T_cam_target")
+    c.add_argument(
+        "--robot", required=True, type=Path, help="robot poses T_base_gripper ('-': stdin)"
+    )
+    c.add_argument(
+        "--tracker", required=True, type=Path, help="tracker poses T_cam_target ('-': stdin)"
+    )
     c.add_argument(
         "--format",
         choices=("csv", "tum", "json", "npy"),
@@ -222,7 +232,9 @@ def build_parser() -> argparse.ArgumentParser:
         "prior), for sensors whose noise ratios are known but not their level",
     )
     c.add_argument("--seed", type=int, default=0, help="seed of the posterior sampler")
-    c.add_argument("--out", required=True, type=Path, help="result JSON file")
+    c.add_argument(
+        "--out", required=True, type=Path, help="result JSON file ('-' writes it to stdout)"
+    )
     c.add_argument("--report", type=Path, default=None, help="HTML uncertainty report")
     c.add_argument("--quiet", action="store_true", help="no progress messages")
     from .cache import add_cache_argument
@@ -262,6 +274,8 @@ def read_poses(
     """``(t or None, T (N, 4, 4))`` from a pose file, through ``hecal.io``."""
     from . import io as hio
 
+    if str(path) == "-":
+        return _read_stdin(fmt, quat_order, units, sort, delimiter)
     if not path.is_file():
         raise CLIError(f"{path}: no such file.")
     fmt = _format_of(path, fmt)
@@ -280,6 +294,34 @@ def read_poses(
         msg = str(e)
         raise CLIError(msg if str(path) in msg else f"{path}: {msg}") from None
     return (None if t is None else np.asarray(t)), np.asarray(T)
+
+
+def _read_stdin(fmt, quat_order, units, sort, delimiter):
+    """A pose file given as ``-``: standard input, in the format ``--format`` names."""
+    import tempfile
+
+    if fmt is None:
+        raise CLIError("-: poses from standard input need --format csv|tum|json|npy.")
+    data = sys.stdin.buffer.read()
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / f"stdin.{fmt}"
+        path.write_bytes(data)
+        t, T = read_poses(path, fmt, quat_order, units, sort, delimiter)
+    return t, T
+
+
+def write_output(path: Path, text: str) -> None:
+    """The result ``text`` to the file ``path``, or to standard output when it is ``-``."""
+    if str(path) == "-":
+        sys.stdout.write(text + "\n")
+        sys.stdout.flush()
+    else:
+        path.write_text(text, encoding="utf-8")
+
+
+#: the version of the result JSON's layout, in its ``format`` field
+RESULT_FORMAT = "hecal.calibrate/1"
+PLAN_FORMAT = "hecal.Plan/1"
 
 
 # --------------------------------------------------------------------------------------------
@@ -396,6 +438,8 @@ def calibrate(args: argparse.Namespace):
             ) from None
     delim = None if args.delimiter == "whitespace" else args.delimiter
     fmt = (args.format, args.quat_order, args.units, args.sort_times, delim)
+    if str(args.robot) == "-" and str(args.tracker) == "-":
+        raise CLIError("--robot - and --tracker -: only one of the two files can be stdin.")
     t_a, T_a = read_poses(args.robot, *fmt)
     t_b, T_b = read_poses(args.tracker, *fmt)
     _log(q, f"read {len(T_a)} robot poses and {len(T_b)} tracker poses")
@@ -556,6 +600,7 @@ def _solve(args, problem, pairing):
     X, Z = np.asarray(est.X), np.asarray(est.Z)
     fX, fZ = _FRAMES[args.setup]
     result = {
+        "format": RESULT_FORMAT,
         "hecal_command": "calibrate",
         "setup": args.setup,
         "method": args.method,
@@ -619,7 +664,7 @@ def _solve(args, problem, pairing):
             n_samples=args.posterior,
             seed=args.seed,
             sample_noise_scale=args.fit_noise_scale,
-            progress=not q,
+            progress=not q and sys.stderr.isatty(),
         )
         result["posterior"] = {
             "n_samples": int(post.tangent.shape[0]),
@@ -643,6 +688,10 @@ def _solve(args, problem, pairing):
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``hecal`` console script (and ``python -m hecal``)."""
     args = build_parser().parse_args(argv)
+    # an application's warnings: one line each, no source line of ours
+    warnings.formatwarning = lambda message, category, *_, **__: (
+        f"hecal: warning: {message} ({category.__name__})\n"
+    )
     import jax
 
     import hecal
@@ -661,11 +710,12 @@ def main(argv: list[str] | None = None) -> int:
             from .plan_command import run as run_plan
 
             result = run_plan(args, read_poses, lambda msg: _log(args.quiet, msg))
-            args.out.write_text(json.dumps(result, indent=2), encoding="utf-8")
+            result = {"format": PLAN_FORMAT, **result}
+            write_output(args.out, json.dumps(result, indent=2))
             _log(args.quiet, f"wrote {args.out}: {result['message']}")
             return 0
         result, post = calibrate(args)
-        args.out.write_text(json.dumps(result, indent=2), encoding="utf-8")
+        write_output(args.out, json.dumps(result, indent=2))
         _log(args.quiet, f"wrote {args.out}")
         if args.report is not None:
             from .report import write_report

@@ -348,12 +348,13 @@ def check_observability(A, B, min_angle: float = 0.0, noise_factor: float = NOIS
     axis = n_axis * np.sign(n_axis[np.argmax(np.abs(n_axis))]) + 0.0  # + 0.0: no "-0." shown
     axis_txt = np.array2string(axis, precision=4, suppress_small=True, separator=", ")
     raise DegenerateMotionError(
-        f"planar motion{where}: all rotation axes of the motions are parallel to the "
-        f"common axis n = {axis_txt} (in the frame of {side}; RMS rotation perpendicular to "
-        f"it {np.rad2deg(perp[p]):.3g} deg, threshold {np.rad2deg(thr[p]):.3g} deg"
-        f"{noise_note}). The translation of X along n is not observable, and rotations "
-        "alone leave the rotation of X about n undetermined. Add motions that rotate "
-        "about a second, non-parallel axis (tilt the hand out of the plane).",
+        f"planar motion{where}: degenerate motion about a single axis, all rotation axes of "
+        f"the motions are parallel to the common axis n = {axis_txt} (in the frame of {side}; "
+        f"RMS rotation perpendicular to it {np.rad2deg(perp[p]):.3g} deg, threshold "
+        f"{np.rad2deg(thr[p]):.3g} deg{noise_note}). The translation of X along n is not "
+        "observable, and rotations alone leave the rotation of X about n undetermined. Rotate "
+        "about at least two non-parallel axes: add motions about a second axis (tilt the hand "
+        "out of the plane).",
         kind="planar",
         direction=f"translation of X along n = {axis_txt} ({side} frame) and rotation of X about n",
     )

@@ -9,6 +9,7 @@ from __future__ import annotations
 __all__ = [
     "DegenerateMotionError",
     "InconsistentDataError",
+    "NoiseOverstatedWarning",
     "NotIdentifiableWarning",
     "TimingNotObservableError",
 ]
@@ -40,6 +41,16 @@ class InconsistentDataError(ValueError):
         super().__init__(message)
         self.reading = reading
         self.table = table
+
+
+class NoiseOverstatedWarning(UserWarning):
+    """The residuals are far below their chi-square distribution: the stated noise looks too
+    large (most often rotation noise given in degrees), and the covariance with it.
+
+    Not a ``hecal.ModelMismatchWarning`` (residuals far above their distribution: understated
+    noise, outliers, wrong conventions): code that treats that one as an error keeps doing so
+    for it alone, e.g. on noise-free synthetic data under a stated noise model.
+    """
 
 
 class NotIdentifiableWarning(UserWarning):

@@ -428,8 +428,9 @@ def write_pose_json(path, poses, units: str = "m", indent: int | None = None) ->
 def read_pose_numpy(path, units: str = "m", return_time: bool = False):
     """Read ``.npy`` (an ``(N, 4, 4)`` array) or ``.npz`` (arrays ``poses`` and optional ``t``).
 
-    Returns poses ``(N, 4, 4)`` in metres, or ``(t, poses)`` with ``return_time=True`` (``t`` is
-    None when the file has no ``t``).
+    Returns poses ``(N, 4, 4)`` in metres in the file's floating dtype (checked at its tolerance,
+    ``hecal.lie.pose_tolerance``; the problem builders convert them to the working dtype), or
+    ``(t, poses)`` with ``return_time=True`` (``t`` is None when the file has no ``t``).
     """
     path = Path(path)
     s = _scale(units)

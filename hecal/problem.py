@@ -84,8 +84,70 @@ ARGUMENTS: dict[str, tuple[str, str]] = {
 }
 
 
+#: the largest translation (m) a pose may have: farther than any Earth-fixed coordinate (ECEF
+#: radii are 6.4e6 m, UTM northings below 1e7 m); beyond it a value is corrupt (the 1e308 of a
+#: damaged file overflows in the first product the solvers form) or in the wrong units
+MAX_TRANSLATION = 1e8
+
+
 def _concrete(x) -> bool:
     return not isinstance(x, jax.core.Tracer)
+
+
+def check_magnitudes(T: np.ndarray, name: str) -> None:
+    """Refuse poses whose translation exceeds :data:`MAX_TRANSLATION` or whose inverse (what
+    the setups form) is not finite, naming the array and the first such pose (``ValueError``)."""
+    T = np.asarray(T)
+    with np.errstate(over="ignore", invalid="ignore"):
+        big = np.abs(T[..., :3, 3]).max(axis=-1) > MAX_TRANSLATION
+        bad = big | ~np.isfinite(numpy_inverse(T)).all(axis=(-2, -1))
+    if bad.any():
+        idx = tuple(int(i) for i in np.argwhere(bad)[0])
+        t = T[idx][:3, 3]
+        raise ValueError(
+            f"{name}: pose {idx} has translation {t.tolist()} m, beyond {MAX_TRANSLATION:.0e} m "
+            "(farther than any Earth-fixed coordinate; its products overflow): a corrupt value "
+            "or the wrong units. Remove or re-measure that pose."
+        )
+
+
+def working_dtype() -> np.dtype:
+    """The floating dtype calibrations run in: float64 with ``jax_enable_x64``, else float32."""
+    return np.dtype(jax.dtypes.canonicalize_dtype(np.float64))
+
+
+def _promote(T: np.ndarray, dtype: np.dtype) -> np.ndarray:
+    """Poses in ``dtype``. Poses of a narrower dtype (a float32 file under float64) are validated
+    at their own precision (``hecal.lie.pose_tolerance``: 1e-4 for float32), so their rotations
+    are projected onto SO(3) and their bottom rows set exactly: a change within that tolerance,
+    and the working precision's checks and solvers then see exact rigid transforms."""
+    if T.dtype == dtype:
+        return T
+    narrower = np.finfo(T.dtype).eps > np.finfo(dtype).eps
+    T = T.astype(np.float64 if narrower else dtype)
+    if narrower:
+        U, _, Vt = np.linalg.svd(T[..., :3, :3])
+        d = np.sign(np.linalg.det(U @ Vt))
+        U[..., :, 2] *= d[..., None]
+        T[..., :3, :3] = U @ Vt
+        T[..., 3, :] = (0.0, 0.0, 0.0, 1.0)
+    return T.astype(dtype)
+
+
+def _promote_noise(noise: NoiseModel, dtype: np.dtype) -> NoiseModel:
+    """``noise`` with every floating field in ``dtype`` (``noise`` itself when it already is):
+    a float32 model in a float64 calibration would give the solvers mixed structures."""
+    fields = ("rot_A", "trans_A", "rot_B", "trans_B", "cov_A", "cov_B")
+    values = {k: getattr(noise, k) for k in fields}
+    if all(v is None or np.dtype(v.dtype) == dtype for v in values.values()):
+        return noise
+    # scalars as Python floats: weakly typed, as NoiseModel(rot_A=1e-4) has them, so that the
+    # programs compiled for such a model serve this one
+    cast = {
+        k: None if v is None else (float(v) if np.ndim(v) == 0 else np.asarray(v, dtype))
+        for k, v in values.items()
+    }
+    return NoiseModel(**cast, frame_A=noise.frame_A, frame_B=noise.frame_B)
 
 
 @final
@@ -124,9 +186,11 @@ class Problem(eqx.Module):
         if not all(_concrete(a) for a in (self.A, self.B)):
             return
         names = ARGUMENTS[self.setup]
-        lie.check_pose_pairs(
+        A, B = lie.check_pose_pairs(
             self.A, self.B, min_count=2 if self.setup == "motions" else 3, names=names
         )
+        check_magnitudes(A, f"A ({names[0]} in the {self.setup} setup)")
+        check_magnitudes(B, f"B ({names[1]} in the {self.setup} setup)")
         if np.ndim(self.A) != 3:
             raise ValueError(
                 f"a Problem holds one calibration, poses of shape (N, 4, 4); got "
@@ -269,15 +333,24 @@ def _propagate(setup: str, T_robot: np.ndarray, T_sensor: np.ndarray, noise: Noi
 
 
 def build(setup, T_robot, T_sensor, noise=None, t=None, time_offset=None, timing=None) -> Problem:
-    """The :class:`Problem` of ``setup`` from the poses and noise as measured (validated)."""
+    """The :class:`Problem` of ``setup`` from the poses and noise as measured (validated).
+
+    Refused with ``ValueError`` naming the argument and the first bad pose: NaN or infinity, a
+    translation beyond :data:`MAX_TRANSLATION`, a rotation that is not one. Poses and noise are
+    then converted to :func:`working_dtype` (float32 input calibrates in float64 under
+    ``jax_enable_x64``: :func:`_promote`)."""
     if setup not in SETUPS:
         raise ValueError(f"unknown setup {setup!r}; expected one of {', '.join(SETUPS)}.")
     names = ARGUMENTS[setup]
     T_robot, T_sensor = lie.check_pose_pairs(
         T_robot, T_sensor, min_count=2 if setup == "motions" else 3, names=names
     )
-    dtype = np.result_type(T_robot.dtype, T_sensor.dtype)
-    T_robot, T_sensor = T_robot.astype(dtype), T_sensor.astype(dtype)
+    for T, name in zip((T_robot, T_sensor), names, strict=True):
+        check_magnitudes(T, name)
+    # every pose and the noise in the working dtype: float32 input with x64 on would otherwise
+    # meet float64 noise and tolerances deep inside the solvers
+    dtype = working_dtype()
+    T_robot, T_sensor = _promote(T_robot, dtype), _promote(T_sensor, dtype)
     noise = NoiseModel() if noise is None else noise
     if not isinstance(noise, NoiseModel):
         raise TypeError(
@@ -285,6 +358,7 @@ def build(setup, T_robot, T_sensor, noise=None, t=None, time_offset=None, timing
             "hecal.NoiseModel(rot_A=1e-4, trans_A=1e-4, rot_B=2e-3, trans_B=5e-3) (rad, m; A = "
             f"{names[0]}, B = {names[1]})."
         )
+    noise = _promote_noise(noise, dtype)
     if T_robot.ndim == 3:
         noise.check(T_robot.shape[0], need_full_rank=False)
     A, B = setup_poses(setup, T_robot, T_sensor, numpy_inverse)

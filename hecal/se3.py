@@ -19,6 +19,7 @@ import numpy as np
 from jaxtyping import Float
 
 __all__ = [
+    "numpy_adjoint",
     "numpy_log",
     "rotation_vectors",
     "numpy_exp",
@@ -188,6 +189,19 @@ def adjoint(T):
 
 
 # numpy forms for the data boundary (pairing, interpolation of recorded streams, checks)
+
+
+def numpy_adjoint(T: Float[np.ndarray, "... 4 4"]) -> Float[np.ndarray, "... 6 6"]:
+    """:func:`adjoint` in numpy, batched: ``[[R, [t]x R], [0, R]]`` (jaxlie order)."""
+    T = np.asarray(T)
+    R, t = T[..., :3, :3], T[..., :3, 3]
+    tx = np.zeros(T.shape[:-2] + (3, 3), dtype=T.dtype)
+    tx[..., 0, 1], tx[..., 0, 2], tx[..., 1, 2] = -t[..., 2], t[..., 1], -t[..., 0]
+    tx = tx - np.swapaxes(tx, -1, -2)
+    Ad = np.zeros(T.shape[:-2] + (6, 6), dtype=T.dtype)
+    Ad[..., :3, :3] = Ad[..., 3:, 3:] = R
+    Ad[..., :3, 3:] = tx @ R
+    return Ad
 
 
 def rotation_vectors(R: Float[np.ndarray, "... 3 3"]) -> Float[np.ndarray, "... 3"]:

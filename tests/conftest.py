@@ -1,5 +1,9 @@
 """Tests run in float64 on the CPU; shared fixtures and the recorded data's folder.
 
+The Panda model comes from the installed ``example-robot-data`` (the ``test`` extra):
+:func:`dynid.models.panda`, so tests that need only the robot, not a recorded log, run without
+the data folder; without the package they skip, or fail in CI, as for missing data.
+
 Recorded data is read from ``../shared/data`` when present, else from the cache that
 ``python -m experiments.data fetch`` fills (``$ROBOCAL_DATA``, default ``~/.cache/robocal/data``;
 :func:`experiments.data.root`). A test that needs it and finds none skips with the reason, or
@@ -18,7 +22,42 @@ os.environ["ROBOCAL_JAX_CACHE"] = "off"
 import jax  # noqa: E402
 import pytest  # noqa: E402
 
+from hecal.runtime import configure_xla  # noqa: E402
+
+configure_xla()  # the XLA flag hecal needs, before any backend starts (importing jax starts none)
 jax.config.update("jax_enable_x64", True)
+
+
+def _memory_maps() -> tuple[int, int] | None:
+    """``(mappings of this process, the kernel's limit vm.max_map_count)``, or ``None`` where
+    ``/proc`` does not tell (not Linux)."""
+    try:
+        with open("/proc/self/maps", "rb") as f:
+            n = sum(1 for _ in f)
+        with open("/proc/sys/vm/max_map_count") as f:
+            return n, int(f.read())
+    except (OSError, ValueError):
+        return None
+
+
+@pytest.fixture(autouse=True)
+def _release_compiled_programs():
+    """Drop JAX's compiled programs when this worker nears the kernel's limit on memory maps.
+
+    Each program XLA:CPU compiles keeps about nine memory mappings until it is freed; a test
+    worker compiles thousands, and at ``vm.max_map_count`` (65,530 by default) the next
+    compilation's allocation fails and the process aborts inside ``backend_compile_and_load``
+    (``docs/known-issues.md``). Past 60 % of the limit the caches are cleared, so later tests
+    compile what they need again.
+    """
+    yield
+    maps = _memory_maps()
+    if maps is not None and maps[0] > 0.6 * maps[1]:
+        import gc
+
+        jax.clear_caches()
+        gc.collect()
+
 
 SHARED_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 
@@ -56,3 +95,23 @@ def shared_data() -> Path:
             "filled (run `python -m experiments.data fetch`)"
         )
     return DataPath(r)
+
+
+@pytest.fixture(scope="session")
+def panda_urdf() -> str:
+    """The Panda's URDF without the hand (:func:`dynid.models.panda_urdf`); skips, or fails in
+    CI, when example-robot-data is not installed."""
+    import dynid
+
+    try:
+        return dynid.models.panda_urdf()
+    except ImportError as e:
+        missing_data(str(e))
+
+
+@pytest.fixture(scope="session")
+def panda_robot(panda_urdf):
+    """:func:`dynid.models.panda` (skips like :func:`panda_urdf` without its package)."""
+    import dynid
+
+    return dynid.models.panda()

@@ -12,12 +12,15 @@ COUNTS = {
 }
 
 
-@pytest.fixture(scope="module", params=[*sorted(COUNTS), "tx90()"])
+@pytest.fixture(scope="module", params=["staubli_tx90.urdf", "panda()", "tx90()"])
 def robot(request):
-    """The robots of the shared URDFs, and the shipped TX90 (no recorded data needed), which
+    """The TX90 of the shared URDF, and the robots that need no recorded data: the Panda of
+    ``dynid.models.panda()`` (the shared Panda URDF, byte for byte) and the shipped TX90, which
     has the TX90 URDF's counts."""
     if request.param == "tx90()":
         return "staubli_tx90.urdf", dynid.models.tx90()
+    if request.param == "panda()":
+        return "panda_gaz_nohand.urdf", request.getfixturevalue("panda_robot")
     path = request.getfixturevalue("shared_data") / "robots" / request.param
     return request.param, dynid.robot_from_urdf(path)
 

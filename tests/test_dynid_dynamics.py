@@ -12,6 +12,7 @@ from hypothesis import strategies as st
 
 import dynid
 from dynid import dynamics
+from dynid.urdf import robot_to_urdf
 
 pin = pytest.importorskip("pinocchio")
 
@@ -27,13 +28,18 @@ def _states(n, seed=0):
     return q, qd, qdd
 
 
-@pytest.fixture(scope="module", params=["staubli_tx90.urdf", "panda_gaz_nohand.urdf", "tx90()"])
+@pytest.fixture(scope="module", params=["staubli_tx90.urdf", "panda()", "tx90()"])
 def case(request):
-    """(dynid robot, pinocchio model) on the same description. ``tx90()``: the shipped model,
-    given to Pinocchio through dynid's URDF export (no recorded data needed)."""
+    """(dynid robot, pinocchio model) on the same description. ``panda()``: the Panda of
+    example-robot-data, the shared Panda URDF's text (``dynid.models.panda_urdf``); ``tx90()``:
+    the shipped model, given to Pinocchio through dynid's URDF export (neither needs recorded
+    data)."""
     if request.param == "tx90()":
         robot = dynid.models.tx90()
-        return robot, pin.buildModelFromXML(dynid.urdf.robot_to_urdf(robot))
+        return robot, pin.buildModelFromXML(robot_to_urdf(robot))
+    if request.param == "panda()":
+        text = request.getfixturevalue("panda_urdf")
+        return dynid.models.panda(), pin.buildModelFromXML(text)
     urdf = request.getfixturevalue("shared_data") / "robots" / request.param
     return dynid.robot_from_urdf(urdf), pin.buildModelFromUrdf(str(urdf))
 
@@ -115,8 +121,6 @@ def test_mass_matrix_gravity_coriolis_forward_dynamics(case):
 def test_coriolis_matrix_matches_pinocchio():
     """Christoffel-symbol C(q, qd) against pin.computeCoriolisMatrix, on a spatial 3-joint arm
     (a small model keeps the compile of the nested derivatives short) exported to URDF."""
-    from dynid.urdf import robot_to_urdf
-
     rng = np.random.default_rng(5)
     inertials = [
         {
@@ -253,8 +257,6 @@ def test_puma560_matches_published_reference(puma):
 
 def test_puma560_with_motors_matches_pinocchio(puma):
     """Shipped PUMA (armature and friction on) against Pinocchio on the URDF we export."""
-    from dynid.urdf import robot_to_urdf
-
     model = pin.buildModelFromXML(robot_to_urdf(puma))
     model.armature = np.asarray(puma.armature)
     q, qd, qdd = _states(6, seed=8)

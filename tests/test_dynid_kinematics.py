@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 import dynid
+from dynid.urdf import robot_to_urdf
 
 torch = pytest.importorskip("torch")
 pk = pytest.importorskip("pytorch_kinematics")
@@ -19,7 +20,9 @@ N = 4
 TOL = 1e-9
 CASES = [
     ("staubli_tx90.urdf", "tool0"),
-    ("panda_gaz_nohand.urdf", "panda_link8"),
+    # the shared Panda URDF's text, from example-robot-data (dynid.models.panda_urdf): no
+    # recorded data
+    ("panda()", "panda_link8"),
     ("tx90()", "tool0"),  # the shipped model through dynid's URDF export: no recorded data
 ]
 
@@ -28,7 +31,9 @@ def _robot_and_urdf(request, fname):
     """(dynid robot, URDF bytes for pytorch-kinematics) of a case."""
     if fname == "tx90()":
         robot = dynid.models.tx90()
-        return robot, dynid.urdf.robot_to_urdf(robot).encode()
+        return robot, robot_to_urdf(robot).encode()
+    if fname == "panda()":
+        return dynid.models.panda(), request.getfixturevalue("panda_urdf").encode()
     path = request.getfixturevalue("shared_data") / "robots" / fname
     return dynid.robot_from_urdf(path), path.read_bytes()
 

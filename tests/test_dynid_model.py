@@ -226,11 +226,79 @@ def test_continuous_joint_is_revolute_without_limits(tmp_path):
 
 def test_shared_urdfs_load(shared_data):
     tx90 = dynid.robot_from_urdf(shared_data / "robots" / "staubli_tx90.urdf")
-    panda = dynid.robot_from_urdf(shared_data / "robots" / "panda_gaz_nohand.urdf")
-    assert tx90.n_joints == 6 and panda.n_joints == 7
+    assert tx90.n_joints == 6
     assert set(tx90.frame_names) == {"base", "flange", "tool0"}
     np.testing.assert_allclose(tx90.effort_limit, [318, 166, 76, 34, 29, 11])
+
+
+def test_registry_panda_loads(panda_robot):
+    """The Panda of example-robot-data (the shared Panda URDF: see the next tests)."""
+    panda = panda_robot
+    assert panda.n_joints == 7
     np.testing.assert_allclose(panda.viscous, 0.003)  # <dynamics damping>
+    assert panda.frame_names == ("panda_link8",)  # the flange; the hand is cut off
+
+
+def test_registry_panda_urdf_is_the_shared_file_byte_for_byte(panda_urdf):
+    """Without the data folder: the digest of the shared file (its README), the hand's links
+    and joints gone, the source inside the installed distribution."""
+    import hashlib
+    import sysconfig
+    from importlib import metadata
+    from pathlib import Path
+
+    digest = hashlib.sha256(panda_urdf.encode()).hexdigest()
+    assert digest == dynid.models.PANDA_URDF_SHA256
+    for name in ("panda_hand", "panda_leftfinger", "panda_finger_joint", "panda_hand_tcp"):
+        assert name not in panda_urdf
+    src = Path(dynid.models.panda_source()).resolve()
+    assert src.parts[-3:] == ("panda_description", "urdf", "panda.urdf")
+    purelib = Path(sysconfig.get_paths()["purelib"]).resolve()
+    assert src.is_relative_to(purelib) or src.is_relative_to(
+        Path(sysconfig.get_paths()["platlib"]).resolve()
+    )
+    assert metadata.metadata("example-robot-data")["License-Expression"] == "BSD-3-Clause"
+
+
+def test_registry_panda_equals_the_shared_urdf(shared_data, panda_robot):
+    """Same joints, frames and tree, the same inertial (and every other) parameter to 1e-12,
+    the same kinematics as the Panda read from the data folder."""
+    ref = dynid.robot_from_urdf(shared_data / "robots" / "panda_gaz_nohand.urdf")
+    ours = panda_robot
+    assert ours.joint_names == ref.joint_names and ours.link_names == ref.link_names
+    la, ta = jax.tree_util.tree_flatten(ours)
+    lb, tb = jax.tree_util.tree_flatten(ref)
+    assert ta == tb  # names, tree, frames
+    for a, b in zip(la, lb, strict=True):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(ours.inertial, ref.inertial, rtol=0, atol=1e-12)
+    q = np.random.default_rng(0).uniform(ref.lower, ref.upper, size=(4, ref.n_joints))
+    np.testing.assert_allclose(
+        ours.forward_kinematics(q), ref.forward_kinematics(q), rtol=0, atol=1e-12
+    )
+    np.testing.assert_allclose(
+        ours.frame_pose(q, "panda_link8"), ref.frame_pose(q, "panda_link8"), rtol=0, atol=1e-12
+    )
+    text = (shared_data / "robots" / "panda_gaz_nohand.urdf").read_text()
+    assert dynid.models.panda_urdf() == text
+
+
+def test_panda_without_its_package_names_the_fix(monkeypatch):
+    from importlib import metadata
+
+    def missing(name):
+        raise metadata.PackageNotFoundError(name)
+
+    monkeypatch.setattr(dynid.models.metadata, "distribution", missing)
+    with pytest.raises(ImportError, match=r"pip install example-robot-data.*robocal\[test\]"):
+        dynid.models.panda()
+
+    class Empty:  # installed, but without the Panda's file
+        version, files = "0.0", []
+
+    monkeypatch.setattr(dynid.models.metadata, "distribution", lambda name: Empty())
+    with pytest.raises(ImportError, match=r"0\.0 is installed but holds no .*panda\.urdf"):
+        dynid.models.panda_urdf()
 
 
 def test_shipped_tx90_equals_the_shared_urdf(shared_data):

@@ -187,3 +187,61 @@ def test_ethz_real_data_end_to_end(shared_data, tmp_path):
     assert 1e3 * float(translation_error(Xh, Xcv)) < 20.0
     assert 0 < np.linalg.norm(X["std_translation_mm"]) < 20
     assert res["residuals"]["rms_rotation_deg"] < 2.0
+
+
+def test_stdin_and_stdout_give_the_files_result_with_a_format_version(
+    rig, tmp_path, monkeypatch, capsys
+):
+    """``--tracker -`` reads the poses from stdin (with ``--format``), ``--out -`` writes the
+    JSON alone to stdout: the same estimate as the files, to the last digit."""
+    import io
+
+    d, _ = rig
+    files = tmp_path / "files.json"
+    argv = ["calibrate", "--robot", str(d / "robot.csv"), *NOISE_ARGS, "--quiet"]
+    assert main([*argv, "--tracker", str(d / "tracker.csv"), "--out", str(files)]) == 0
+    capsys.readouterr()
+    stdin = io.TextIOWrapper(io.BytesIO((d / "tracker.csv").read_bytes()))
+    monkeypatch.setattr(sys, "stdin", stdin)
+    assert main([*argv, "--tracker", "-", "--format", "csv", "--out", "-"]) == 0
+    piped = json.loads(capsys.readouterr().out)
+    expected = json.loads(files.read_text())
+    assert piped["format"] == expected["format"] == "hecal.calibrate/1"
+    assert piped["transforms"] == expected["transforms"]
+    # stdin without a format, or twice, is refused with the fix
+    monkeypatch.setattr(sys, "stdin", io.TextIOWrapper(io.BytesIO(b"")))
+    assert main([*argv, "--tracker", "-", "--out", "-"]) == 2
+    assert "--format" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("case", ["file", "others_can_write"])
+def test_an_unusable_cache_path_is_one_line_then_no_cache(rig, tmp_path, monkeypatch, case):
+    """``ROBOCAL_JAX_CACHE`` naming a file, or a folder others can write: one warning, printed
+    on one line, that says why, and the calibration runs (exit 0) without any cache."""
+    import warnings
+
+    from hecal.programs import CacheFolderWarning
+
+    d, prob = rig
+    cache = tmp_path / "cache"
+    if case == "file":
+        cache.write_text("")
+    else:
+        cache.mkdir()
+        cache.chmod(0o777)
+    monkeypatch.setenv("ROBOCAL_JAX_CACHE", str(cache))
+    monkeypatch.setattr(warnings, "formatwarning", warnings.formatwarning)
+    out = tmp_path / "r.json"
+    argv = ["calibrate", "--robot", str(d / "robot.csv"), "--tracker", str(d / "tracker.csv"),
+            *NOISE_ARGS, "--out", str(out), "--quiet"]  # fmt: skip
+    with pytest.warns(CacheFolderWarning) as seen:
+        assert main(argv) == 0
+    seen = [w for w in seen if issubclass(w.category, CacheFolderWarning)]
+    assert len(seen) == 1
+    line = warnings.formatwarning(seen[0].message, seen[0].category, "x.py", 1)
+    assert (
+        line.startswith("hecal: warning: not using the compilation cache") and line.count("\n") == 1
+    ), line
+    assert ("is a file" if case == "file" else "writable by others") in line
+    assert (case == "file") == cache.is_file() and not list(tmp_path.rglob("*.hlo"))
+    assert _truth_inside(json.loads(out.read_text())["transforms"]["X"], np.asarray(prob.X))

@@ -31,7 +31,11 @@ def test_ensemble_recovers_known_gaussian_from_a_wrong_start():
     # ~40000 / tau(~25) = 1600 effective samples: sd of a variance ratio ~ sqrt(2/1600) = 3.5 %.
     assert np.all(np.abs(ratio - 1) < 0.15), ratio
     corr_err = np.abs(Cs / np.outer(sd, sd) - C / np.outer(sd, sd)).max()
-    assert corr_err < 0.1
+    # A sample correlation's sd is (1 - rho^2) / sqrt(n_eff) <= 1 / sqrt(n_eff), n_eff the
+    # chain's effective sample count by its own autocorrelation time: 5 sd for the largest of
+    # the 15 errors (a false failure below 1e-5 for independent entries).
+    n_eff = run.samples.shape[0] / np.max(run.autocorr_time)
+    assert corr_err < 5 / np.sqrt(n_eff), (corr_err, n_eff)
     assert np.all(np.abs(run.samples.mean(0)) < 0.15 * sd)
     assert run.chain.shape == (run.n_steps, 32, 6)
     assert 0.2 < run.acceptance_fraction.mean() < 0.8

@@ -253,3 +253,35 @@ def test_no_function_named_like_a_module(package):
                 if name in subs and f"{imp.module}.{name}" != f"{mod}.{name}":
                     bad.append(f"{imp!r}: binds {mod}.{name} to {imp.module}.{name}")
     assert not bad, f"{package}: names that hide a module:\n" + "\n".join(bad)
+
+
+def _lazy_table(path: Path) -> dict[str, str] | None:
+    tree = ast.parse(path.read_text(), filename=str(path))
+    for node in tree.body:
+        if isinstance(node, ast.Assign) and any(
+            isinstance(t, ast.Name) and t.id == "_EXPORTS" for t in node.targets
+        ):
+            return ast.literal_eval(node.value)
+    return None
+
+
+@pytest.mark.parametrize("package", PACKAGES)
+def test_the_lazy_face_agrees_with_its_type_checking_imports(package):
+    """Each ``__init__``'s table of public names (``hecal.lazy``) names, for every name, the
+    module that its ``TYPE_CHECKING`` import takes it from, and nothing else is re-exported."""
+    path = ROOT / package / "__init__.py"
+    table = _lazy_table(path)
+    assert table is not None, f"{package}/__init__.py has no _EXPORTS table"
+    imported = {}
+    for imp in IMPORTS[package]:
+        if not imp.module.startswith(package) or imp.module in ("hecal.runtime", "hecal.lazy"):
+            continue  # the face's machinery, not a re-export
+        for name in imp.names:
+            sub = f"{imp.module}.{name}"
+            imported[name] = sub if sub in MODULES else imp.module
+    resolved = {
+        n: (f"{package}{m}.{n}" if f"{package}{m}.{n}" in MODULES else f"{package}{m}")
+        for n, m in table.items()
+    }
+    assert {n: imported.get(n) for n in table} == resolved
+    assert set(imported) - {n for n in imported if n.startswith("_")} == set(table)

@@ -13,6 +13,7 @@ SCRIPTS = {
     "hecal_time_evidence": "clock offset and drift with X and Z: bound, coverage, ethz",
     "hecal_planning_evidence": "planned vs random vs star poses, realised vs predicted, online",
     "dynid_panda": "real Panda log, held-out torques",
+    "dynid_med7": "real KUKA Med 7 log without time: gravity, friction, held-out vs KUKA",
     "dynid_residual_evidence": "Panda log with and without the high-order residual",
     "dynid_tx90_crlb": "simulated TX90 vs the bound",
     "dynid_sampling": "effect of each sampling impairment",
