@@ -39,7 +39,12 @@ def add_parser(sub) -> argparse.ArgumentParser:
     src.add_argument("--candidates", type=Path, help="candidate robot poses T_base_gripper")
     p.add_argument("--prior", required=True, type=Path, help="hecal calibrate's JSON or {X, Z}")
     p.add_argument("--n", type=int, default=12, help="poses to plan (the most, with a target)")
-    p.add_argument("--criterion", choices=("d", "a", "e", "rotation", "translation"), default="d")
+    p.add_argument(
+        "--criterion",
+        choices=("d", "a", "e", "rotation", "translation", "balanced"),
+        default="d",
+        help="hecal.planning.CRITERIA (balanced: both blocks of X, each near its own best)",
+    )
     p.add_argument("--of", choices=("X", "XZ"), default="X", help="the criterion of X or X and Z")
     p.add_argument("--exchange", action="store_true", help="refine by Fedorov's exchange")
     p.add_argument("--target-deg", type=float, default=None, help="target std of X's rotation")

@@ -30,13 +30,32 @@ expressed in mm and deg so that the unit-dependent ones weigh 1 mm like 1 deg):
 * ``"a"``: ``trace C`` (mm^2 + deg^2);
 * ``"e"``: ``lambda_max(C)``;
 * ``"rotation"``: trace of X's rotation block (deg^2); ``"translation"``: of X's translation
-  block (mm^2).
+  block (mm^2);
+* ``"balanced"``: both blocks of X at once, unit-free (a standardised maximin criterion; Dette
+  1997, *J. R. Stat. Soc. B* 59, 97-110; Atkinson, Donev & Tobias 2007, ch. 21):
+
+      max( tr C_rot / (b_rot tr*_rot),  tr C_trans / (b_trans tr*_trans) ),
+
+  ``tr*`` the trace of the planner's own plan for that block alone (``"rotation"``,
+  ``"translation"``: the same ``n``, taken poses and exchange) and ``b = balance`` (1, 1 by
+  default). Minimising it maximises the smaller of the two A-efficiencies ``tr* / tr C``
+  (relative to what the planner achieves for each block alone). In a small workspace the two
+  pull apart: X's translation is determined through the spread of the rotations (its error, in
+  the gripper's frame, is that of Z's translation at the flange, seen through ``R_i - R_j``; to
+  first order ``tr C_trans >= 9 sigma_t^2 / (2 n theta^2)``, ``theta`` the cone's half-angle and
+  ``sigma_t^2`` the robot's plus the tracker's translation variance per pose), so its best plan
+  puts every pose on the cone's edge, some at the box's centre, while the rotation's best plan
+  also puts every pose at a corner of the box. ``balance=(1.1, 1)`` puts translation first:
+  rotation's trace binds only above 1.1 times its own best (times translation's ratio).
 
 Greedy selection, then optionally Fedorov's exchange (Fedorov 1972; Atkinson, Donev & Tobias,
 *Optimum Experimental Designs*, 2007, ch. 12): swap a chosen pose for an unchosen one while that
-lowers the criterion, until no single swap does. For ``"d"`` with ``of="XZ"``, ``log det(F + R)``
-is monotone submodular in the set, so greedy attains at least ``1 - 1/e`` of the best
-achievable gain over ``log det(F_0 + R)`` (Nemhauser, Wolsey & Fisher 1978).
+lowers the criterion, until no single swap does. For ``"d"`` with ``of="XZ"``,
+``log det(F + R)`` is monotone submodular in the set, so greedy attains at least ``1 - 1/e`` of the
+best achievable gain over ``log det(F_0 + R)`` (Nemhauser, Wolsey & Fisher 1978). The other
+criteria have no such guarantee and one exchange can stop at a local optimum; with ``restarts``
+the exchange also starts from that many random ``n``-subsets (``numpy.random.default_rng(seed)``)
+and the best swap-optimal plan is kept.
 
 Stopping rule: with ``target_std=(rot, trans)`` (rad, m) poses are added until the worst
 direction of X's rotation, ``sqrt(lambda_max(C_rot))``, and of its translation reach the
@@ -72,7 +91,7 @@ __all__ = [
     "weak_direction",
 ]
 
-CRITERIA: tuple[str, ...] = ("d", "a", "e", "rotation", "translation")
+CRITERIA: tuple[str, ...] = ("d", "a", "e", "rotation", "translation", "balanced")
 #: setups whose poses can be planned (absolute poses; a motion pair is not a robot pose)
 PLANNING_SETUPS: tuple[str, ...] = ("eye_to_hand", "eye_in_hand", "robot_world")
 #: the regulariser R = REGULARISER * diag(mean candidate information) (module docstring)
@@ -98,6 +117,8 @@ class Plan(eqx.Module):
         reached: with ``target_std``, whether the target was reached, else ``None``.
         message: the plan in words (with ``target_std``: how many poses, or the weak direction).
         weak: the weakest direction of X in words (``weak_direction``).
+        reference: with ``"balanced"``, its divisors ``(b_rot tr*_rot, b_trans tr*_trans)``
+            (deg^2, mm^2; module docstring), else ``None``.
     """
 
     indices: Int[np.ndarray, " n"]
@@ -110,6 +131,7 @@ class Plan(eqx.Module):
     weak: str = eqx.field(static=True)
     criterion_name: str = eqx.field(static=True)
     of: str = eqx.field(static=True)
+    reference: tuple[float, float] | None = eqx.field(static=True, default=None)
 
     @property
     def n(self) -> int:
@@ -195,10 +217,22 @@ def _block(of: str, criterion: str) -> tuple[np.ndarray, np.ndarray]:
 
 
 def criterion_value(
-    covariance: Float[Array, "p p"], criterion: str = "d", of: str = "X"
+    covariance: Float[Array, "p p"],
+    criterion: str = "d",
+    of: str = "X",
+    reference: Float[Array, " 2"] | None = None,
 ) -> Float[Array, ""]:
     """The criterion of a (finite) covariance in m / rad, evaluated in mm / deg (module
-    docstring)."""
+    docstring); ``"balanced"`` needs ``reference``, its divisors (deg^2, mm^2)."""
+    if criterion == "balanced":
+        if reference is None:
+            raise ValueError(
+                "criterion 'balanced' needs reference=(rotation deg^2, translation mm^2), the "
+                "traces it divides by (Plan.reference)."
+            )
+        rot = criterion_value(covariance, "rotation", of)
+        trans = criterion_value(covariance, "translation", of)
+        return jnp.maximum(rot / reference[0], trans / reference[1])
     idx, scale = _block(of, criterion)
     C = covariance[jnp.ix_(idx, idx)] * jnp.outer(scale, scale)
     if criterion == "d":
@@ -214,12 +248,13 @@ def _regularised_covariance(F):
     return Linv.T @ Linv
 
 
-def _scores(F, W, available, criterion: str, of: str):
+def _scores(F, W, available, reference, criterion: str, of: str):
     """The criterion after adding each candidate to the (regularised) information ``F``;
-    ``+inf`` where a candidate is not available."""
+    ``+inf`` where a candidate is not available (``reference``: of ``"balanced"``, traced so
+    that one program serves every reference)."""
 
     def one(Wc):
-        return criterion_value(_regularised_covariance(F + Wc.T @ Wc), criterion, of)
+        return criterion_value(_regularised_covariance(F + Wc.T @ Wc), criterion, of, reference)
 
     return jnp.where(available, jax.vmap(one)(W), jnp.inf)
 
@@ -227,14 +262,15 @@ def _scores(F, W, available, criterion: str, of: str):
 _scores_jit = jax.jit(_scores, static_argnames=("criterion", "of"))
 
 
-def _scores_padded(F, W, available, criterion, of):
+def _scores_padded(F, W, available, criterion, of, reference=None):
     """:func:`_scores` on the candidates padded to ``bucket(M)`` (unavailable), one program per
     bucket."""
     M = W.shape[0]
     m = bucket(M) - M
     Wp = jnp.concatenate([W, jnp.repeat(W[:1], m, axis=0)])
     avail = np.concatenate([np.asarray(available, bool), np.zeros(m, bool)])
-    return _scores_jit(F, Wp, jnp.asarray(avail), criterion, of)[:M]
+    ref = jnp.ones(2, F.dtype) if reference is None else jnp.asarray(reference, F.dtype)
+    return _scores_jit(F, Wp, jnp.asarray(avail), ref, criterion, of)[:M]
 
 
 # ------------------------------------------------------------------------------ the stopping rule
@@ -372,6 +408,9 @@ def plan_poses(
     exchange: bool = False,
     target_std: tuple[float, float] | None = None,
     max_exchange_passes: int = 20,
+    restarts: int = 0,
+    seed: int = 0,
+    balance: tuple[float, float] = (1.0, 1.0),
 ) -> Plan:
     """Choose ``n`` of the candidate robot poses that minimise ``criterion`` of the predicted
     covariance of X (and Z); see the module docstring for the criteria and the method.
@@ -389,6 +428,11 @@ def plan_poses(
         exchange: refine the greedy plan by Fedorov's exchange (no single swap improves it).
         target_std: ``(rotation rad, translation m)``: stop when X's worst rotation and
             translation standard deviations reach them.
+        restarts: with ``exchange``, also exchange from this many random ``n``-subsets
+            (``numpy.random.default_rng(seed)``) and keep the best (module docstring).
+        balance: ``(rotation, translation)`` of ``"balanced"``: how far each block's trace may
+            rise over its own best, relatively (``(1.1, 1)``: translation first, rotation within
+            10 %).
 
     Returns:
         :class:`Plan`: the indices chosen, the predicted std after each pose, the information.
@@ -410,6 +454,18 @@ def plan_poses(
             f"n = {n} poses asked for but there are only {M} candidates; generate more "
             "candidates (hecal.workspace.candidate_poses) or plan fewer."
         )
+    if not isinstance(restarts, int | np.integer) or restarts < 0:
+        raise ValueError(f"restarts must be an int >= 0, got {restarts!r}.")
+    if restarts and not exchange:
+        raise ValueError("restarts are starts of the exchange: pass exchange=True with them.")
+    try:
+        balance = tuple(float(b) for b in balance)
+    except (TypeError, ValueError):
+        balance = ()
+    if len(balance) != 2 or not all(np.isfinite(b) and b > 0 for b in balance):
+        raise ValueError(
+            f"balance={balance!r}: two factors > 0 (rotation, translation), e.g. (1.1, 1.0)."
+        )
     X = lie.check_poses(X, "X")
     Z = lie.check_poses(Z, "Z")
     _check_noise(noise)
@@ -428,42 +484,24 @@ def plan_poses(
     R = REGULARISER * jnp.diag(jnp.diagonal(jnp.mean(G, axis=0)))
     F0 = jnp.einsum("mki,mkj->ij", W_taken, W_taken) if K else jnp.zeros((p, p), dtype)
 
-    chosen: list[int] = []
-    crit_values: list[float] = []
-    stds: list[np.ndarray] = []
-    reached = None
-    F = F0
-    for _ in range(n):
-        available = np.ones(M, bool)
-        available[chosen] = False
-        s = _scores_padded(F + R, W, available, criterion, of)
-        j = int(jnp.argmin(s))
-        chosen.append(j)
-        crit_values.append(float(s[j]))
-        F = F + G[j]
-        cov = np.asarray(covariance_from_information(F).covariance)
-        stds.append(np.sqrt(np.diagonal(cov)))
-        if target is not None:
-            s_rot, s_tr, _ = weak_direction(F, X, setup)
-            if s_rot <= target[0] and s_tr <= target[1]:
-                reached = True
-                break
-    if target is not None and reached is None:
-        reached = False
-
-    if exchange:
-        chosen, F = _exchange(chosen, F0, G, R, W, criterion, of, max_exchange_passes)
-        # the per-pose figures of the exchanged plan, in its order
-        Fk = F0
-        crit_values, stds = [], []
-        for j in chosen:
-            Fk = Fk + G[j]
-            crit_values.append(
-                float(criterion_value(_regularised_covariance(Fk + R), criterion, of))
-            )
-            stds.append(
-                np.sqrt(np.diagonal(np.asarray(covariance_from_information(Fk).covariance)))
-            )
+    rest = (exchange, restarts, seed, max_exchange_passes)
+    reference = None
+    if criterion == "balanced":
+        # each block's own best, by the same method, sets its scale (module docstring)
+        best = [_select(F0, G, R, W, n, c, of, None, *rest)[1] for c in ("rotation", "translation")]
+        reference = (balance[0] * best[0], balance[1] * best[1])
+    chosen, _, reached, F = _select(
+        F0, G, R, W, n, criterion, of, reference, *rest, target=target, X=X, setup=setup
+    )
+    # the per-pose figures of the plan, in its order
+    Fk = F0
+    crit_values, stds = [], []
+    for j in chosen:
+        Fk = Fk + G[j]
+        crit_values.append(
+            float(criterion_value(_regularised_covariance(Fk + R), criterion, of, reference))
+        )
+        stds.append(np.sqrt(np.diagonal(np.asarray(covariance_from_information(Fk).covariance))))
     cov = np.asarray(covariance_from_information(F).covariance)
     s_rot, s_tr, dirs = weak_direction(F, X, setup)
     weak = _weak_words(s_rot, s_tr, dirs, target)
@@ -479,22 +517,70 @@ def plan_poses(
         weak=weak,
         criterion_name=criterion,
         of=of,
+        reference=reference,
     )
 
 
-def _exchange(chosen, F0, G, R, W, criterion, of, max_passes):
-    """Fedorov's exchange: the best single swap of each planned pose, while one improves."""
+def _greedy(F0, G, R, W, n, criterion, of, reference, target=None, X=None, setup=None):
+    """Greedy selection: the best single addition at each step; with ``target``, stop at the
+    first pose that reaches it. Returns ``(chosen, reached, F)``."""
+    M = G.shape[0]
+    chosen: list[int] = []
+    reached = None
+    F = F0
+    for _ in range(n):
+        available = np.ones(M, bool)
+        available[chosen] = False
+        s = _scores_padded(F + R, W, available, criterion, of, reference)
+        j = int(jnp.argmin(s))
+        chosen.append(j)
+        F = F + G[j]
+        if target is not None:
+            s_rot, s_tr, _ = weak_direction(F, X, setup)
+            if s_rot <= target[0] and s_tr <= target[1]:
+                reached = True
+                break
+    if target is not None and reached is None:
+        reached = False
+    return chosen, reached, F
+
+
+def _select(
+    F0, G, R, W, n, criterion, of, reference, exchange, restarts, seed, max_passes, **target
+):
+    """Greedy, then (``exchange``) Fedorov's exchange from it and from ``restarts`` random
+    ``n``-subsets, the best kept. Returns ``(chosen, criterion value, reached, F)``."""
+    chosen, reached, F = _greedy(F0, G, R, W, n, criterion, of, reference, **target)
+    value = float(criterion_value(_regularised_covariance(F + R), criterion, of, reference))
+    if not exchange:
+        return chosen, value, reached, F
+    rng = np.random.default_rng(seed)
+    starts = [chosen] + [
+        [int(j) for j in rng.choice(G.shape[0], len(chosen), replace=False)]
+        for _ in range(restarts)
+    ]
+    best = None
+    for start in starts:
+        c, Fc, v = _exchange(start, F0, G, R, W, criterion, of, reference, max_passes)
+        if best is None or v < best[1]:
+            best = (c, v, Fc)
+    return best[0], best[1], reached, best[2]
+
+
+def _exchange(chosen, F0, G, R, W, criterion, of, reference, max_passes):
+    """Fedorov's exchange: the best single swap of each planned pose, while one improves.
+    Returns ``(chosen, F, criterion value)``."""
     chosen = list(chosen)
     M = G.shape[0]
     F = F0 + sum(G[j] for j in chosen)
-    current = float(criterion_value(_regularised_covariance(F + R), criterion, of))
+    current = float(criterion_value(_regularised_covariance(F + R), criterion, of, reference))
     for _ in range(max_passes):
         improved = False
         for pos in range(len(chosen)):
             F_minus = F - G[chosen[pos]]
             available = np.ones(M, bool)
             available[chosen] = False  # the pose itself stays out: keeping it is no swap
-            s = _scores_padded(F_minus + R, W, available, criterion, of)
+            s = _scores_padded(F_minus + R, W, available, criterion, of, reference)
             j = int(jnp.argmin(s))
             if float(s[j]) < current - EXCHANGE_RTOL * abs(current):
                 chosen[pos] = j
@@ -503,7 +589,7 @@ def _exchange(chosen, F0, G, R, W, criterion, of, max_passes):
                 improved = True
         if not improved:
             break
-    return chosen, F
+    return chosen, F, current
 
 
 def _message(n_planned, K, s_rot, s_tr, weak, target, reached, M) -> str:

@@ -82,9 +82,12 @@ def _bound(A, B, X, Z):
     return np.linalg.inv(F)
 
 
-def _criterion(C, criterion, of):
+def _criterion(C, criterion, of, reference=None):
     """The criteria of the module docstring, written out in numpy (mm, deg)."""
     s = np.r_[np.full(3, MM), np.full(3, DEG)]
+    if criterion == "balanced":
+        rot, trans = _criterion(C, "rotation", of), _criterion(C, "translation", of)
+        return max(rot / reference[0], trans / reference[1])
     if criterion == "rotation":
         return np.trace(C[3:6, 3:6]) * DEG**2
     if criterion == "translation":
@@ -99,11 +102,11 @@ def _criterion(C, criterion, of):
     return np.linalg.eigvalsh(Cs)[-1]
 
 
-def _subset_value(scene, idx, criterion, of):
+def _subset_value(scene, idx, criterion, of, reference=None):
     (At, Bt), (Ac, Bc) = scene["taken"], scene["cand"]
     A = np.concatenate([At, Ac[list(idx)]])
     B = np.concatenate([Bt, Bc[list(idx)]])
-    return _criterion(_bound(A, B, scene["X"], scene["Z"]), criterion, of)
+    return _criterion(_bound(A, B, scene["X"], scene["Z"]), criterion, of, reference)
 
 
 def _expected_sensor(setup, A, X, Z):
@@ -145,16 +148,23 @@ def test_each_greedy_step_is_the_best_single_addition(scene, criterion, of):
     plan = hecal.plan_poses(
         Ac, scene["X"], scene["Z"], NOISE, 3, criterion=criterion, of=of, taken=scene["taken"][0]
     )
+    ref = plan.reference
+    if criterion == "balanced":  # the divisors are the single-block plans' final values
+        for c, r in zip(("rotation", "translation"), ref, strict=True):
+            single = hecal.plan_poses(
+                Ac, scene["X"], scene["Z"], NOISE, 3, criterion=c, of=of, taken=scene["taken"][0]
+            )
+            assert r == pytest.approx(single.criterion[-1], rel=1e-12)
     for k, j in enumerate(plan.indices):
         before = list(plan.indices[:k])
-        values = {c: _subset_value(scene, before + [c], criterion, of) for c in range(8)}
+        values = {c: _subset_value(scene, before + [c], criterion, of, ref) for c in range(8)}
         values = {c: v for c, v in values.items() if c not in before}
         best = min(values.values())
         assert values[j] <= best + RTOL_REGULARISER * abs(best)
         assert plan.criterion[k] == pytest.approx(values[j], rel=RTOL_REGULARISER)
 
 
-@pytest.mark.parametrize("criterion, of", [("d", "XZ"), ("a", "X")])
+@pytest.mark.parametrize("criterion, of", [("d", "XZ"), ("a", "X"), ("balanced", "X")])
 def test_exchange_is_swap_optimal_and_greedy_meets_the_submodular_bound(scene, criterion, of):
     M, n = 8, 3
     Ac = scene["cand"][0][:M]
@@ -162,10 +172,19 @@ def test_exchange_is_swap_optimal_and_greedy_meets_the_submodular_bound(scene, c
     kw = dict(criterion=criterion, of=of, taken=scene["taken"][0])
     greedy = hecal.plan_poses(Ac, X, Z, NOISE, n, **kw)
     exch = hecal.plan_poses(Ac, X, Z, NOISE, n, exchange=True, **kw)
-    table = {S: _subset_value(scene, S, criterion, of) for S in itertools.combinations(range(M), n)}
+    # "balanced" divides by its reference plans' values, which exchange lowers too: the
+    # exchanged plan is swap-optimal under its own divisors, and greedy is not comparable
+    ref = exch.reference
+    table = {
+        S: _subset_value(scene, S, criterion, of, ref) for S in itertools.combinations(range(M), n)
+    }
     value = lambda S: table[tuple(sorted(S))]  # noqa: E731
     g, e = value(greedy.indices), value(exch.indices)
-    assert e <= g + RTOL_REGULARISER * abs(g)
+    if criterion != "balanced":
+        assert e <= g + RTOL_REGULARISER * abs(g)
+        # more starts of the exchange keep the best: never worse than the start from greedy
+        restarted = hecal.plan_poses(Ac, X, Z, NOISE, n, exchange=True, restarts=3, **kw)
+        assert value(restarted.indices) <= e + RTOL_REGULARISER * abs(e)
     for pos, c in itertools.product(range(n), range(M)):  # no single swap improves the exchange
         if c in exch.indices:
             continue
@@ -177,6 +196,56 @@ def test_exchange_is_swap_optimal_and_greedy_meets_the_submodular_bound(scene, c
         start = _criterion(_bound(*scene["taken"], X, Z), "d", "XZ")
         best = min(table.values())
         assert start - g >= (1 - 1 / np.e) * (start - best)
+
+
+#: random 12-pose subsets whose median the seed-workspace test compares with: over 12 seeds the
+#: median of 20000 draws spreads by 0.11 % (rotation) and 0.18 % (translation), a tenth of the
+#: 2 % margins below (that of 20 draws, the default study's, by about 5 %)
+RANDOM_DRAWS = 20000
+
+
+def test_balanced_plans_both_blocks_in_the_seed_workspace():
+    """On the default study's knee-specimen rig (``experiments.pose_planning``: 10 deg cone,
+    +-5 cm box, 535 candidates), 12 poses planned by ``"balanced"`` + exchange against the
+    median of ``RANDOM_DRAWS`` random 12-subsets of the same candidates.
+
+    Measured (median of 20000 draws): balanced (1, 1) 0.427 (rotation) / 0.549 (translation);
+    balance (1.1, 1) 0.455 / 0.532; D + exchange 0.422 / 0.566. Translation <= 0.5 is out of
+    reach in this workspace, not for want of search: "translation" + exchange from 30 random
+    starts finds 0.526 at best, and 0.523 with 1620 more candidates at the cone's edge (60
+    directions x 27 box points); the first-order floor ``9 sigma_t^2 / (2 n theta^2)`` = 0.89
+    mm^2 is 0.517 of the random median.
+    """
+    from experiments import pose_planning as pp
+
+    rig = pp.seed_rig()
+    T = pp.seed_candidates(rig, n_random=400).T_base_gripper
+    X, Z, nz = rig["X"], rig["Z"], rig["noise"]
+    W = np.asarray(planning.candidate_information(T, X, Z, nz))
+    G = np.einsum("mki,mkj->mij", W, W)
+
+    def traces(F):  # X's rotation (deg^2) and translation (mm^2) traces
+        C = np.linalg.inv(F)
+        return np.array([np.trace(C[3:6, 3:6]) * DEG**2, np.trace(C[:3, :3]) * MM**2])
+
+    rng = np.random.default_rng(0)
+    med = np.median(
+        [traces(G[rng.choice(len(T), 12, replace=False)].sum(0)) for _ in range(RANDOM_DRAWS)],
+        axis=0,
+    )
+
+    d = traces(hecal.plan_poses(T, X, Z, nz, 12, exchange=True).information) / med
+    plan = hecal.plan_poses(T, X, Z, nz, 12, criterion="balanced", exchange=True)
+    ratio = traces(plan.information) / med
+    assert ratio[0] <= 0.5 and ratio[1] <= 0.56
+    assert ratio[1] < d[1]  # better translation than D, for the same rotation aim
+    # both blocks within 5 % of their own best (the maximin efficiency >= 0.95)
+    assert np.all(traces(plan.information) <= 1.05 * np.asarray(plan.reference))
+    first = hecal.plan_poses(
+        T, X, Z, nz, 12, criterion="balanced", exchange=True, balance=(1.1, 1.0)
+    )
+    ratio = traces(first.information) / med
+    assert ratio[0] <= 0.5 and ratio[1] <= 0.545
 
 
 def test_taken_poses_continue_the_plan(scene):
@@ -244,6 +313,12 @@ def test_bad_arguments_name_the_fix(scene):
     X, Z = scene["X"], scene["Z"]
     with pytest.raises(ValueError, match="only 8 candidates"):
         hecal.plan_poses(Ac, X, Z, NOISE, 9)
+    with pytest.raises(ValueError, match="pass exchange=True"):
+        hecal.plan_poses(Ac, X, Z, NOISE, 3, restarts=2)
+    with pytest.raises(ValueError, match="two factors > 0"):
+        hecal.plan_poses(Ac, X, Z, NOISE, 3, criterion="balanced", balance=(1.0, 0.0))
+    with pytest.raises(ValueError, match="needs reference"):
+        planning.criterion_value(np.eye(12), "balanced")
     with pytest.raises(ValueError, match="use one of d, a, e"):
         hecal.plan_poses(Ac, X, Z, NOISE, 3, criterion="trace")
     with pytest.raises(ValueError, match="given in deg / mm"):

@@ -1,6 +1,7 @@
 """Evidence for pose planning (``hecal.plan_poses``) and online calibration on the seed's rig.
 
-Run: ``.venv/bin/python -u -m validation.hecal_planning_evidence [--trials 200] [--n 12]``
+Run: ``.venv/bin/python -u -m validation.hecal_planning_evidence [--trials 200] [--n 12]
+[--draws 20000] [--restarts 20]``
 
 The rig (``experiments.pose_planning.seed_rig``): the TX90 at a nominal posture, rotations
 within 10 deg of it, translations within +-5 cm, a Polaris-like tracker 1.6 m from the marker,
@@ -8,8 +9,13 @@ the default study's noise (rot_A = 1e-4 rad, trans_A = 0.1 mm, rot_B = 2e-3 rad,
 0.25 mm); candidates seen by the tracker and reached by the TX90 within its joint limits.
 
 1. Predicted trace of X's rotation (deg^2) and translation (mm^2) covariance with ``n`` planned
-   poses (D-optimal greedy + exchange, and each other criterion), against the median of 20
-   random draws of ``n`` candidates and the 17-pose star.
+   poses (D-optimal greedy + exchange, and each other criterion; ``"balanced"`` also with
+   ``balance=(1.1, 1)``, translation first), against the median of ``--draws`` random draws of
+   ``n`` candidates (the median of 20, the default study's, varies by about 5 % from seed to
+   seed; of 20000, by 0.2 %) and the 17-pose star; and the best translation trace that
+   ``"translation"`` + exchange finds from ``--restarts`` random starts, what the candidates
+   allow at all (X's translation is determined through the spread of the rotations, so the 10
+   deg cone bounds it: ``hecal.planning``'s docstring).
 2. Realised MSE / predicted over ``--trials`` Monte Carlo draws of the planned poses (Shah's
    closed form, then ML by ``hecal.ml.refine_batch``), with the whitened statistic's chi-square
    interval (99 %).
@@ -43,6 +49,8 @@ def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--trials", type=int, default=200)
     ap.add_argument("--n", type=int, default=12)
+    ap.add_argument("--draws", type=int, default=20000, help="random subsets for the median")
+    ap.add_argument("--restarts", type=int, default=20, help="random starts of the exchange")
     args = ap.parse_args(argv)
     jax.config.update("jax_enable_x64", True)  # here, not at import (tests import the scripts)
     t0 = time.perf_counter()
@@ -60,9 +68,10 @@ def main(argv=None) -> None:
     )
     rng = np.random.default_rng(0)
     rand = np.array(
-        [_traces(G[rng.choice(len(T), args.n, replace=False)].sum(0)) for _ in range(20)]
+        [_traces(G[rng.choice(len(T), args.n, replace=False)].sum(0)) for _ in range(args.draws)]
     )
     med = np.median(rand, axis=0)
+    med20 = np.median(rand[:20], axis=0)
     star = pp.star_poses(rig["workspace"])
     star_why = [r for r in rig["view"].reasons(star) if r] + [
         r for r in rig["reachable"](star) if r
@@ -70,20 +79,28 @@ def main(argv=None) -> None:
     Ws = np.asarray(hecal.planning.candidate_information(star, X, Z, nz))
     F_star = np.einsum("mki,mkj->ij", Ws, Ws)
     st = _traces(F_star)
-    print(f"   random median of 20 draws: {med[0]:.4g} deg^2, {med[1]:.4g} mm^2")
+    print(
+        f"   random median of {args.draws} draws: {med[0]:.4g} deg^2, {med[1]:.4g} mm^2 "
+        f"(of its first 20: {med20[0]:.4g} deg^2, {med20[1]:.4g} mm^2)"
+    )
     print(
         f"   17-pose star: {st[0]:.4g} deg^2, {st[1]:.4g} mm^2 "
         f"(refused by the rig: {star_why or 'none'})"
     )
+    runs = [(crit, crit, {}) for crit in hecal.planning.CRITERIA]
+    runs.append(("balanced (1.1, 1)", "balanced", dict(balance=(1.1, 1.0))))
+    runs.append(
+        (f"translation, {args.restarts} restarts", "translation", dict(restarts=args.restarts))
+    )
     plans = {}
-    for crit in hecal.planning.CRITERIA:
+    for name, crit, kw in runs:
         t1 = time.perf_counter()
-        plan = hecal.plan_poses(T, X, Z, nz, args.n, criterion=crit, exchange=True)
-        plans[crit] = plan
+        plan = hecal.plan_poses(T, X, Z, nz, args.n, criterion=crit, exchange=True, **kw)
+        plans[name] = plan
         tr = _traces(plan.information)
         print(
-            f"   planned '{crit}' + exchange: {tr[0]:.4g} deg^2 ({tr[0] / med[0]:.2f} of random), "
-            f"{tr[1]:.4g} mm^2 ({tr[1] / med[1]:.2f} of random)  [{time.perf_counter() - t1:.1f} s]"
+            f"   planned '{name}' + exchange: {tr[0]:.4g} deg^2 ({tr[0] / med[0]:.3f} of random), "
+            f"{tr[1]:.4g} mm^2 ({tr[1] / med[1]:.3f} of random)  [{time.perf_counter() - t1:.1f} s]"
         )
     plan = plans["d"]
     print(f"   D plan: {plan.message}")
