@@ -20,7 +20,8 @@ later ones; tests/test_layers.py checks that the imports form no cycle):
   :mod:`dynid.samples` (preprocessing);
 * identification: :mod:`dynid.problem` (setup, regressor, checks), :mod:`dynid.residual` (a
   high-order neural residual beside the rigid body), :mod:`dynid.selection` (cutoff, Coulomb
-  smoothing and friction model by blocked cross-validation), :mod:`dynid.identification`
+  smoothing and friction model by blocked cross-validation), :mod:`dynid.overfitting` (the
+  overfitting verdict by blocked cross-validation), :mod:`dynid.identification`
   (the result), :mod:`dynid.physical_fit`, :mod:`dynid.estimate` (:func:`identify`),
   :mod:`dynid.quasistatic` (:func:`identify_static`: logs without time, gravity and friction),
   :mod:`dynid.posterior`; :mod:`dynid.cli`.
@@ -88,6 +89,8 @@ _EXPORTS = {
     "Transmission": ".transmission",
     "select_defaults": ".selection",
     "Selection": ".selection",
+    "CrossValidation": ".overfitting",
+    "cross_validate": ".overfitting",
 }
 
 if TYPE_CHECKING:
@@ -127,6 +130,7 @@ if TYPE_CHECKING:
     from dynid.friction import FrictionModel, friction_model
     from dynid.identification import Identification
     from dynid.log import JointLog, SamplingModel, simulate_controller_log
+    from dynid.overfitting import CrossValidation, cross_validate
     from dynid.posterior import IdentificationPosterior, identification_posterior
     from dynid.problem import NotExcitedError, TorqueUnitError, identification_setup
     from dynid.quasistatic import identify_static

@@ -7,7 +7,9 @@ Logs are CSV files with a header ``t, q1..qn, tau1..taun[, qd1..qdn]`` (s, rad, 
 :func:`dynid.log.read_csv`), or a folder in Gaz et al.'s format (``measured_*.txt``). Both
 commands preprocess the log with :func:`dynid.preprocess` (``--cutoff``, ``--velocity``); give
 ``validate`` the same options as ``identify``. The output JSON is
-:meth:`dynid.Identification.to_json`. Errors print one line to stderr and exit with status 2.
+:meth:`dynid.Identification.to_json`; ``identify`` also prints whether the estimate overfits the
+log (blocked cross-validation, :mod:`dynid.overfitting`; ``--cv-folds 0`` turns it off).
+Errors print one line to stderr and exit with status 2.
 """
 
 from __future__ import annotations
@@ -50,6 +52,12 @@ def _parser() -> argparse.ArgumentParser:
     ident.add_argument("--friction", default="viscous+coulomb", help="e.g. viscous+coulomb, none")
     ident.add_argument("--eps", type=float, default=0.01, help="Coulomb smoothing, rad/s")
     ident.add_argument("--no-offsets", action="store_true", help="no torque offset per joint")
+    ident.add_argument(
+        "--cv-folds",
+        type=int,
+        default=5,
+        help="contiguous blocks of the overfitting check by cross-validation (5; 0: off)",
+    )
 
     val = sub.add_parser("validate", help="torque prediction errors of identified parameters")
     common(val)
@@ -159,6 +167,7 @@ def _identify(args) -> int:
         friction=args.friction,
         eps=args.eps,
         offsets=not args.no_offsets,
+        cv_folds=args.cv_folds,
         progress=not args.quiet and sys.stderr.isatty(),
     )
     to_stdout = args.out == "-"
@@ -174,6 +183,8 @@ def _identify(args) -> int:
         f"{100 * dynid.relative_error(pred, samples.tau):.3f} %",
         file=say,
     )
+    if est.cross_validation is not None:  # the overfitting verdict (also in the JSON)
+        print(est.cross_validation.summary(), file=say)
     if est.active_constraints:
         print("physical optimum on the boundary: " + "; ".join(est.active_constraints), file=say)
     if est.converged is False:

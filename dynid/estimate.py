@@ -46,6 +46,7 @@ check for a robot whose nominal inertials are known to be far off.
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Literal, NamedTuple
 
 import equinox as eqx
@@ -58,6 +59,7 @@ from dynid.hac import COVARIANCES, hac_covariance
 from dynid.identification import Identification
 from dynid.log import JointLog
 from dynid.lsq import least_squares, weighted_least_squares
+from dynid.overfitting import N_FOLDS, cross_validate
 from dynid.physical_fit import identify_physical
 from dynid.problem import (
     IdentificationSetup,
@@ -103,6 +105,7 @@ def identify(
     covariance: str = "hac",
     bandwidth: float | None = None,
     check_units: bool = True,
+    cv_folds: int = N_FOLDS,
 ) -> Identification:
     """Identify the base parameters of ``robot`` from ``samples`` (see the module docstring).
 
@@ -151,12 +154,21 @@ def identify(
     before the cross-validation, and on currents times the stated ``gains``; currents without
     gains (gains identified) have no scale to check. Pass ``False`` when the nominal inertials
     are known to be far off.
+    ``cv_folds`` (default 5; ``0``: off): the blocked cross-validation of the estimate on that
+    many contiguous blocks of each log, whose verdict on overfitting is
+    ``Identification.cross_validation`` (:mod:`dynid.overfitting`: held-out against in-sample
+    error, each parameter's spread over the folds against its standard deviation; a
+    ``"physical"`` estimate is cross-validated with WLS). For preprocessed samples
+    (:class:`dynid.Samples`) a fold's fit leaves out ``2 rate / cutoff`` samples on either side
+    of its held-out block, which the low-pass filter correlates with it.
     Raises ``ValueError`` for wrong shapes, NaN or inf (naming the column and the first bad
     row), :class:`dynid.problem.TorqueUnitError` for torques in an implausible unit and
     :class:`NotExcitedError` for data that leave base parameters unexcited.
     """
     if covariance not in COVARIANCES:
         raise ValueError(f"covariance must be one of {COVARIANCES}, got {covariance!r}")
+    if not (isinstance(cv_folds, int) and (cv_folds == 0 or cv_folds >= 2)):
+        raise ValueError(f"cv_folds must be 0 (off) or an integer >= 2, got {cv_folds!r}")
     if method not in ("ols", "wls", "physical"):
         raise ValueError(f"method must be 'ols', 'wls' or 'physical', got {method!r}")
     if isinstance(samples, JointLog) or selection is not None:
@@ -173,7 +185,7 @@ def identify(
             robot, samples, method, friction, eps, offsets, base, setup, selection,
             dict(initial=initial, prior_std=prior_std, rcond=rcond, max_steps=max_steps,
                  progress=progress, residual=residual, covariance=covariance,
-                 bandwidth=bandwidth, check_units=False),
+                 bandwidth=bandwidth, check_units=False, cv_folds=cv_folds),
         )  # fmt: skip
     friction = "viscous+coulomb" if friction is None else friction
     eps = 0.01 if eps is None else eps
@@ -230,7 +242,7 @@ def identify(
             robot, samples, method, setup=setup, initial=initial, prior_std=prior_std,
             rcond=rcond, max_steps=max_steps, progress=progress, residual=residual,
             log_offsets=log_offsets, covariance=covariance, bandwidth=bandwidth,
-            check_units=False,
+            check_units=False, cv_folds=cv_folds,
         )  # fmt: skip
         if g is None:
             return est
@@ -250,6 +262,7 @@ def identify(
             robot, list(samples), method, setup, log_offsets, initial, prior_std, rcond,
             max_steps, _progress(progress, 4 if method == "physical" else 3),
             covariance=covariance, bandwidth=bandwidth, check_units=check_units,
+            cv_folds=cv_folds, gap=_cv_gap(samples),
         )  # fmt: skip
     if log_offsets:
         raise ValueError("log_offsets=True needs several logs: pass samples as a list")
@@ -273,6 +286,7 @@ def identify(
     cond = condition_number(Phi)
     ols = least_squares(Phi, tau)
     bar("least squares")
+    gap = _cv_gap([samples])
     if method == "ols":
         bar("done")
         cov, kind = _covariance(covariance, bandwidth, ols.covariance, Phi, ols.residuals, ols.beta)
@@ -280,20 +294,27 @@ def identify(
             setup, "ols", ols.beta, cov, setup.names, ols.beta, cov, ols.residual_std,
             jnp.ones(n, Phi.dtype), cond, T, covariance_kind=kind[0], hac_bandwidth=kind[1],
         )  # fmt: skip
-        return est if residual is None else _with_residual(est, residual, Phi, tau, q, qd)
+        if residual is not None:
+            est = _with_residual(est, residual, Phi, tau, q, qd)
+        return _with_cross_validation(est, cv_folds, Phi, tau, ols.beta, cov, "ols", gap=gap)
     fit = weighted_least_squares(Phi, tau, ols=ols)
     w, wls = fit.weights, fit.wls
     bar("weighted least squares")
+    cov, kind = (None, None) if method == "physical" and not cv_folds else _covariance(
+        covariance, bandwidth, wls.covariance, Phi, wls.residuals, wls.beta, w
+    )  # fmt: skip
     if method == "wls":
-        cov, kind = _covariance(
-            covariance, bandwidth, wls.covariance, Phi, wls.residuals, wls.beta, w
-        )
         est = Identification(
             setup, "wls", wls.beta, cov, setup.names, wls.beta, cov, wls.residual_std, w, cond,
             T, covariance_kind=kind[0], hac_bandwidth=kind[1],
         )  # fmt: skip
-        return est if residual is None else _with_residual(est, residual, Phi, tau, q, qd)
-    return identify_physical(setup, Phi_full, tau, w, wls, cond, initial, prior_std, max_steps, bar)
+        if residual is not None:
+            est = _with_residual(est, residual, Phi, tau, q, qd)
+    else:
+        est = identify_physical(
+            setup, Phi_full, tau, w, wls, cond, initial, prior_std, max_steps, bar
+        )
+    return _with_cross_validation(est, cv_folds, Phi, tau, wls.beta, cov, "wls", w, gap=gap)
 
 
 def _identify_log(robot, log, method, friction, eps, offsets, base, setup, selection, options):
@@ -333,7 +354,7 @@ def _covariance(
 
 def _identify_logs(
     robot, logs, method, setup, log_offsets, initial, prior_std, rcond, steps, bar,
-    covariance="white", bandwidth=None, check_units=True,
+    covariance="white", bandwidth=None, check_units=True, cv_folds=N_FOLDS, gap=0,
 ):  # fmt: skip
     """Identification from ``L`` logs (Gautier's WLS with a noise level per log and joint).
 
@@ -342,7 +363,8 @@ def _identify_logs(
     ``sigma_lj^2`` its log's residual sum of squares over its share of the degrees of freedom
     (:func:`dynid.lsq.group_noise_std`). With ``log_offsets`` each offset column ``c`` is split
     into ``L`` columns ``c 1[row in log l]``: the base parameters keep log 1's offsets, the
-    others are in ``log_offsets``."""
+    others are in ``log_offsets``. The cross-validation (``cv_folds``) holds out block ``k`` of
+    every log in fold ``k``, and refits with the logs' own noise levels."""
     if not logs:
         raise ValueError("samples is an empty list: pass one or more logs")
     arrays = []
@@ -396,34 +418,80 @@ def _identify_logs(
         bar("weighted least squares")
         beta, cov, resid_std = wls.beta, wls.covariance, wls.residual_std
         w = 1.0 / jnp.maximum(ols.residual_std, jnp.finfo(Phi.dtype).tiny)
+    fitted = ols if method == "ols" else wls
+    row_w = None if w_log is None else w_log[jnp.asarray(groups)]
+    if method != "physical" or cv_folds:
+        cov, kind = _covariance(
+            covariance, bandwidth, cov, Phi, fitted.residuals, fitted.beta, row_w,
+            jnp.asarray(groups), L,
+        )  # fmt: skip
+
+    def validated(est):
+        return _with_cross_validation(
+            est, cv_folds, Phi, tau, fitted.beta, cov, "ols" if method == "ols" else "wls",
+            row_w, groups, L, gap, names,
+        )  # fmt: skip
+
     if method == "physical":
         est = identify_physical(
-            setup, Phi_full, tau, w_log[jnp.asarray(groups)], wls, cond, initial, prior_std,
-            steps, bar,
+            setup, Phi_full, tau, row_w, wls, cond, initial, prior_std, steps, bar,
         )  # fmt: skip
-        return eqx.tree_at(
-            lambda e: (e.joint_weights, e.log_noise_std),
-            est,
-            (w, 1.0 / w_log),
-            is_leaf=lambda x: x is None,
+        return validated(
+            eqx.tree_at(
+                lambda e: (e.joint_weights, e.log_noise_std),
+                est,
+                (w, 1.0 / w_log),
+                is_leaf=lambda x: x is None,
+            )
         )
     bar("done")
-    fitted = ols if method == "ols" else wls
-    cov, kind = _covariance(
-        covariance, bandwidth, cov, Phi, fitted.residuals, fitted.beta,
-        None if w_log is None else w_log[jnp.asarray(groups)], jnp.asarray(groups), L,
-    )  # fmt: skip
     sd = jnp.sqrt(jnp.clip(jnp.diag(cov), 0.0))
     offsets = offsets_std = None
     if log_offsets:
         k = len(off)
         offsets = jnp.concatenate([beta[None, jnp.asarray(off)], beta[P:].reshape(L - 1, k)])
         offsets_std = jnp.concatenate([sd[None, jnp.asarray(off)], sd[P:].reshape(L - 1, k)])
-    return Identification(
-        setup, method, beta[:P], cov[:P, :P], setup.names, beta[:P], cov[:P, :P], resid_std, w,
-        cond, T, log_noise_std=None if w_log is None else 1.0 / w_log, log_offsets=offsets,
-        log_offsets_std=offsets_std, covariance_kind=kind[0], hac_bandwidth=kind[1],
+    return validated(
+        Identification(
+            setup, method, beta[:P], cov[:P, :P], setup.names, beta[:P], cov[:P, :P], resid_std,
+            w, cond, T, log_noise_std=None if w_log is None else 1.0 / w_log,
+            log_offsets=offsets, log_offsets_std=offsets_std, covariance_kind=kind[0],
+            hac_bandwidth=kind[1],
+        )
     )  # fmt: skip
+
+
+def _cv_gap(logs) -> int:
+    """Samples a fold's fit leaves out on either side of its held-out block: ``2 rate /
+    cutoff`` of preprocessed samples (the low-pass filter's memory, as :mod:`dynid.selection`
+    leaves out), the largest over the logs; 0 for samples without them."""
+    gaps = [0]
+    for smp in logs:
+        rate, cutoff = getattr(smp, "rate", math.nan), getattr(smp, "cutoff", math.nan)
+        if isinstance(rate, float | int) and isinstance(cutoff, float | int):
+            if math.isfinite(rate) and math.isfinite(cutoff) and cutoff > 0:
+                gaps.append(math.ceil(2.0 * rate / cutoff))
+    return max(gaps)
+
+
+def _with_cross_validation(
+    est, n_folds, Phi, tau, beta, cov, method, weights=None, groups=None, n_groups=1, gap=0,
+    names=None,
+):  # fmt: skip
+    """``est`` with its :func:`dynid.overfitting.cross_validate` verdict (``n_folds`` 0: none;
+    a residual model in use: none, the residual reports its own held-out figures)."""
+    if not n_folds or est.uses_residual:
+        return est
+    T = Phi.shape[0]
+    lengths = [T] if groups is None else np.bincount(np.asarray(groups), minlength=n_groups)
+    if min(lengths) < n_folds * max(2, 2 * gap + 1):
+        # too short for the blocks and their gaps: say nothing rather than a verdict on crumbs
+        return est
+    cv = cross_validate(
+        Phi, tau, beta, cov, est.setup.names if names is None else names, method,
+        weights=weights, groups=groups, n_groups=n_groups, n_folds=n_folds, gap=gap,
+    )  # fmt: skip
+    return dataclasses.replace(est, cross_validation=cv)
 
 
 class _Torques(NamedTuple):

@@ -13,6 +13,7 @@ from jaxtyping import Array, Float
 
 from dynid.friction import FrictionModel
 from dynid.lsq import NormalEquations
+from dynid.overfitting import CrossValidation
 from dynid.problem import (
     IdentificationSetup,
     StaticModel,
@@ -72,6 +73,12 @@ class Identification(eqx.Module):
       Coulomb smoothing and friction model chosen by blocked cross-validation on the log
       (:class:`dynid.selection.Selection`: every candidate's score, the choice); ``None`` when
       preprocessed samples were given.
+    * ``cross_validation``: whether the estimate overfits its log, by blocked cross-validation
+      (:class:`dynid.overfitting.CrossValidation`: held-out against in-sample RMS error per
+      joint, the spread of each parameter over the folds against its standard deviation, the
+      verdict ``.overfit``). ``None`` when turned off (``identify(..., cv_folds=0)``), with a
+      residual model in use (its own held-out figures are in ``residual``), for identified
+      drive gains and for a log without time.
     * A log without time (:func:`dynid.identify_static`, ``setup.static`` set): the base
       parameters are the gravity base, the friction (Coulomb on the friction state, offsets)
       and ``inertia.kappa`` when asked for; :meth:`predict` and :meth:`predict_std` take the
@@ -104,6 +111,7 @@ class Identification(eqx.Module):
     covariance_kind: str = eqx.field(static=True, default="white")
     hac_bandwidth: float | None = eqx.field(static=True, default=None)
     selection: Selection | None = eqx.field(static=True, default=None)
+    cross_validation: CrossValidation | None = eqx.field(static=True, default=None)
 
     @property
     def base_names(self) -> tuple[str, ...]:
@@ -210,6 +218,8 @@ class Identification(eqx.Module):
             "  residual std per joint (N m): "
             + " ".join(f"{x:.4g}" for x in np.asarray(self.residual_std))
         )
+        if self.cross_validation is not None:
+            lines.append("  " + self.cross_validation.summary())
         return "\n".join(lines)
 
     # ---------------------------------------------------------------- JSON
@@ -253,6 +263,8 @@ class Identification(eqx.Module):
             d["residual"] = self.residual.to_dict()
         if self.selection is not None:
             d["selection"] = self.selection.to_dict()
+        if self.cross_validation is not None:
+            d["cross_validation"] = self.cross_validation.to_dict()
         for k in _OPTIONAL:
             if getattr(self, k) is not None:
                 d[k] = f(getattr(self, k))
@@ -309,6 +321,9 @@ class Identification(eqx.Module):
             if d.get("residual") is None
             else ResidualFit.from_dict(d["residual"], dtype),
             selection=None if d.get("selection") is None else Selection.from_dict(d["selection"]),
+            cross_validation=None
+            if d.get("cross_validation") is None
+            else CrossValidation.from_dict(d["cross_validation"]),
             **{k: a(k) for k in _OPTIONAL if k in d},
         )
 

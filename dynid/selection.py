@@ -299,6 +299,7 @@ def fold_estimate(
     rss = yy - 2.0 * (b @ beta) + np.einsum("p,jpq,q->j", beta, G, beta)
     sigma2 = np.maximum(rss, 0.0) / (n_samples - P / n)
     w2 = 1.0 / np.maximum(sigma2, np.finfo(np.float64).tiny)
+    w2 = w2 / w2.max()  # the solution is scale-free; a noise-free joint's 1 / tiny overflows
     return _solve_scaled(np.einsum("j,jpq->pq", w2, G), w2 @ b)
 
 

@@ -68,3 +68,18 @@ def test_errors_exit_with_status_2(files, capsys, tmp_path):
     with pytest.raises(SystemExit) as e:  # argparse: unknown method
         main(["identify", "--urdf", str(urdf), "--log", str(log_a), "--out", out, "--method", "x"])
     assert e.value.code == 2
+
+
+def test_identify_prints_the_overfitting_verdict(files, capsys):
+    tmp, urdf, (log_a, _) = files
+    out = tmp / "verdict.json"
+    argv = ["identify", "--urdf", str(urdf), "--log", str(log_a), "--out", str(out), "--quiet"]
+    assert main(argv) == 0
+    text = capsys.readouterr().out
+    d = json.loads(out.read_text())["cross_validation"]
+    verdict = "OVERFIT" if d["overfit"] else "no overfitting"
+    line = next(ln for ln in text.splitlines() if "cross-validation" in ln)
+    assert line.startswith(verdict) and f"{d['n_folds']} blocks" in line, text
+    assert len(d["cv_rms"]) == len(d["in_sample_rms"]) == 6
+    assert d["mse_ratio"] > 0 and isinstance(d["unstable"], list)
+    print(line)
