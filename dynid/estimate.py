@@ -157,8 +157,9 @@ def identify(
     ``cv_folds`` (default 5; ``0``: off): the blocked cross-validation of the estimate on that
     many contiguous blocks of each log, whose verdict on overfitting is
     ``Identification.cross_validation`` (:mod:`dynid.overfitting`: held-out against in-sample
-    error, each parameter's spread over the folds against its standard deviation; a
-    ``"physical"`` estimate is cross-validated with WLS). For preprocessed samples
+    error and each parameter's spread over the folds against their exact law under the fit's
+    noise model, the share of the noise the fit absorbs; a ``"physical"`` estimate is
+    cross-validated with WLS). For preprocessed samples
     (:class:`dynid.Samples`) a fold's fit leaves out ``2 rate / cutoff`` samples on either side
     of its held-out block, which the low-pass filter correlates with it.
     Raises ``ValueError`` for wrong shapes, NaN or inf (naming the column and the first bad

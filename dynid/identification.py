@@ -75,10 +75,10 @@ class Identification(eqx.Module):
       preprocessed samples were given.
     * ``cross_validation``: whether the estimate overfits its log, by blocked cross-validation
       (:class:`dynid.overfitting.CrossValidation`: held-out against in-sample RMS error per
-      joint, the spread of each parameter over the folds against its standard deviation, the
-      verdict ``.overfit``). ``None`` when turned off (``identify(..., cv_folds=0)``), with a
-      residual model in use (its own held-out figures are in ``residual``), for identified
-      drive gains and for a log without time.
+      joint, the spread of each parameter over the folds against its law under the noise model,
+      the share of the noise the fit absorbs, the verdict ``.overfit``). ``None`` when turned
+      off (``identify(..., cv_folds=0)``), with a residual model in use (its own held-out
+      figures are in ``residual``), for identified drive gains and for a log without time.
     * A log without time (:func:`dynid.identify_static`, ``setup.static`` set): the base
       parameters are the gravity base, the friction (Coulomb on the friction state, offsets)
       and ``inertia.kappa`` when asked for; :meth:`predict` and :meth:`predict_std` take the

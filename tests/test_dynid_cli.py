@@ -77,9 +77,11 @@ def test_identify_prints_the_overfitting_verdict(files, capsys):
     assert main(argv) == 0
     text = capsys.readouterr().out
     d = json.loads(out.read_text())["cross_validation"]
-    verdict = "OVERFIT" if d["overfit"] else "no overfitting"
     line = next(ln for ln in text.splitlines() if "cross-validation" in ln)
-    assert line.startswith(verdict) and f"{d['n_folds']} blocks" in line, text
-    assert len(d["cv_rms"]) == len(d["in_sample_rms"]) == 6
-    assert d["mse_ratio"] > 0 and isinstance(d["unstable"], list)
     print(line)
+    # the true model on a clean simulated log (one trajectory period, the 10 Hz filter): the
+    # folds' held-out error is many times the in-sample one, as their covariances predict
+    assert not d["overfit"] and line.startswith("no overfitting"), text
+    assert d["mse_ratio"] <= d["ratio_limit"] and d["unstable"] == [] and not d["fits_noise"]
+    assert f"{d['n_folds']} blocks" in line
+    assert len(d["cv_rms"]) == len(d["in_sample_rms"]) == 6

@@ -19,6 +19,7 @@ SCRIPTS = {
     "dynid_sampling": "effect of each sampling impairment",
     "dynid_transmission_evidence": "coupled-wrist TX90 motor-side logs, drive gains",
     "dynid_covariance_evidence": "base-parameter covariance coverage, impairment sweep",
+    "dynid_overfitting_evidence": "overfitting verdict: false alarms (true model), detection",
 }
 
 if __name__ == "__main__":
