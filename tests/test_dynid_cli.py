@@ -68,3 +68,20 @@ def test_errors_exit_with_status_2(files, capsys, tmp_path):
     with pytest.raises(SystemExit) as e:  # argparse: unknown method
         main(["identify", "--urdf", str(urdf), "--log", str(log_a), "--out", out, "--method", "x"])
     assert e.value.code == 2
+
+
+def test_identify_prints_the_overfitting_verdict(files, capsys):
+    tmp, urdf, (log_a, _) = files
+    out = tmp / "verdict.json"
+    argv = ["identify", "--urdf", str(urdf), "--log", str(log_a), "--out", str(out), "--quiet"]
+    assert main(argv) == 0
+    text = capsys.readouterr().out
+    d = json.loads(out.read_text())["cross_validation"]
+    line = next(ln for ln in text.splitlines() if "cross-validation" in ln)
+    print(line)
+    # the true model on a clean simulated log (one trajectory period, the 10 Hz filter): the
+    # folds' held-out error is many times the in-sample one, as their covariances predict
+    assert not d["overfit"] and line.startswith("no overfitting"), text
+    assert d["mse_ratio"] <= d["ratio_limit"] and d["unstable"] == [] and not d["fits_noise"]
+    assert f"{d['n_folds']} blocks" in line
+    assert len(d["cv_rms"]) == len(d["in_sample_rms"]) == 6
