@@ -328,10 +328,10 @@ def _group_fold_fit(Phi, tau, mask, groups, n_groups: int, method: str):
     return weighted_least_squares(A, y, groups=g, n_groups=n_groups + 1).wls.beta
 
 
-_group_fold_fits = jax.jit(
-    jax.vmap(_group_fold_fit, in_axes=(None, None, 0, None, None, None)),
-    static_argnames=("n_groups", "method"),
-)
+# One fold at a time, not vmapped over the folds: a vmapped solve batches LAPACK's
+# triangular solves, and on jaxlib 0.10.2 that program hung (every thread waiting) in a
+# several-log identification; the per-fold program is the one the full fit already runs.
+_group_fold_fit_jit = jax.jit(_group_fold_fit, static_argnames=("n_groups", "method"))
 
 
 def _fold_estimates(Phi, tau, train, method, groups, n_groups) -> np.ndarray:
@@ -339,11 +339,12 @@ def _fold_estimates(Phi, tau, train, method, groups, n_groups) -> np.ndarray:
     K = train.shape[0]
     P = Phi.shape[-1]
     if groups is not None and n_groups > 1:
-        betas = _group_fold_fits(
-            jnp.asarray(Phi), jnp.asarray(tau), jnp.asarray(train), jnp.asarray(groups),
-            n_groups, method,
-        )  # fmt: skip
-        return np.asarray(betas, np.float64)
+        Phi_j, tau_j, groups_j = jnp.asarray(Phi), jnp.asarray(tau), jnp.asarray(groups)
+        betas = [
+            _group_fold_fit_jit(Phi_j, tau_j, jnp.asarray(train[k]), groups_j, n_groups, method)
+            for k in range(K)
+        ]
+        return np.asarray(jnp.stack(betas), np.float64)
     out = np.full((K, P), np.nan)
     for k in range(K):
         A, y = Phi[train[k]], tau[train[k]]
