@@ -157,17 +157,13 @@ def _block_chi2(problem: Problem, est: Estimate):
     step 6; ``chi2`` of all six rows, the estimate's own under the problem's noise), in numpy;
     ``None`` where the problem's poses are not those of the estimate (a time model pairs them
     anew)."""
-    from .se3 import numpy_adjoint, numpy_inverse, numpy_log
+    from .losses import numpy_residuals
+    from .se3 import numpy_adjoint, numpy_inverse
 
     if problem.timing is not None:
         return None
     X = np.asarray(est.X, np.float64)
-    A, B = np.asarray(problem.A, np.float64), np.asarray(problem.B, np.float64)
-    if problem.absolute:
-        Z = np.asarray(est.Z, np.float64)
-        e = numpy_log(numpy_inverse(Z @ B) @ A @ X)
-    else:
-        e = numpy_log(numpy_inverse(A @ X) @ X @ B)
+    e = numpy_residuals(X, est.Z if problem.absolute else None, problem.A, problem.B)
     SA, SB = (np.asarray(S, np.float64) for S in problem.noise.covariances(problem.n, np.float64))
     Ad = numpy_adjoint(numpy_inverse(X))
     S = Ad @ SA @ Ad.T + SB

@@ -408,11 +408,9 @@ def _posterior_entry(stats: dict) -> dict:
 
 
 def _residual_summary(X, Z, A, B) -> dict:
-    from .se3 import numpy_inverse, numpy_log
+    from .losses import numpy_residuals
 
-    # e_k = log((Z B_k)^-1 A_k X), in numpy: a summary is not worth a compiled program
-    X, Z, A, B = (np.asarray(T, np.float64) for T in (X, Z, A, B))
-    e = numpy_log(numpy_inverse(Z @ B) @ A @ X)
+    e = numpy_residuals(X, Z, A, B)  # e_k = log((Z B_k)^-1 A_k X)
     rot = np.rad2deg(np.linalg.norm(e[:, 3:], axis=1))
     tr = 1e3 * np.linalg.norm(e[:, :3], axis=1)
     return {

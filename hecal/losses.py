@@ -51,6 +51,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 import jaxlie
+import numpy as np
 from jaxtyping import Array, Float
 
 from .noise import NoiseModel
@@ -64,6 +65,7 @@ from .se3 import inverse_rt as _inv_rt
 from .se3 import log_rt as _log_rt
 from .se3 import mm as _mm
 from .se3 import mv as _mv
+from .se3 import numpy_inverse, numpy_log
 from .se3 import pose as _pose
 from .se3 import so3_log as _so3_log
 from .se3 import split as _split
@@ -71,6 +73,7 @@ from .se3 import split as _split
 __all__ = [
     "motion_residuals",
     "absolute_residuals",
+    "numpy_residuals",
     "residual_covariances",
     "whitened_residuals",
     "weighted_residuals",
@@ -154,6 +157,16 @@ def absolute_residuals(
     """``e_k = log((Z B_k)^-1 A_k X)`` for absolute poses; zero when ``A_k X = Z B_k``."""
     left = _inv_rt(*_compose(*_split(Z), *_split(B)))
     return _log_rt(*_compose(*left, *_compose(*_split(A), *_split(X))))
+
+
+def numpy_residuals(X, Z, A, B) -> np.ndarray:
+    """:func:`absolute_residuals` (``Z`` given) or :func:`motion_residuals` (``Z is None``) in
+    numpy float64, for summaries and warnings at the boundary, which are not worth a compiled
+    program each: ``(N, 6)``, translation first."""
+    X, A, B = (np.asarray(T, np.float64) for T in (X, A, B))
+    if Z is None:
+        return numpy_log(numpy_inverse(A @ X) @ X @ B)
+    return numpy_log(numpy_inverse(np.asarray(Z, np.float64) @ B) @ A @ X)
 
 
 def residual_covariances(
