@@ -20,15 +20,15 @@ demo: $(STAMP)
 	$(BIN)/python -m experiments default
 
 # No persistent compilation cache for the tests: each worker compiles its own programs (the
-# caches' own behaviour is tested in tests/test_hecal_programs.py). No rerun of any kind: a
+# caches' own behaviour is tested in tests/hecal/test_hecal_programs.py). No rerun of any kind: a
 # worker that dies fails the run, so a crash is seen, never hidden.
 test: $(STAMP)
-	$(BIN)/ruff check hecal dynid experiments benchmarks validation tests
+	$(BIN)/ruff check robocal hecal dynid experiments benchmarks validation tests
 	$(BIN)/python -m pytest -q -n 2 --durations=20 tests --nbmake notebooks
 
 lint: $(STAMP)
-	$(BIN)/ruff check hecal dynid experiments benchmarks validation tests
-	$(BIN)/ruff format --check hecal dynid experiments benchmarks validation tests
+	$(BIN)/ruff check robocal hecal dynid experiments benchmarks validation tests
+	$(BIN)/ruff format --check robocal hecal dynid experiments benchmarks validation tests
 
 bench: $(STAMP)
 	$(BIN)/python -m benchmarks all

@@ -63,7 +63,7 @@ def listen(event, duration, **kw):
 jax.monitoring.register_event_duration_secs_listener(listen)
 job, out, args = sys.argv[1], sys.argv[2], sys.argv[3:]
 if job == "cli":
-    from hecal.cli import main
+    from hecal.cli.commands import main
     rc = main(args)
 elif job == "notebook":
     import jax, numpy as np
@@ -93,8 +93,8 @@ def _write_inputs(folder: Path) -> None:
 
     jax.config.update("jax_enable_x64", True)
     import dynid
-    from hecal import synthetic
-    from hecal.io import write_pose_csv
+    from hecal.data import synthetic
+    from hecal.data.io import write_pose_csv
 
     for n in (20, 45):
         p = synthetic.sample_problem(

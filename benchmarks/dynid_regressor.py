@@ -1,7 +1,8 @@
 """Benchmark: dynid's batched, jitted regressor and inverse dynamics against Pinocchio.
 
 Same process, same robot (the shipped Staubli TX90; Pinocchio reads the URDF that
-``dynid.urdf.robot_to_urdf`` writes for it, and the script first checks that both give the same
+``dynid.model.urdf.robot_to_urdf`` writes for it, and the script first checks that both give the
+same
 torques), same 100,000 random states, float64:
 
 * ``robot.regressor`` (N x 6 x 84) vs a Python loop over ``pin.computeJointTorqueRegressor``
@@ -16,7 +17,8 @@ torques), same 100,000 random states, float64:
   preallocated chunk ``[W | tau]`` of ``--pin-chunk`` samples, the armature and friction columns
   ``[qdd, qd, sgn qd, 1]`` and the torques filled for the whole chunk at once, one BLAS
   ``W^T W`` per chunk (its BLAS on as many threads as OpenBLAS is given). Ours runs a long log
-  as ``dynid.dynamics.NE_PARTS_CPU`` (2) concurrent parts, one core each; its time on one core
+  as ``dynid.dynamics.batched.NE_PARTS_CPU`` (2) concurrent parts, one core each; its time on one
+  core
   (one part) is shown beside. The per-sample loop ``A += W_i^T W_i`` (inertial columns only) is
   shown too.
 
@@ -37,8 +39,8 @@ import jax.numpy as jnp
 import numpy as np
 
 import dynid
-from dynid import dynamics as R
-from dynid.urdf import robot_to_urdf
+from dynid.dynamics import batched as R
+from dynid.model.urdf import robot_to_urdf
 
 
 def _best(f, repeat):
@@ -157,7 +159,7 @@ def main(argv=None) -> dict:
     chunk = args.chunk or (R.NE_CHUNK_CPU if jax.default_backend() == "cpu" else R.NE_CHUNK_OTHER)
     pin_chunk = args.pin_chunk
     res["ne_compile_s"] = _compile_time(
-        R._normal_equations,
+        R.chunked_normal_equations,
         robot,
         qj,
         qdj,

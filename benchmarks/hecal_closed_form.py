@@ -28,7 +28,8 @@ import jax.numpy as jnp
 import numpy as np
 
 import hecal
-from hecal import synthetic
+import robocal
+from hecal.data import synthetic
 
 CV_METHODS = ("tsai", "park", "horaud", "andreff", "daniilidis")
 
@@ -51,13 +52,13 @@ def _problems(n_problems: int, n_poses: int, seed: int = 0):
     )
     p = draw(keys)
     # eye-in-hand reading of A X = Z B: T_base_gripper = A, T_cam_target = B^-1
-    return np.asarray(p.A), np.asarray(hecal.lie.inverse(p.B)), np.asarray(p.X)
+    return np.asarray(p.A), np.asarray(robocal.lie.inverse(p.B)), np.asarray(p.X)
 
 
 def _errors(X, X_true) -> str:
     """Median rotation (deg) / translation (mm) error of X over the problems."""
-    r = np.rad2deg(np.median(np.asarray(hecal.lie.rotation_error(X, X_true))))
-    t = 1e3 * np.median(np.asarray(hecal.lie.translation_error(X, X_true)))
+    r = np.rad2deg(np.median(np.asarray(robocal.lie.rotation_error(X, X_true))))
+    t = 1e3 * np.median(np.asarray(robocal.lie.translation_error(X, X_true)))
     return f"{r:.4f}/{t:.3f}"
 
 
@@ -121,7 +122,7 @@ def bench_many(cv2, n_problems: int, n_poses: int, cv_calls: int, repeat: int) -
         f"(ratio on these); ours on {n_poses - 1} consecutive motions beside"
     )
     _header()
-    for m in hecal.AXXB_METHODS:
+    for m in hecal.batch.AXXB_METHODS:
         _row(cv2, m, Tbg, Tct, X_true, cv_calls, repeat)
     print(
         f"OpenCV timed on the first {min(cv_calls, n_problems)} problems and scaled to "
@@ -134,7 +135,7 @@ def bench_large(cv2, n_poses: int, repeat: int) -> None:
     k = n_poses * (n_poses - 1) // 2
     print(f"(b) one problem of N = {n_poses} poses: all {k} pairs for both")
     _header()
-    for m in hecal.AXXB_METHODS:
+    for m in hecal.batch.AXXB_METHODS:
         _row(cv2, m, Tbg[0], Tct[0], X_true[0], 1, repeat)
 
 

@@ -10,7 +10,8 @@ synthetic pose files of ``N`` poses written first, in a fresh cache folder
 * ``after the first run``: a new process for each ``N`` (20 to 200, none of them but the
   first seen before): one size bucket serves them all, its programs are loaded;
 * ``no cache``: ``ROBOCAL_JAX_CACHE=off``, what every call cost before the caches;
-* ``warm``: ``hecal.cli.main`` called again in the same process (a notebook) with another ``N``.
+* ``warm``: ``hecal.cli.commands.main`` called again in the same process (a notebook) with another
+  ``N``.
 
 Absolute times depend on the machine and its load; the aim it checks (under 5 s after the
 first run, under 1 s warm) is for 2 cores.
@@ -33,7 +34,7 @@ NOISE = ["--noise-rot-A", "5e-4", "--noise-trans-A", "5e-4",
 
 WARM = """
 import sys, time
-from hecal.cli import main
+from hecal.cli.commands import main
 folder, sizes = sys.argv[1], [int(n) for n in sys.argv[2:]]
 def run(n):
     main(["calibrate", "--robot", f"{folder}/robot{n}.csv", "--tracker", f"{folder}/tracker{n}.csv",
@@ -50,8 +51,8 @@ def _files(folder: Path, sizes) -> None:
     import jax
     import numpy as np
 
-    from hecal import synthetic
-    from hecal.io import write_pose_csv
+    from hecal.data import synthetic
+    from hecal.data.io import write_pose_csv
 
     jax.config.update("jax_enable_x64", True)
     for n in sizes:

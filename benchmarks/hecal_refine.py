@@ -6,7 +6,7 @@ protocol generator of ``validation.hecal_refine_evidence``: tracker noise 2 mrad
 
 * ours: ``jit(vmap(closed form (Shah, A X = Z B) + Levenberg-Marquardt refinement with the
   Laplace covariance))`` over all problems at once (float64), with the generating per-pose
-  noise covariances; and the same with ``hecal.ml.refine_fast`` (the batched solver of the
+  noise covariances; and the same with ``hecal.ml.refine.refine_fast`` (the batched solver of the
   same ML problem) and the Laplace covariance at its optimum;
 * OpenCV: a Python loop over ``cv2.calibrateHandEye`` (Park, closed form only, no covariance),
   timed on ``--loop-samples`` problems and scaled to ``--n`` (said in the output).
@@ -26,10 +26,12 @@ import jax.numpy as jnp
 import numpy as np
 
 import hecal
-from hecal import axzb, lie, losses
-from hecal.bound import laplace_covariance
-from hecal.ml import refine_arrays, refine_fast
-from hecal.noise import NoiseModel, inverted
+from hecal.closed_form import axzb
+from hecal.ml import losses
+from hecal.ml.bound import laplace_covariance
+from hecal.ml.noise import NoiseModel, inverted
+from hecal.ml.refine import refine_arrays, refine_fast
+from robocal import lie
 from validation.hecal_refine_evidence import opencv_trial
 
 

@@ -5,7 +5,7 @@ ours alone (no peer, so it runs where Pinocchio is not installed, e.g. a GPU mac
 reports the throughput on whatever device JAX runs on (``JAX_PLATFORMS``), compile time apart.
 
 Run: ``.venv/bin/python -m benchmarks.normal_equations [--n 100000] [--chunk C]`` (default: the
-builder's own chunk for the device, ``dynid.dynamics.NE_CHUNK_CPU`` or ``NE_CHUNK_OTHER``)
+builder's own chunk for the device, ``dynid.dynamics.batched.NE_CHUNK_CPU`` or ``NE_CHUNK_OTHER``)
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ def main(argv=None) -> dict:
     args = ap.parse_args(argv)
 
     import dynid
-    from dynid import dynamics as D
+    from dynid.dynamics import batched as D
 
     if args.chunk is None:
         args.chunk = D.NE_CHUNK_CPU if jax.default_backend() == "cpu" else D.NE_CHUNK_OTHER

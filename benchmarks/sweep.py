@@ -1,7 +1,7 @@
 """Benchmark: 100,000 hand-eye trials at N = 20 through the sweep engine, against OpenCV.
 
 Ours: the full engine path (draw, Park-Martin closed form, maximum-likelihood refinement of (X, Z)
-by ``hecal.ml.refine_fast``, errors, chunked jit + vmap, zarr writes with completion records)
+by ``hecal.ml.refine.refine_fast``, errors, chunked jit + vmap, zarr writes with completion records)
 on one cell of the default rig.
 Peer: ``cv2.calibrateHandEye`` (Park, closed form only) looped over the measured poses of the same
 trials, timed on a subset (``--subset``, default 2,000 trials) and scaled to the full count (printed
@@ -35,8 +35,8 @@ def main(argv=None) -> dict:
     import jax.numpy as jnp
 
     from experiments.engine import make_plan, run
-    from experiments.handeye import HandEyeTask, draw, opencv_estimate
     from experiments.spec import spec_from_dict
+    from experiments.tasks.handeye import HandEyeTask, draw, opencv_estimate
 
     spec = spec_from_dict(dict(
         name="bench_sweep", seed=1, trials=args.trials, chunk_size=args.chunk,

@@ -8,96 +8,114 @@ inertia and friction (viscous, Coulomb, offset).
 Modules, bottom layer first (each imports only modules of its own or earlier bullets, never
 later ones; tests/test_layers.py checks that the imports form no cycle):
 
-* :mod:`dynid.inertia` inertial algebra and poses (numpy); :mod:`dynid.physical` log-Cholesky
-  coordinates; :mod:`dynid.transmission` gear ratios and coupling of the motors;
-  :mod:`dynid.friction` friction columns; :mod:`dynid.hac` the covariance of least squares
-  for residuals correlated in time; :mod:`dynid.lsq` normal equations and (weighted) least
+* :mod:`dynid.model.inertia` inertial algebra and poses (numpy); :mod:`dynid.model.physical`
+  log-Cholesky coordinates; :mod:`dynid.model.transmission` gear ratios and coupling of the motors;
+  :mod:`dynid.model.friction` friction columns; :mod:`robocal.hac` the covariance of least squares
+  for residuals correlated in time; :mod:`robocal.lsq` normal equations and (weighted) least
   squares;
-* :mod:`dynid.kernels` single-sample kernels, :mod:`dynid.chain` the serial-chain fast path,
-  :mod:`dynid.dynamics` the batched functions; :mod:`dynid.robot` the model (:class:`Robot`);
-* loaders: :mod:`dynid.tree`, :mod:`dynid.urdf`, :mod:`dynid.dh`, :mod:`dynid.models`;
-* :mod:`dynid.base` base parameters; :mod:`dynid.excitation`, :mod:`dynid.log`,
-  :mod:`dynid.samples` (preprocessing);
-* identification: :mod:`dynid.problem` (setup, regressor, checks), :mod:`dynid.residual` (a
-  high-order neural residual beside the rigid body), :mod:`dynid.selection` (cutoff, Coulomb
-  smoothing and friction model by blocked cross-validation), :mod:`dynid.overfitting` (the
-  overfitting verdict by blocked cross-validation), :mod:`dynid.identification`
-  (the result), :mod:`dynid.physical_fit`, :mod:`dynid.estimate` (:func:`identify`),
-  :mod:`dynid.quasistatic` (:func:`identify_static`: logs without time, gravity and friction),
-  :mod:`dynid.posterior`; :mod:`dynid.cli`.
+* :mod:`dynid.dynamics.kernels` single-sample kernels, :mod:`dynid.dynamics.chain` the serial-chain
+  fast path, :mod:`dynid.dynamics.batched` the batched functions; :mod:`dynid.model.robot` the model
+  (:class:`Robot`);
+* loaders: :mod:`dynid.model.tree`, :mod:`dynid.model.urdf`, :mod:`dynid.model.dh`,
+  :mod:`dynid.models`;
+* :mod:`dynid.model.base` base parameters; :mod:`dynid.data.excitation`, :mod:`dynid.data.log`,
+  :mod:`dynid.data.samples` (preprocessing);
+* identification: :mod:`dynid.identification.setup` (setup, regressor, checks),
+  :mod:`dynid.identification.residual` (a high-order neural residual beside the rigid body),
+  :mod:`dynid.identification.selection` (cutoff, Coulomb smoothing and friction model by blocked
+  cross-validation), :mod:`dynid.identification.overfitting` (the overfitting verdict by blocked
+  cross-validation), :mod:`dynid.identification.result` (the result),
+  :mod:`dynid.identification.physical_fit`, :mod:`dynid.identification.pipeline` (:func:`identify`),
+  :mod:`dynid.identification.quasistatic` (:func:`identify_static`: logs without time, gravity and
+  friction), :mod:`dynid.identification.posterior`; :mod:`dynid.cli`.
 """
 
 from typing import TYPE_CHECKING
 
 # hecal first: it sets the XLA flag this jaxlib's results need before jax starts a backend
-from hecal.lazy import attribute as _attribute
+from robocal.lazy import attribute as _attribute
 
-#: each public name and the module that defines it (imported when first read: hecal.lazy)
+#: each public name and the module that defines it (imported when first read: robocal.lazy)
 _EXPORTS = {
-    "Robot": ".robot",
+    "Robot": ".model.robot",
     "models": ".models",
-    "robot_from_urdf": ".urdf",
-    "robot_from_dh": ".dh",
-    "robot_to_urdf": ".urdf",
-    "base_parameters": ".base",
-    "BaseParameters": ".base",
-    "NormalEquations": ".lsq",
-    "forward_kinematics": ".dynamics",
-    "jacobian": ".dynamics",
-    "inverse_dynamics": ".dynamics",
-    "regressor": ".dynamics",
-    "regressor_normal_equations": ".dynamics",
-    "mass_matrix": ".dynamics",
-    "gravity": ".dynamics",
-    "coriolis": ".dynamics",
-    "coriolis_matrix": ".dynamics",
-    "forward_dynamics": ".dynamics",
-    "normal_equations": ".lsq",
-    "least_squares": ".lsq",
-    "LeastSquares": ".lsq",
-    "weighted_least_squares": ".lsq",
-    "WeightedLeastSquares": ".lsq",
-    "fourier_trajectory": ".excitation",
-    "FourierTrajectory": ".excitation",
-    "load_gaz_trajectory": ".excitation",
-    "optimize_excitation": ".excitation",
-    "ExcitationResult": ".excitation",
-    "JointLog": ".log",
-    "SamplingModel": ".log",
-    "simulate_controller_log": ".log",
-    "preprocess": ".samples",
-    "estimate_torque_delay": ".samples",
-    "Samples": ".samples",
-    "identify": ".estimate",
-    "identify_static": ".quasistatic",
-    "Identification": ".identification",
-    "NotExcitedError": ".problem",
-    "TorqueUnitError": ".problem",
-    "identification_setup": ".problem",
-    "identification_posterior": ".posterior",
-    "IdentificationPosterior": ".posterior",
-    "FrictionModel": ".friction",
-    "friction_model": ".friction",
-    "relative_error": ".estimate",
-    "rmse": ".estimate",
-    "HighOrderResidual": ".residual",
-    "ResidualFit": ".residual",
-    "ResidualNotHelpfulWarning": ".residual",
-    "OnlineResidual": ".residual",
-    "online_residual": ".residual",
-    "online_step": ".residual",
-    "Transmission": ".transmission",
-    "select_defaults": ".selection",
-    "Selection": ".selection",
-    "CrossValidation": ".overfitting",
-    "cross_validate": ".overfitting",
+    "robot_from_urdf": ".model.urdf",
+    "robot_from_dh": ".model.dh",
+    "robot_to_urdf": ".model.urdf",
+    "base_parameters": ".model.base",
+    "BaseParameters": ".model.base",
+    "NormalEquations": "robocal.lsq",
+    "forward_kinematics": ".dynamics.batched",
+    "jacobian": ".dynamics.batched",
+    "inverse_dynamics": ".dynamics.batched",
+    "regressor": ".dynamics.batched",
+    "regressor_normal_equations": ".dynamics.batched",
+    "mass_matrix": ".dynamics.batched",
+    "gravity": ".dynamics.batched",
+    "coriolis": ".dynamics.batched",
+    "coriolis_matrix": ".dynamics.batched",
+    "forward_dynamics": ".dynamics.batched",
+    "normal_equations": "robocal.lsq",
+    "least_squares": "robocal.lsq",
+    "LeastSquares": "robocal.lsq",
+    "weighted_least_squares": "robocal.lsq",
+    "WeightedLeastSquares": "robocal.lsq",
+    "fourier_trajectory": ".data.excitation",
+    "FourierTrajectory": ".data.excitation",
+    "load_gaz_trajectory": ".data.excitation",
+    "optimize_excitation": ".data.excitation",
+    "ExcitationResult": ".data.excitation",
+    "JointLog": ".data.log",
+    "SamplingModel": ".data.log",
+    "simulate_controller_log": ".data.log",
+    "preprocess": ".data.samples",
+    "estimate_torque_delay": ".data.samples",
+    "Samples": ".data.samples",
+    "identify": ".identification.pipeline",
+    "identify_static": ".identification.quasistatic",
+    "Identification": ".identification.result",
+    "NotExcitedError": ".identification.setup",
+    "TorqueUnitError": ".identification.setup",
+    "identification_setup": ".identification.setup",
+    "identification_posterior": ".identification.posterior",
+    "IdentificationPosterior": ".identification.posterior",
+    "FrictionModel": ".model.friction",
+    "friction_model": ".model.friction",
+    "relative_error": ".identification.pipeline",
+    "rmse": ".identification.pipeline",
+    "HighOrderResidual": ".identification.residual",
+    "ResidualFit": ".identification.residual",
+    "ResidualNotHelpfulWarning": ".identification.residual",
+    "OnlineResidual": ".identification.residual",
+    "online_residual": ".identification.residual",
+    "online_step": ".identification.residual",
+    "Transmission": ".model.transmission",
+    "select_defaults": ".identification.selection",
+    "Selection": ".identification.selection",
+    "CrossValidation": ".identification.overfitting",
+    "cross_validate": ".identification.overfitting",
 }
 
 if TYPE_CHECKING:
+    from robocal.lsq import (
+        least_squares,
+        LeastSquares,
+        normal_equations,
+        NormalEquations,
+        weighted_least_squares,
+        WeightedLeastSquares,
+    )
     from dynid import models
-    from dynid.base import BaseParameters, base_parameters
-    from dynid.dh import robot_from_dh
-    from dynid.dynamics import (
+    from dynid.data.excitation import (
+        ExcitationResult,
+        fourier_trajectory,
+        FourierTrajectory,
+        load_gaz_trajectory,
+        optimize_excitation,
+    )
+    from dynid.data.log import JointLog, SamplingModel, simulate_controller_log
+    from dynid.data.samples import estimate_torque_delay, preprocess, Samples
+    from dynid.dynamics.batched import (
         coriolis,
         coriolis_matrix,
         forward_dynamics,
@@ -109,42 +127,27 @@ if TYPE_CHECKING:
         regressor,
         regressor_normal_equations,
     )
-    from dynid.lsq import (
-        LeastSquares,
-        NormalEquations,
-        WeightedLeastSquares,
-        least_squares,
-        normal_equations,
-        weighted_least_squares,
-    )
-    from dynid.robot import Robot
-    from dynid.urdf import robot_from_urdf, robot_to_urdf
-    from dynid.estimate import identify, relative_error, rmse
-    from dynid.excitation import (
-        ExcitationResult,
-        FourierTrajectory,
-        fourier_trajectory,
-        load_gaz_trajectory,
-        optimize_excitation,
-    )
-    from dynid.friction import FrictionModel, friction_model
-    from dynid.identification import Identification
-    from dynid.log import JointLog, SamplingModel, simulate_controller_log
-    from dynid.overfitting import CrossValidation, cross_validate
-    from dynid.posterior import IdentificationPosterior, identification_posterior
-    from dynid.problem import NotExcitedError, TorqueUnitError, identification_setup
-    from dynid.quasistatic import identify_static
-    from dynid.residual import (
+    from dynid.identification.overfitting import cross_validate, CrossValidation
+    from dynid.identification.pipeline import identify, relative_error, rmse
+    from dynid.identification.posterior import identification_posterior, IdentificationPosterior
+    from dynid.identification.quasistatic import identify_static
+    from dynid.identification.residual import (
         HighOrderResidual,
+        online_residual,
+        online_step,
         OnlineResidual,
         ResidualFit,
         ResidualNotHelpfulWarning,
-        online_residual,
-        online_step,
     )
-    from dynid.samples import Samples, estimate_torque_delay, preprocess
-    from dynid.selection import Selection, select_defaults
-    from dynid.transmission import Transmission
+    from dynid.identification.result import Identification
+    from dynid.identification.selection import select_defaults, Selection
+    from dynid.identification.setup import identification_setup, NotExcitedError, TorqueUnitError
+    from dynid.model.base import base_parameters, BaseParameters
+    from dynid.model.dh import robot_from_dh
+    from dynid.model.friction import friction_model, FrictionModel
+    from dynid.model.robot import Robot
+    from dynid.model.transmission import Transmission
+    from dynid.model.urdf import robot_from_urdf, robot_to_urdf
 
 __all__ = list(_EXPORTS)
 

@@ -4,11 +4,12 @@
     dynid validate --urdf robot.urdf --params params.json --log other.csv
 
 Logs are CSV files with a header ``t, q1..qn, tau1..taun[, qd1..qdn]`` (s, rad, N m, rad/s; see
-:func:`dynid.log.read_csv`), or a folder in Gaz et al.'s format (``measured_*.txt``). Both
+:func:`dynid.data.log.read_csv`), or a folder in Gaz et al.'s format (``measured_*.txt``). Both
 commands preprocess the log with :func:`dynid.preprocess` (``--cutoff``, ``--velocity``); give
 ``validate`` the same options as ``identify``. The output JSON is
 :meth:`dynid.Identification.to_json`; ``identify`` also prints whether the estimate overfits the
-log (blocked cross-validation, :mod:`dynid.overfitting`; ``--cv-folds 0`` turns it off).
+log (blocked cross-validation, :mod:`dynid.identification.overfitting`; ``--cv-folds 0`` turns it
+off).
 Errors print one line to stderr and exit with status 2.
 """
 
@@ -20,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hecal.runtime import package_version
+from robocal.runtime import package_version
 
 __all__ = ["main"]
 
@@ -63,61 +64,7 @@ def _parser() -> argparse.ArgumentParser:
     common(val)
     val.add_argument("--params", required=True, help="JSON written by 'dynid identify'")
 
-    cand = sub.add_parser(
-        "candidates",
-        help="candidate robot poses for 'hecal plan': a workspace about a nominal posture, "
-        "visible to the tracker, reached within the joint limits (inverse kinematics)",
-    )
-    cand.add_argument("--workspace", required=True, help="workspace JSON (hecal plan's format)")
-    cand.add_argument("--prior", default=None, help="hecal calibrate's JSON or {X, Z} (tracker)")
-    cand.add_argument("--urdf", default=None, help="robot description (default: the TX90)")
-    cand.add_argument("--frame", default="flange", help="the gripper frame of the robot")
-    cand.add_argument("--margin-deg", type=float, default=0.0, help="distance from the limits")
-    cand.add_argument("--out", required=True, help="accepted poses, JSON list of 4x4 (m)")
-    cand.add_argument("--rejected", default=None, help="JSON of each refused pose and why")
-    cand.add_argument("--quiet", action="store_true", help="no progress output")
     return p
-
-
-def _candidates(args) -> int:
-    """``dynid candidates``: hecal.workspace's candidates with dynid.ik's reachability."""
-    import json
-
-    import dynid
-    import hecal
-    from dynid.ik import Reachability
-    from hecal.workspace import workspace_from_dict
-
-    doc = json.loads(Path(args.workspace).read_text())
-    robot = dynid.robot_from_urdf(args.urdf) if args.urdf else dynid.models.tx90()
-    if "q_nominal" not in doc:
-        raise ValueError(
-            "--workspace needs q_nominal, the nominal posture (rad, one per joint), to start the "
-            "inverse kinematics from."
-        )
-    q0 = np.asarray(doc["q_nominal"], float)
-    if "T_base_nominal" not in doc:
-        doc["T_base_nominal"] = np.asarray(robot.frame_pose(q0, args.frame)).tolist()
-    X = Z = None
-    if args.prior:
-        prior = json.loads(Path(args.prior).read_text())
-        if "transforms" in prior:
-            X, Z = prior["transforms"]["X"]["matrix"], prior["transforms"]["Z"]["matrix"]
-        else:
-            X, Z = prior["X"], prior["Z"]
-    ws, view, opts = workspace_from_dict(doc, X, Z)
-    reach = Reachability(robot, q0, frame=args.frame, margin=np.deg2rad(args.margin_deg))
-    cand = hecal.candidate_poses(ws, view, reach, **opts)
-    hecal.write_pose_json(args.out, cand.T_base_gripper)
-    if args.rejected:
-        refused = [
-            {"pose": T.tolist(), "reason": r}
-            for T, r in zip(cand.generated, cand.reasons, strict=True)
-            if r
-        ]
-        Path(args.rejected).write_text(json.dumps(refused, indent=1))
-    _say(args, f"{cand.summary()}; wrote {args.out}")
-    return 0
 
 
 def _load(args):
@@ -191,7 +138,7 @@ def _identify(args) -> int:
         print(
             f"warning: the physical estimate stopped after {est.n_steps} Newton steps with a "
             f"certified gap of {est.duality_gap:.3g} (whitened cost units; converged below "
-            "dynid.physical_fit.COST_TOL): raise max_steps in dynid.identify",
+            "dynid.identification.physical_fit.COST_TOL): raise max_steps in dynid.identify",
             file=sys.stderr,
         )
     if not to_stdout:
@@ -227,8 +174,6 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.command == "identify":
             return _identify(args)
-        if args.command == "candidates":
-            return _candidates(args)
         return _validate(args)
     except (ValueError, TypeError, OSError) as e:
         print(f"dynid {args.command}: error: {e}", file=sys.stderr)

@@ -27,11 +27,11 @@ from importlib import metadata, resources
 
 import numpy as np
 
-from dynid.dh import robot_from_dh
-from dynid.robot import Robot
-from dynid.transmission import Transmission
-from dynid.tree import robot_from_tree
-from dynid.urdf import robot_from_urdf
+from dynid.model.dh import robot_from_dh
+from dynid.model.robot import Robot
+from dynid.model.transmission import Transmission
+from dynid.model.tree import robot_from_tree
+from dynid.model.urdf import robot_from_urdf
 
 __all__ = [
     "tx90",
@@ -60,7 +60,7 @@ def data_path(name: str):
 
 def load_json(path) -> Robot:
     """Load a model file written in the ``dynid-robot-tree/1`` schema (see
-    :func:`dynid.tree.robot_from_tree` for the fields)."""
+    :func:`dynid.model.tree.robot_from_tree` for the fields)."""
     with open(path) as f:
         doc = json.load(f)
     fmt = doc.get("format")
@@ -164,7 +164,7 @@ def tx90(coupled_wrist: bool = False) -> Robot:
 def puma560() -> Robot:
     """Unimation PUMA 560 (6 revolute joints, standard DH) with Corke's parameters.
 
-    Link frames are the joint frames (see :mod:`dynid.dh`); the DH frames are ``"dh_1"`` ..
+    Link frames are the joint frames (see :mod:`dynid.model.dh`); the DH frames are ``"dh_1"`` ..
     ``"dh_6"``. Armature and friction are Corke's motor values reflected to the joints
     (:func:`reflect_motor`); ``robot.without_friction()`` gives the rigid-body model that
     SymPyBotics' and Corke's ``rne`` reference figures use.

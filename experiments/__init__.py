@@ -2,8 +2,9 @@
 
 * :mod:`experiments.spec`: the sweep specification (TOML or Python), validated before anything runs;
 * :mod:`experiments.engine`: jit + vmap chunks over local devices or Dask, resumable zarr results;
-* :mod:`experiments.handeye`: the hand-eye trial (hecal solvers, OpenCV on the same draws, CRLB);
-* :mod:`experiments.dynid_task`: the dynid trial (simulated TX90 controller log, preprocessing,
+* :mod:`experiments.tasks.handeye`: the hand-eye trial (hecal solvers, OpenCV on the same draws,
+  CRLB);
+* :mod:`experiments.tasks.dynid`: the dynid trial (simulated TX90 controller log, preprocessing,
   weighted least squares) of a ``kind = "dynid"`` impairment sweep;
 * :mod:`experiments.report`: the self-contained HTML uncertainty report;
 * :mod:`experiments.default`: the default study (``python -m experiments default``).
@@ -12,9 +13,9 @@
 from typing import TYPE_CHECKING
 
 # hecal first: it sets the XLA flag this jaxlib's results need before jax starts a backend
-from hecal.lazy import attribute as _attribute
+from robocal.lazy import attribute as _attribute
 
-#: each public name and the module that defines it (imported when first read: hecal.lazy)
+#: each public name and the module that defines it (imported when first read: robocal.lazy)
 _EXPORTS = {
     "SweepSpec": ".spec",
     "load_spec": ".spec",
@@ -25,9 +26,9 @@ _EXPORTS = {
 }
 
 if TYPE_CHECKING:
-    from .engine import make_plan, run
-    from .spec import SweepSpec, load_spec, spec_from_dict
-    from .store import open_results
+    from experiments.engine import make_plan, run
+    from experiments.spec import load_spec, spec_from_dict, SweepSpec
+    from experiments.store import open_results
 
 __all__ = list(_EXPORTS)
 

@@ -1,16 +1,16 @@
-"""Every closed-form solver on the default scenario of ``shared/DESIGN.md``: a table of errors.
+"""Every closed-form solver on the default scenario (:mod:`experiments.default`): a table of errors.
 
 The seed's rig (a TX90 holding a specimen, a fixed Polaris tracking a marker cluster on it) with
-small rotations: ``hecal.synthetic.sample_problem`` with rotations up to 10 degrees, N = 30 poses,
+small rotations: ``hecal.data.synthetic.sample_problem`` with rotations up to 10 degrees, N = 30
+poses,
 tracker noise 0.25 mm / 1e-3 rad on ``B = T_c_e`` and robot noise 0.05 mm / 1e-4 rad on
 ``A = T_r_h`` (right perturbations, per axis). For each of ``trials`` independent draws:
 
-* ``A_ij X = X B_ij`` solvers (``hecal.AXXB_METHODS``) on all ``N (N - 1) / 2`` motion pairs of
-  the ``eye_to_hand`` builder, OpenCV's scheme (and, labelled, on the ``N - 1`` consecutive
-  motions, the linear-cost scheme), give ``X = T_h_e``; ``Z = T_r_c`` is the ``X`` of the
-  inverted poses (``A_i^-1 Z = X B_i^-1``, as
-  ``hecal.calibrate_hand_eye(setup="eye_to_hand")`` computes it);
-* ``A_i X = Z B_i`` solvers (``hecal.AXZB_METHODS``) give both at once;
+* ``A_ij X = X B_ij`` solvers (``hecal.batch.AXXB_METHODS``) on all ``N (N - 1) / 2`` motion pairs
+  of the ``eye_to_hand`` builder, OpenCV's scheme (and, labelled, on the ``N - 1`` consecutive
+  motions, the linear-cost scheme), give ``X = T_h_e``; ``Z = T_r_c`` is the ``X`` of the inverted
+  poses (``A_i^-1 Z = X B_i^-1``, as ``hecal.calibrate_hand_eye(setup="eye_to_hand")`` computes it);
+* ``A_i X = Z B_i`` solvers (``hecal.batch.AXZB_METHODS``) give both at once;
 * OpenCV's ``calibrateHandEye`` (all pairs, its only scheme) on the same draws, when installed.
 
 The table gives RMS errors over the trials: rotation (deg) and translation (mm) of ``X`` and ``Z``.
@@ -27,7 +27,8 @@ import jax.numpy as jnp
 import numpy as np
 
 import hecal
-from hecal import lie, synthetic
+from hecal.data import synthetic
+from robocal import lie
 
 N_POSES = 30
 ROT_RANGE_DEG = 10.0
@@ -58,7 +59,7 @@ def _opencv_rows(p):
         import cv2  # noqa: F401
     except ImportError:  # optional peer
         return []
-    from .opencv import OPENCV_AXXB, calibrate_hand_eye
+    from experiments.opencv import OPENCV_AXXB, calibrate_hand_eye
 
     def call(g2b, t2c, m):
         R, t = calibrate_hand_eye(g2b[:, :3, :3], g2b[:, :3, 3:], t2c[:, :3, :3], t2c[:, :3, 3:], m)
@@ -81,12 +82,12 @@ def table(trials: int = 20, seed: int = 0) -> list[tuple]:
     Ai, Bi = np.linalg.inv(A), np.linalg.inv(B)
     rows = []
     for pairs in ("all", "consecutive"):
-        for m in hecal.AXXB_METHODS:
-            X = hecal.solve_axxb(A, B, m, pairs=pairs)
-            Z = hecal.solve_axxb(Ai, Bi, m, pairs=pairs)
+        for m in hecal.batch.AXXB_METHODS:
+            X = hecal.batch.solve_axxb(A, B, m, pairs=pairs)
+            Z = hecal.batch.solve_axxb(Ai, Bi, m, pairs=pairs)
             rows.append((f"AX=XB {m} ({pairs})", *_rms_errors(X, p.X), *_rms_errors(Z, p.Z)))
-    for m in hecal.AXZB_METHODS:
-        X, Z = hecal.solve_axzb(A, B, m)
+    for m in hecal.batch.AXZB_METHODS:
+        X, Z = hecal.batch.solve_axzb(A, B, m)
         rows.append((f"AX=ZB {m}", *_rms_errors(X, p.X), *_rms_errors(Z, p.Z)))
     return rows + _opencv_rows(p)
 

@@ -1,11 +1,11 @@
-"""The default study of ``shared/DESIGN.md``: what ``python -m experiments default`` runs.
+"""The default study: what ``python -m experiments default`` runs.
 
 Four parts, each written under ``OUT`` (default ``results/default``) and each resumable:
 
 1. ``OUT/sweep``: the Monte Carlo sweep of ``studies/default.toml`` (every solver, OpenCV on the
    same draws, the Cramer-Rao bound) through :func:`experiments.engine.run`;
 2. ``OUT/posterior.zarr``: the emcee posterior of ``(X, Z)`` (``hecal.posterior``) for a typical
-   case (trial 0 of the baseline cell of the sweep, the very same draw), refined by hecal.refine;
+   case (trial 0 of the baseline cell of the sweep, the very same draw), refined by hecal.calibrate;
 3. ``OUT/dynid.zarr``: the TX90 identification: an excitation optimised for the base regressor's
    condition number (``dynid.optimize_excitation``), a simulated asynchronous, noisy controller
    log of it (``dynid.simulate_controller_log``, impairments from the spec's ``[dynid]`` table),
@@ -13,15 +13,15 @@ Four parts, each written under ``OUT`` (default ``results/default``) and each re
    relative standard deviations, the true base parameters, and measured against predicted
    torques on a second log of the same trajectory (held out);
 4. ``OUT/dynid_sweep``: the impairment sweep of the spec's ``[dynid_sweep]`` (baseline: the
-   ``[dynid]`` table) through the same engine (:class:`experiments.dynid_task.DynidTask`): how the
+   ``[dynid]`` table) through the same engine (:class:`experiments.tasks.dynid.DynidTask`): how the
    errors of the base parameters and of the predicted torques grow with each impairment, on the
    very excitation of part 3.
 
-5. ``OUT/planning.zarr``: pose planning on the seed's rig (:mod:`experiments.pose_planning`):
+5. ``OUT/planning.zarr``: pose planning on the seed's rig (:mod:`experiments.tasks.planning`):
    planned against random and star poses, the poses needed for 0.1 deg / 0.5 mm, realised
    against predicted error over Monte Carlo trials (kept when resumed, like parts 2 and 3).
 6. ``OUT/timing_sweep``: the clock sweep of the spec's ``[timing_sweep]``
-   (:class:`experiments.timing_task.TimingTask`): the time offset and clock drift between the
+   (:class:`experiments.tasks.timing.TimingTask`): the time offset and clock drift between the
    controller's and the tracker's streams estimated with X and Z, against their bound, as the
    offset, the drift and the ratio of the two rates vary.
 
@@ -37,8 +37,8 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
-from .engine import make_plan, run
-from .spec import FACTORS, SweepSpec, load_spec
+from experiments.engine import make_plan, run
+from experiments.spec import FACTORS, SweepSpec, load_spec
 
 __all__ = ["DEFAULT_SPEC", "run_default", "posterior_case", "dynid_case"]
 
@@ -72,7 +72,7 @@ def _typical_draw(spec: SweepSpec):
     import jax
     import jax.numpy as jnp
 
-    from .handeye import draw
+    from experiments.tasks.handeye import draw
 
     plan = make_plan(spec)
     base = spec.baseline_values
@@ -159,9 +159,8 @@ def dynid_case(spec: SweepSpec, path, quick: bool = False) -> xr.Dataset:
 
     # public names: independent of dynid's module layout
     from dynid import HighOrderResidual, ResidualNotHelpfulWarning, identify, preprocess
-    from dynid.log import simulate_controller_log
-
-    from .dynid_task import IMPAIRMENTS, design, true_base
+    from dynid.data.log import simulate_controller_log
+    from experiments.tasks.dynid import IMPAIRMENTS, design, true_base
 
     path = Path(path)
     key = spec.science_hash() + ("q" if quick else "")
@@ -239,14 +238,14 @@ def _pieces_missing() -> list[str]:
     import importlib
 
     need = {
-        "hecal.solve_axzb": ("hecal", "solve_axzb"),
+        "hecal.batch.solve_axzb": ("hecal.batch", "solve_axzb"),
         "hecal.NoiseModel": ("hecal", "NoiseModel"),
         "hecal.calibrate": ("hecal", "calibrate"),
-        "hecal.crlb": ("hecal.bound", "crlb_arrays"),
-        "hecal.posterior": ("hecal.sampling", "posterior"),
+        "hecal.crlb": ("hecal.ml.bound", "crlb_arrays"),
+        "hecal.posterior": ("hecal.ml.bayes", "posterior"),
         "dynid.models.tx90": ("dynid.models", "tx90"),
-        "dynid.optimize_excitation": ("dynid.excitation", "optimize_excitation"),
-        "dynid.simulate_controller_log": ("dynid.log", "simulate_controller_log"),
+        "dynid.optimize_excitation": ("dynid.data.excitation", "optimize_excitation"),
+        "dynid.simulate_controller_log": ("dynid.data.log", "simulate_controller_log"),
         "dynid.preprocess": ("dynid", "preprocess"),
         "dynid.identify": ("dynid", "identify"),
     }
@@ -278,7 +277,7 @@ def run_default(out=None, quick: bool = False, scheduler=None, progress: bool = 
             f"the default study needs {', '.join(missing)}, which this installation lacks; "
             "reinstall the package (make demo) or update it."
         )
-    from .report import write_report
+    from experiments.report import write_report
 
     out = Path(out or Path("results") / "default")
     out.mkdir(parents=True, exist_ok=True)
@@ -294,7 +293,7 @@ def run_default(out=None, quick: bool = False, scheduler=None, progress: bool = 
     sub = dict(scheduler=scheduler, progress=progress)
     _sub_sweep("[4/7] TX90 impairment sweep", spec.dynid_sweep_spec(), out / "dynid_sweep", **sub)
     print(f"[5/7] pose planning on the seed's rig -> {out / 'planning.zarr'}")
-    from .pose_planning import planning_case
+    from experiments.tasks.planning import planning_case
 
     t0 = time.perf_counter()
     key = spec.science_hash() + ("q" if quick else "")

@@ -8,7 +8,8 @@
   values enter as traced arrays, only the shape and the method set are static, so a sweep
   compiles once per distinct shape.
 * Tasks. The spec's ``kind`` names its task (:mod:`experiments.task`'s registry: ``"handeye"``
-  :class:`experiments.handeye.HandEyeTask`, ``"dynid"`` :class:`experiments.dynid_task.DynidTask`),
+  :class:`experiments.tasks.handeye.HandEyeTask`, ``"dynid"``
+  :class:`experiments.tasks.dynid.DynidTask`),
   an :class:`experiments.task.Task` with ``coords``, ``variables()``,
   ``launch(cells, trials, values, shape, device)`` (asynchronous) and ``finish(handle)`` (host).
   The engine knows no kind.
@@ -40,11 +41,12 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
-from hecal.cache import use_compilation_cache
-
-from .spec import SweepSpec, spec_from_dict
-from .store import NO_RECORD, Store, open_results
-from .task import chunk_arguments  # re-exported: every task builds its chunk call with it
+from experiments.spec import SweepSpec, spec_from_dict
+from experiments.store import NO_RECORD, Store, open_results
+from experiments.task import (
+    chunk_arguments,  # re-exported: every task builds its chunk call with it
+)
+from robocal.cache import use_compilation_cache
 
 __all__ = [
     "Plan",

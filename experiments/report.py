@@ -14,7 +14,7 @@ Sections (each present when its results are):
 * dynid impairment sweep (``RESULTS/dynid_sweep``, or ``RESULTS`` itself for a ``kind = "dynid"``
   sweep): for every swept impairment, the median over trials of the relative error of the base
   parameters, of the predicted torques against the noise-free truth and against the held-out log
-  (:mod:`experiments.dynid_task`), all other impairments at their baseline; a table of every
+  (:mod:`experiments.tasks.dynid`), all other impairments at their baseline; a table of every
   cell with those medians, the failed trials, the efficiency of the estimate against its own
   covariance (median over parameters of ``mean(error^2) / mean(predicted variance)``) and the
   coverage of its 95 % confidence region of the base parameters (``base_chi2``);
@@ -41,8 +41,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import xarray as xr  # noqa: E402
 
-from .spec import FACTORS, spec_from_dict  # noqa: E402
-from .store import SPEC_FILE, open_results  # noqa: E402
+from experiments.spec import FACTORS, spec_from_dict  # noqa: E402
+from experiments.store import SPEC_FILE, open_results  # noqa: E402
 
 __all__ = [
     "write_report",
@@ -566,7 +566,7 @@ def _dynid_sweep_section(ds: xr.Dataset, spec) -> str:
             f"Baseline: {desc}. Failed: logs that preprocessing or identification refused "
             "(e.g. a gap between fresh rows longer than the low-pass allows). Efficiency: median "
             "over base parameters; 1 means the covariance (identify's default, for residuals "
-            "correlated in time: dynid.hac) predicts the actual spread. Coverage: the trials "
+            "correlated in time: robocal.hac) predicts the actual spread. Coverage: the trials "
             "whose base-parameter error lies in the 95 % confidence region of that covariance "
             "(chi-square with one degree of freedom per base parameter); 95 % when honest.",
         )
@@ -575,7 +575,7 @@ def _dynid_sweep_section(ds: xr.Dataset, spec) -> str:
 
 
 def _planning_section(ds: xr.Dataset) -> str:
-    """Pose planning on the seed's rig (:mod:`experiments.pose_planning`): the predicted trace
+    """Pose planning on the seed's rig (:mod:`experiments.tasks.planning`): the predicted trace
     of X's covariance for planned, random and star poses, the poses each needs to reach the
     target, and the realised against predicted MSE of the ML estimate on the planned poses."""
     labels = {"planned": "planned (D-optimal, exchange)", "random_median": "random (median)",
@@ -615,7 +615,7 @@ def _planning_section(ds: xr.Dataset) -> str:
 
 
 def timing_summary(ds: xr.Dataset) -> dict[str, np.ndarray]:
-    """Per cell of a clock sweep (:mod:`experiments.timing_task`), over the trials that did not
+    """Per cell of a clock sweep (:mod:`experiments.tasks.timing`), over the trials that did not
     fail: ``ok``, ``failed``, ``converged`` counts; RMS of the offset's error (s), of its Laplace
     standard deviation and of its bound, and of the cross-correlation start's error; the same
     for the drift (dimensionless); ``coverage_offset`` / ``coverage_drift``: the fraction of

@@ -10,7 +10,8 @@ guesses degrees. A TOML file looks like::
     trials = 200            # trials per cell
     chunk_size = 64         # trials per compiled batch (results do not depend on it)
     design = "one_at_a_time"  # or "grid"
-    methods = ["park", "shah"]        # hecal.AXXB_METHODS / hecal.AXZB_METHODS, or "all"
+    methods = ["park", "shah"]        # hecal.batch.AXXB_METHODS / hecal.batch.AXZB_METHODS, or
+    "all"
     opencv = ["park", "shah"]         # peers run on the same draws (OPENCV_AXXB / OPENCV_AXZB)
     refine = [false, true]            # closed form alone, and followed by ML refinement
     bound = true                      # Cramer-Rao bound of every trial (hecal.crlb)
@@ -33,12 +34,12 @@ the default study (see :data:`DYNID_FACTORS`).
 
 What a kind means (its factors, its extra keys, validation, the static shape of a cell, the quick
 version) is its task's (:mod:`experiments.task`: ``kind = "handeye"`` is
-:class:`experiments.handeye.HandEyeTask`, ``kind = "dynid"``
-:class:`experiments.dynid_task.DynidTask`); this module holds what all kinds share.
+:class:`experiments.tasks.handeye.HandEyeTask`, ``kind = "dynid"``
+:class:`experiments.tasks.dynid.DynidTask`); this module holds what all kinds share.
 
 Dynid sweeps. ``kind = "dynid"`` makes the factors of ``[baseline]`` / ``[sweep]`` the dynid
 impairments (:data:`DYNID_FACTORS`; same designs, trials, seed, chunks) and the task the TX90
-identification of :mod:`experiments.dynid_task`; ``methods`` / ``opencv`` / ``refine`` / ``bound``
+identification of :mod:`experiments.tasks.dynid`; ``methods`` / ``opencv`` / ``refine`` / ``bound``
 / ``[dynid]`` do not apply there. The excitation is designed once per sweep, so its factors
 (:data:`EXCITATION_FACTORS`) go in ``[baseline]`` only::
 
@@ -59,7 +60,7 @@ A hand-eye specification may carry the dynid sweep of the same study in ``[dynid
 (``trials``, ``chunk_size``, ``design`` and a ``[dynid_sweep.sweep]`` table): its baseline is
 the ``[dynid]`` table, its seed the specification's (:meth:`SweepSpec.dynid_sweep_spec`). It does
 not enter the hand-eye sweep's hash (those results do not depend on it). Likewise the clock
-sweep, ``[timing_sweep]`` (``kind = "timing"``, :class:`experiments.timing_task.TimingTask`:
+sweep, ``[timing_sweep]`` (``kind = "timing"``, :class:`experiments.tasks.timing.TimingTask`:
 the time offset, clock drift and rate ratio of two timestamped streams, with a
 ``[timing_sweep.baseline]`` of its own over the hand-eye baseline's noise and ranges;
 :meth:`SweepSpec.timing_sweep_spec`).
@@ -79,13 +80,13 @@ from typing import Any
 # The task modules register their kinds (experiments.task's registry) on import, in this order
 # (the order messages list them in: hand-eye, the default kind, first).
 # isort: off
-from .handeye import FACTORS, HandEyeTask, available_methods
-from .dynid_task import DYNID_FACTORS, EXCITATION_FACTORS, DynidTask
-from .timing_task import TIMING_FACTORS, TimingTask
+from experiments.tasks.handeye import FACTORS, HandEyeTask, available_methods
+from experiments.tasks.dynid import DYNID_FACTORS, EXCITATION_FACTORS, DynidTask
+from experiments.tasks.timing import TIMING_FACTORS, TimingTask
 
 # isort: on
-from .opencv import OPENCV_AXXB, OPENCV_AXZB
-from .task import COMMON_KEYS, Factor, kinds, table_items, task_class
+from experiments.opencv import OPENCV_AXXB, OPENCV_AXZB
+from experiments.task import COMMON_KEYS, Factor, kinds, table_items, task_class
 
 __all__ = [
     "FACTORS",

@@ -7,58 +7,40 @@ Frames (``docs/conventions.md``): ``{r}`` robot base, ``{h}`` hand / flange, ``{
 The path: ``problem = hecal.eye_to_hand(T_base_gripper, T_cam_target, noise=...)`` (or
 ``eye_in_hand``, ``robot_world``, ``from_motions``, ``from_streams``), then
 ``est = hecal.calibrate(problem)``, an ``hecal.Estimate``; ``hecal.crlb(problem, X, Z)``,
-``hecal.posterior(est, problem)``. The array layer under it (``solve_axxb``, ``solve_axzb``,
-``hecal.ml``) is for ``jit`` / ``vmap``.
+``hecal.posterior(est, problem)``, ``hecal.diagnose(problem)``; ``hecal.plan_poses`` and
+``hecal.OnlineCalibration`` for choosing poses; the readers and writers of pose files. The array
+layer under it, for ``jit`` / ``vmap`` and the sweeps, is :mod:`hecal.batch`.
+
+The stages, one folder each: ``hecal.data`` (readers, pairing, the time model, synthetic poses),
+``hecal.closed_form``, ``hecal.checks`` (motion diagnostics, the convention guard), ``hecal.ml``
+(noise, losses, refinement, bound, posterior), ``hecal.planning``, ``hecal.cli``; the user's
+objects beside them (``problem``, ``calibration``, ``estimate``, ``online``, ``errors``,
+``report``). The SO(3)/SE(3) kernels and the runtime are the floor, :mod:`robocal`.
 """
 
 from typing import TYPE_CHECKING
 
 # before anything imports jax's backend: an XLA flag that this jaxlib's results need
-from .runtime import configure_xla as _configure_xla
+from robocal.runtime import configure_xla as _configure_xla
 
 _configure_xla()
 
-from .lazy import attribute as _attribute
+from robocal.lazy import attribute as _attribute
 
-#: each public name and the module that defines it (imported when first read: hecal.lazy)
+#: each public name and the module that defines it (imported when first read: robocal.lazy)
 _EXPORTS = {
-    "lie": ".lie",
-    "se3": ".se3",
-    "synthetic": ".synthetic",
-    "check_poses": ".lie",
-    "check_pose_pairs": ".lie",
-    "diagnostics": ".diagnostics",
-    "MotionDiagnostics": ".diagnostics",
-    "motion_diagnostics": ".diagnostics",
-    "check_observability": ".diagnostics",
-    "io": ".io",
-    "pairing": ".pairing",
-    "read_pose_csv": ".io",
-    "write_pose_csv": ".io",
-    "read_pose_json": ".io",
-    "write_pose_json": ".io",
-    "read_pose_numpy": ".io",
-    "write_pose_numpy": ".io",
-    "to_opencv": ".io",
-    "from_opencv": ".io",
-    "interpolate_poses": ".pairing",
-    "pair_streams": ".pairing",
-    "estimate_time_offset": ".pairing",
-    "axxb": ".axxb",
-    "axzb": ".axzb",
-    "closed_form": ".closed_form",
-    "solve_axxb": ".closed_form",
-    "solve_axzb": ".closed_form",
-    "AXXB_METHODS": ".closed_form",
-    "AXZB_METHODS": ".closed_form",
-    "PAIR_SCHEMES": ".closed_form",
-    "calibrate_hand_eye": ".closed_form",
-    "relative_motions": ".closed_form",
-    "calibration": ".calibration",
-    "errors": ".errors",
-    "estimate": ".estimate",
-    "guard": ".guard",
-    "problem": ".problem",
+    "MotionDiagnostics": ".checks.diagnostics",
+    "motion_diagnostics": ".checks.diagnostics",
+    "read_pose_csv": ".data.io",
+    "write_pose_csv": ".data.io",
+    "read_pose_json": ".data.io",
+    "write_pose_json": ".data.io",
+    "read_pose_numpy": ".data.io",
+    "write_pose_numpy": ".data.io",
+    "to_opencv": ".data.io",
+    "from_opencv": ".data.io",
+    "pair_streams": ".data.pairing",
+    "calibrate_hand_eye": ".closed_form.solvers",
     "Problem": ".problem",
     "eye_in_hand": ".problem",
     "eye_to_hand": ".problem",
@@ -67,56 +49,39 @@ _EXPORTS = {
     "from_streams": ".problem",
     "calibrate": ".calibration",
     "Estimate": ".estimate",
-    "diagnose": ".guard",
-    "Diagnosis": ".guard",
+    "diagnose": ".checks.guard",
+    "Diagnosis": ".checks.guard",
     "DegenerateMotionError": ".errors",
     "InconsistentDataError": ".errors",
     "NotIdentifiableWarning": ".errors",
     "NoiseOverstatedWarning": ".errors",
     "ModelMismatchWarning": ".calibration",
-    "screw": ".screw",
-    "screw_consistency": ".screw",
-    "ScrewConsistency": ".screw",
-    "losses": ".losses",
-    "noise": ".noise",
-    "robust": ".robust",
-    "NoiseModel": ".noise",
-    "crlb": ".bound",
-    "crlb_arrays": ".bound",
-    "refine_arrays": ".ml",
-    "refine_fast": ".ml",
-    "refine_batch": ".ml",
-    "posterior": ".sampling",
-    "Posterior": ".sampling",
-    "bound": ".bound",
-    "mcmc": ".mcmc",
-    "ml": ".ml",
-    "sampling": ".sampling",
-    "ChainTooShortWarning": ".mcmc",
-    "planning": ".planning",
-    "online": ".online",
-    "workspace": ".workspace",
-    "Plan": ".planning",
-    "plan_poses": ".planning",
+    "screw_consistency": ".closed_form.screw",
+    "ScrewConsistency": ".closed_form.screw",
+    "NoiseModel": ".ml.noise",
+    "crlb": ".ml.bound",
+    "posterior": ".ml.bayes",
+    "Posterior": ".ml.bayes",
+    "ChainTooShortWarning": "robocal.mcmc",
+    "Plan": ".planning.design",
+    "plan_poses": ".planning.design",
     "OnlineCalibration": ".online",
-    "Workspace": ".workspace",
-    "TrackerView": ".workspace",
-    "Candidates": ".workspace",
-    "candidate_poses": ".workspace",
-    "timing": ".timing",
-    "TimeModel": ".timing",
-    "TIME_MODELS": ".timing",
-    "PoseSpline": ".pairing",
+    "Workspace": ".planning.workspace",
+    "TrackerView": ".planning.workspace",
+    "Candidates": ".planning.workspace",
+    "candidate_poses": ".planning.workspace",
+    "TimeModel": ".data.timing",
     "TimingNotObservableError": ".errors",
 }
 
 if TYPE_CHECKING:
-    from . import lie, se3, synthetic
-    from .lie import check_pose_pairs, check_poses
-    from . import diagnostics
-    from .diagnostics import MotionDiagnostics, check_observability, motion_diagnostics
-    from . import io, pairing
-    from .io import (
+    from robocal.mcmc import ChainTooShortWarning
+    from hecal.calibration import calibrate, ModelMismatchWarning
+    from hecal.checks.diagnostics import motion_diagnostics, MotionDiagnostics
+    from hecal.checks.guard import diagnose, Diagnosis
+    from hecal.closed_form.screw import screw_consistency, ScrewConsistency
+    from hecal.closed_form.solvers import calibrate_hand_eye
+    from hecal.data.io import (
         from_opencv,
         read_pose_csv,
         read_pose_json,
@@ -126,45 +91,30 @@ if TYPE_CHECKING:
         write_pose_json,
         write_pose_numpy,
     )
-    from .pairing import estimate_time_offset, interpolate_poses, pair_streams
-    from . import axxb, axzb, closed_form
-    from .closed_form import (
-        AXXB_METHODS,
-        AXZB_METHODS,
-        PAIR_SCHEMES,
-        calibrate_hand_eye,
-        relative_motions,
-        solve_axxb,
-        solve_axzb,
-    )
-    from . import calibration, errors, estimate, guard, problem
-    from .errors import (
+    from hecal.data.pairing import pair_streams
+    from hecal.data.timing import TimeModel
+    from hecal.errors import (
         DegenerateMotionError,
         InconsistentDataError,
         NoiseOverstatedWarning,
         NotIdentifiableWarning,
+        TimingNotObservableError,
     )
-    from .problem import Problem, eye_in_hand, eye_to_hand, from_motions, from_streams, robot_world
-    from .estimate import Estimate
-    from .guard import Diagnosis, diagnose
-    from .calibration import ModelMismatchWarning, calibrate
-    from . import screw
-    from .screw import ScrewConsistency, screw_consistency
-    from . import losses, noise, robust
-    from .noise import NoiseModel
-    from . import bound, mcmc, ml, sampling
-    from .bound import crlb, crlb_arrays
-    from .ml import refine_arrays, refine_batch, refine_fast
-    from .mcmc import ChainTooShortWarning
-    from .sampling import Posterior, posterior
-    from . import online, planning, workspace
-    from .online import OnlineCalibration
-    from .planning import Plan, plan_poses
-    from .workspace import Candidates, TrackerView, Workspace, candidate_poses
-    from . import timing
-    from .errors import TimingNotObservableError
-    from .pairing import PoseSpline
-    from .timing import TIME_MODELS, TimeModel
+    from hecal.estimate import Estimate
+    from hecal.ml.bayes import Posterior, posterior
+    from hecal.ml.bound import crlb
+    from hecal.ml.noise import NoiseModel
+    from hecal.online import OnlineCalibration
+    from hecal.planning.design import Plan, plan_poses
+    from hecal.planning.workspace import candidate_poses, Candidates, TrackerView, Workspace
+    from hecal.problem import (
+        eye_in_hand,
+        eye_to_hand,
+        from_motions,
+        from_streams,
+        Problem,
+        robot_world,
+    )
 
 __all__ = list(_EXPORTS)
 

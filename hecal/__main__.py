@@ -1,7 +1,7 @@
-"""``python -m hecal``: the ``hecal`` command line (see ``hecal.cli``)."""
+"""``python -m hecal``: the ``hecal`` command line (see ``hecal.cli.commands``)."""
 
 import sys
 
-from .cli import main
+from hecal.cli.commands import main
 
 sys.exit(main())

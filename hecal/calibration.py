@@ -3,30 +3,33 @@ r"""``hecal.calibrate``: one path from a :class:`~hecal.problem.Problem` to an
 
 The steps, each of which refuses or flags what it cannot vouch for:
 
-1. **Conventions** (``hecal.guard``): the closed form of every reading of the data (either pose
-   stack inverted, the other setup, one file's translations in mm or m, its quaternions in the
-   other order) is scored against the noise; when the data as given are far outside their
-   chi-square distribution and another reading fits at least 100 times better,
-   ``hecal.InconsistentDataError`` names that reading and the fix, unless that reading's motions
+1. **Conventions** (``hecal.checks.guard``): the closed form of every reading of the data (either
+   pose stack inverted, the other setup, one file's translations in mm or m, its quaternions in the
+   other order) is scored against the noise; when the data as given are far outside their chi-square
+   distribution and another reading fits at least 100 times better, ``hecal.InconsistentDataError``
+   names that reading and the fix, unless that reading's motions
    are degenerate too (rotation about a single axis, for one, is degenerate in every reading:
    its closed forms are arbitrary along the free direction and their fits say nothing about the
    conventions), which step 2 then names.
-2. **Identifiability** (``hecal.diagnostics.check_observability`` on the motions, then the rank of
-   the information matrix at the result): by default ``hecal.DegenerateMotionError`` names the
-   unobservable direction; ``on_degenerate="warn"`` returns the estimate with
+2. **Identifiability** (``hecal.checks.diagnostics.check_observability`` on the motions, then the
+   rank of the information matrix at the result): by default ``hecal.DegenerateMotionError`` names
+   the unobservable direction; ``on_degenerate="warn"`` returns the estimate with
    ``identifiable=False``, infinite variance along that direction and a
    ``hecal.NotIdentifiableWarning``.
-3. **Closed-form start**: ``method`` (one of ``hecal.AXZB_METHODS`` for absolute poses, or of
-   ``hecal.AXXB_METHODS``, whose ``X`` from the motions of all pairs of poses, or consecutive ones
-   above 64 poses, gives ``Z`` by ``hecal.axzb.z_from_x``); default Shah for absolute poses, Park
+3. **Closed-form start**: ``method`` (one of ``hecal.batch.AXZB_METHODS`` for absolute poses, or of
+   ``hecal.batch.AXXB_METHODS``, whose ``X`` from the motions of all pairs of poses, or consecutive
+   ones
+   above 64 poses, gives ``Z`` by ``hecal.closed_form.axzb.z_from_x``); default Shah for absolute
+   poses, Park
    for motions. ``robust="ransac"`` starts from consensus over minimal sets instead.
-4. **ML refinement** (``hecal.ml.refine_arrays``: Levenberg-Marquardt or Gauss-Newton, optimistix
-   or jaxopt) with the Laplace covariance; ``refine=False`` returns the closed form alone, with the
-   Laplace covariance at it. The measurements are padded to a size bucket (256, 512, then
-   multiples of 512) with zero-weight copies, so one compiled program serves every number of
+4. **ML refinement** (``hecal.ml.refine.refine_arrays``: Levenberg-Marquardt or Gauss-Newton,
+   optimistix or jaxopt) with the Laplace covariance; ``refine=False`` returns the closed form
+   alone, with the Laplace covariance at it. The measurements are padded to a size bucket (256, 512,
+   then multiples of 512) with zero-weight copies, so one compiled program serves every number of
    poses in a bucket (``robust="ransac"`` runs on the measurements as they are).
 5. **Time model** (problems of ``hecal.from_streams(..., time_model=...)``): the joint ML of
-   ``X``, ``Z`` and the clock offset (and drift), ``hecal.ml.refine_time``, started from step 4's
+   ``X``, ``Z`` and the clock offset (and drift), ``hecal.ml.refine.refine_time``, started from
+   step 4's
    estimate on the pairs at the start offset, with the joint Laplace covariance; a singular joint
    information along a time direction raises ``hecal.TimingNotObservableError`` (or warns, with
    ``on_degenerate="warn"``). A fixed offset (``on_unobservable="fix"``) is carried as given.
@@ -34,7 +37,8 @@ The steps, each of which refuses or flags what it cannot vouch for:
 
    * Above its distribution (upper-tail p-value below ``P_FAR = 1e-6``): the other
      explanations are fitted by maximum likelihood too, the two stacks swapped
-     (``hecal.guard.swapped_problem``: the same equation with X and Z inverted, the noise model
+     (``hecal.checks.guard.swapped_problem``: the same equation with X and Z inverted, the noise
+     model
      on the other stacks) and the noise of either stack read in its other frame (``frame_A`` /
      ``frame_B``: the same numbers as a left perturbation instead of a right one). An
      explanation fits when its chi2 lies within its distribution (upper-tail p-value at least
@@ -57,7 +61,7 @@ The steps, each of which refuses or flags what it cannot vouch for:
 
    The per-block chi2 is ``sum_k e_k^T S_k^-1 e_k`` over the rotation (translation) rows of the
    residual ``e_k`` and its 3x3 block of the residual covariance ``S_k``
-   (``hecal.losses.residual_covariances``), against ``3 n - p / 2`` degrees of freedom (each
+   (``hecal.ml.losses.residual_covariances``), against ``3 n - p / 2`` degrees of freedom (each
    block carries half of the ``p`` estimated parameters, an approximation the 0.998 interval
    absorbs).
 
@@ -74,28 +78,31 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import axxb, axzb, ml, screw
-from . import robust as robust_mod
-from .closed_form import relative_motions
-from .diagnostics import check_observability
-from .errors import (
-    DegenerateMotionError,
-    InconsistentDataError,
-    NoiseOverstatedWarning,
-    NotIdentifiableWarning,
-    TimingNotObservableError,
-)
-from .estimate import Estimate, describe_directions
-from .guard import (
+from hecal.checks.diagnostics import check_observability
+from hecal.checks.guard import PROGRAMS as GUARD_PROGRAMS
+from hecal.checks.guard import (
     convention_message,
     diagnose_problem,
     reading_poses,
     swap_message,
     swapped_problem,
 )
-from .padding import bucket, pad_measurements, pad_pairs
-from .problem import ARGUMENTS, Problem
-from .programs import persistent_jit
+from hecal.closed_form import axxb, axzb, screw
+from hecal.closed_form.solvers import relative_motions
+from hecal.errors import (
+    DegenerateMotionError,
+    InconsistentDataError,
+    NoiseOverstatedWarning,
+    NotIdentifiableWarning,
+    TimingNotObservableError,
+)
+from hecal.estimate import Estimate, describe_directions
+from hecal.ml import refine as ml
+from hecal.ml import robust as robust_mod
+from hecal.ml.padding import bucket, pad_measurements, pad_pairs
+from hecal.problem import Problem
+from hecal.setups import ARGUMENTS
+from robocal.programs import persistent_jit
 
 __all__ = [
     "calibrate",
@@ -142,7 +149,7 @@ def _far_off(reading, dof: int, noise_known: bool) -> bool:
 
 def _degenerate_reading(problem: Problem, name: str) -> bool:
     """Whether the motions of ``problem``'s poses under the reading ``name`` are degenerate
-    (``hecal.diagnostics.check_observability``), so that no closed form's fit of them means
+    (``hecal.checks.diagnostics.check_observability``), so that no closed form's fit of them means
     anything."""
     A, B = reading_poses(problem, name)
     try:
@@ -157,8 +164,8 @@ def _block_chi2(problem: Problem, est: Estimate):
     step 6; ``chi2`` of all six rows, the estimate's own under the problem's noise), in numpy;
     ``None`` where the problem's poses are not those of the estimate (a time model pairs them
     anew)."""
-    from .losses import numpy_residuals
-    from .se3 import numpy_adjoint, numpy_inverse
+    from hecal.ml.losses import numpy_residuals
+    from robocal.se3 import numpy_adjoint, numpy_inverse
 
     if problem.timing is not None:
         return None
@@ -209,7 +216,8 @@ def _far_above_message(est: Estimate, pval: float, blocks, fits=()) -> str:
     if blocks is not None and _within(blocks[1] / 1e6, blocks[3]):
         mm = (
             " The translation residuals are about 1000 times their stated noise: translations in "
-            "millimetres read as metres (give every pose in metres: units='mm' in the hecal.io "
+            "millimetres read as metres (give every pose in metres: units='mm' in the "
+            "hecal.data.io "
             "readers, hecal calibrate --units mm)."
         )
     return (
@@ -237,7 +245,7 @@ def _scaled_noise(noise, changes):
     """``noise`` with, for each ``(block, sides)`` of ``changes``, the ``block`` (``"rot"`` or
     ``"trans"``) standard deviations of ``sides`` (``"A"``, ``"B"`` or ``"AB"``) multiplied by
     that block's :data:`_UNIT_SLIPS` factor."""
-    from .noise import NoiseModel
+    from hecal.ml.noise import NoiseModel
 
     kw = {k: getattr(noise, k) for k in ("rot_A", "trans_A", "rot_B", "trans_B", "cov_A", "cov_B")}
     for block, sides in changes:
@@ -310,7 +318,7 @@ def _quantile(dof: int, q: float) -> float:
 
 
 def _check_choices(method, robust, solver, backend, on_degenerate, problem):
-    from .closed_form import AXXB_METHODS, AXZB_METHODS
+    from hecal.closed_form.solvers import AXXB_METHODS, AXZB_METHODS
 
     if method is not None:
         allowed = (AXZB_METHODS + AXXB_METHODS) if problem.absolute else AXXB_METHODS
@@ -355,6 +363,10 @@ _axxb_jit = persistent_jit(axxb.solve, static_argnames="method")
 _axzb_jit = persistent_jit(axzb.solve, static_argnames="method")
 _pairs_jit = persistent_jit(axxb.solve_on_pairs, static_argnames="method")
 _z_from_x_jit = persistent_jit(axzb.z_from_x)
+
+#: every compiled program of ``calibrate``'s path: the guard's scores, the closed forms, Z from X,
+#: the refinement and its covariance (each compiled once per size bucket and static option)
+PROGRAMS = GUARD_PROGRAMS + (_axzb_jit, _axxb_jit, _pairs_jit, _z_from_x_jit) + ml.PROGRAMS
 
 
 def _unpad(est: Estimate, n: int) -> Estimate:
@@ -487,7 +499,7 @@ def calibrate(
             # Exactly degenerate motions leave most closed forms singular (their translation
             # normal equations); Daniilidis' dual-quaternion SVD still returns a finite start.
             X0, Z0 = _closed_form(problem, "daniilidis", Ap, Bp, wp)
-    from .lie import check_poses
+    from robocal.lie import check_poses
 
     X0 = jnp.asarray(check_poses(np.asarray(X0), "start X0"), dtype)
     Z0 = None if Z0 is None else jnp.asarray(check_poses(np.asarray(Z0), "start Z0"), dtype)
@@ -506,7 +518,7 @@ def calibrate(
     else:
         est = ml.refine_arrays(A, B, X0, Z0, noise, weights, robust="cauchy", **kw)
         # final inliers: the chi-square test of every measurement at the robust estimate
-        from . import losses
+        from hecal.ml import losses
 
         r = losses.whitened_residuals(jnp.zeros(p, dtype), est.X, est.Z, A, B, noise)
         s = np.asarray(jnp.sum(r.reshape(n, 6) ** 2, axis=-1))
@@ -593,7 +605,7 @@ def _frame_flipped(noise, which: str):
     """The stated noise with side ``which``'s covariance read in its other frame (the same
     numbers as a left perturbation instead of a right one, or back), or ``None`` when that side
     has no noise. Both sides as full covariances: one compiled program for either flip."""
-    from .noise import FRAMES, NoiseModel
+    from hecal.ml.noise import FRAMES, NoiseModel
 
     levels = ("rot_A", "trans_A", "rot_B", "trans_B", "cov_A", "cov_B")
     if any(

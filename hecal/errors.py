@@ -59,7 +59,7 @@ class NotIdentifiableWarning(UserWarning):
 
 
 class TimingNotObservableError(ValueError):
-    """The data do not determine the time offset between the two streams (``hecal.timing``).
+    """The data do not determine the time offset between the two streams (``hecal.data.timing``).
 
     ``kind``: ``"stop_and_go"`` (the robot is still at every sample of the slower stream),
     ``"constant_speed"`` (the angular speed has no feature to align) or ``"rank"`` (the joint

@@ -3,13 +3,14 @@ r"""Calibration that follows the poses as they are taken, and suggests the next 
 :class:`OnlineCalibration` keeps the measured pose pairs. After each :meth:`~OnlineCalibration.add`
 it returns the maximum-likelihood estimate of all the poses so far with its Laplace covariance
 (an incremental, re-linearised ML): the first time the motions determine X and Z
-(``hecal.diagnostics.check_observability``) from ``hecal.calibrate``'s closed form and convention
+(``hecal.checks.diagnostics.check_observability``) from ``hecal.calibrate``'s closed form and
+convention
 check, afterwards from the previous estimate (``hecal.calibrate(..., start=)``), whose Gauss-Newton
 steps converge in a few iterations because one new pose moves the optimum by a fraction of its
 standard deviation. The result is therefore the batch estimate of the same poses (the tests check
 it to a small fraction of a standard deviation), not a filter's approximation of it; the work per
 pose grows with the number of poses, which at the tens of poses of a calibration is milliseconds
-once the size bucket's programs are compiled (``hecal.padding``).
+once the size bucket's programs are compiled (``hecal.ml.padding``).
 
 :meth:`~OnlineCalibration.suggest` plans the next pose among candidates at the current estimate
 (``hecal.plan_poses`` with the poses taken so far), or at a prior ``(X, Z)`` before there is one.
@@ -20,15 +21,16 @@ from __future__ import annotations
 import numpy as np
 from jaxtyping import Float
 
-from . import lie
-from .calibration import calibrate
-from .closed_form import relative_motions
-from .diagnostics import check_observability
-from .errors import DegenerateMotionError
-from .estimate import Estimate
-from .noise import NoiseModel
-from .planning import PLANNING_SETUPS, Plan, plan_poses
-from .problem import ARGUMENTS, Problem, build
+from hecal.calibration import calibrate
+from hecal.checks.diagnostics import check_observability
+from hecal.closed_form.solvers import relative_motions
+from hecal.errors import DegenerateMotionError
+from hecal.estimate import Estimate
+from hecal.ml.noise import NoiseModel
+from hecal.planning.design import PLANNING_SETUPS, Plan, plan_poses
+from hecal.problem import Problem, build
+from hecal.setups import ARGUMENTS
+from robocal import lie
 
 __all__ = ["OnlineCalibration"]
 

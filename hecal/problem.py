@@ -1,7 +1,7 @@
 r"""A calibration problem: the poses as measured, the setup, and the noise carried through it.
 
 Every estimator works on ``A_i X = Z B_i`` (absolute poses) or ``A_k X = X B_k`` (motions),
-with right-perturbation noise on ``A`` and ``B`` (``hecal.noise``). What a user measures is
+with right-perturbation noise on ``A`` and ``B`` (``hecal.ml.noise``). What a user measures is
 something else: robot poses ``T_base_gripper`` and sensor poses ``T_cam_target`` (or
 ``T_cam_world``), whose noise was characterised on *those* poses. A :class:`Problem` keeps both:
 
@@ -11,7 +11,7 @@ something else: robot poses ``T_base_gripper`` and sensor poses ``T_cam_target``
 * ``A``, ``B`` and ``noise``: what the estimators use, after the inversions the setup takes.
 
 Each inversion maps the noise exactly: ``(T exp(xi))^-1 = T^-1 exp(-Ad_T xi)``, so the covariance of
-the right perturbation of ``T^-1`` is ``Ad_T Sigma Ad_T^T`` (``hecal.noise.inverted``). For
+the right perturbation of ``T^-1`` is ``Ad_T Sigma Ad_T^T`` (``hecal.ml.noise.inverted``). For
 ``eye_in_hand`` this matters: ``B = T_cam_target^-1`` and the inversion moves rotation noise into
 translation through the lever arm of the target (1-3 m for a camera), which an isotropic noise
 model on ``B`` would get wrong.
@@ -48,41 +48,20 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from . import lie
-from .noise import NoiseModel, inverted
-from .se3 import numpy_inverse
-from .timing import TIME_MODELS, TimeModel, build_time_model, setup_poses, unobservable_reason
+from hecal.data.timing import TIME_MODELS, TimeModel, build_time_model, unobservable_reason
+from hecal.ml.noise import NoiseModel, inverted
+from hecal.setups import ARGUMENTS, FRAMES, SETUP, SETUPS, setup_poses
+from robocal import lie
+from robocal.se3 import numpy_inverse
 
 __all__ = [
-    "SETUPS",
     "Problem",
     "eye_in_hand",
     "eye_to_hand",
     "robot_world",
     "from_motions",
     "from_streams",
-    "FRAMES",
 ]
-
-#: setups of a problem; ``"motions"`` is ``A_k X = X B_k`` on given motion pairs
-SETUPS: tuple[str, ...] = ("eye_in_hand", "eye_to_hand", "robot_world", "motions")
-
-#: names of the frames of (X, Z) per setup (Z is None for motions)
-FRAMES: dict[str, tuple[str, str | None]] = {
-    "eye_in_hand": ("T_gripper_cam", "T_base_target"),
-    "eye_to_hand": ("T_gripper_target", "T_base_cam"),
-    "robot_world": ("T_world_base", "T_cam_gripper"),
-    "motions": ("X", None),
-}
-
-#: the names of the two arguments of each builder, for messages
-ARGUMENTS: dict[str, tuple[str, str]] = {
-    "eye_in_hand": ("T_base_gripper", "T_cam_target"),
-    "eye_to_hand": ("T_base_gripper", "T_cam_target"),
-    "robot_world": ("T_base_gripper", "T_cam_world"),
-    "motions": ("A (robot motions)", "B (sensor motions)"),
-}
-
 
 #: the largest translation (m) a pose may have: farther than any Earth-fixed coordinate (ECEF
 #: radii are 6.4e6 m, UTM northings below 1e7 m); beyond it a value is corrupt (the 1e308 of a
@@ -118,7 +97,7 @@ def working_dtype() -> np.dtype:
 
 def _promote(T: np.ndarray, dtype: np.dtype) -> np.ndarray:
     """Poses in ``dtype``. Poses of a narrower dtype (a float32 file under float64) are validated
-    at their own precision (``hecal.lie.pose_tolerance``: 1e-4 for float32), so their rotations
+    at their own precision (``robocal.lie.pose_tolerance``: 1e-4 for float32), so their rotations
     are projected onto SO(3) and their bottom rows set exactly: a change within that tolerance,
     and the working precision's checks and solvers then see exact rigid transforms."""
     if T.dtype == dtype:
@@ -165,7 +144,7 @@ class Problem(eqx.Module):
         setup: one of ``SETUPS`` (static).
         t: ``(N,)`` robot-clock time of each pair (s) when built from streams, else ``None``.
         time_offset: sensor clock minus robot clock (s) used to pair streams, else ``None``.
-        timing: the ``hecal.timing.TimeModel`` of a problem built with a time model (its
+        timing: the ``hecal.data.timing.TimeModel`` of a problem built with a time model (its
             ``A``, ``B`` are the pairs at the model's start), else ``None``.
     """
 
@@ -194,7 +173,8 @@ class Problem(eqx.Module):
         if np.ndim(self.A) != 3:
             raise ValueError(
                 f"a Problem holds one calibration, poses of shape (N, 4, 4); got "
-                f"{np.shape(self.A)}. For batches use the array layer (hecal.ml.refine_batch)."
+                f"{np.shape(self.A)}. For batches use the array layer "
+                "(hecal.ml.refine.refine_batch)."
             )
         n = np.shape(self.A)[0]
         if all(_concrete(v) for v in jax.tree.leaves(self.noise)):
@@ -297,36 +277,21 @@ def _propagate(setup: str, T_robot: np.ndarray, T_sensor: np.ndarray, noise: Noi
         S = _side(noise, which, T)
         return np.asarray(noise.side_covariances(which, n, np.float64)) if S is None else S
 
-    if setup in ("eye_to_hand", "motions"):
-        SA, SB = _side(noise, "A", T_robot), _side(noise, "B", T_sensor)
-        if SA is None and SB is None:
-            return noise
-        return NoiseModel(
-            rot_A=noise.rot_A,
-            trans_A=noise.trans_A,
-            rot_B=noise.rot_B,
-            trans_B=noise.trans_B,
-            cov_A=None if SA is None else _sym(SA).astype(dtype),
-            cov_B=None if SB is None else _sym(SB).astype(dtype),
-        )
-    if setup == "eye_in_hand":  # A = T_robot, B = T_sensor^-1
-        SA = _side(noise, "A", T_robot)
-        SB = inverted(full("B", T_sensor), T_sensor.astype(np.float64))
-        return NoiseModel(
-            rot_A=noise.rot_A,
-            trans_A=noise.trans_A,
-            cov_A=None if SA is None else _sym(SA).astype(dtype),
-            cov_B=_sym(SB).astype(dtype),
-        )
-    # robot_world: A = T_sensor, B = T_robot^-1
-    SA = _side(noise, "B", T_sensor)
-    SB = inverted(full("A", T_robot), T_robot.astype(np.float64))
-    return NoiseModel(
-        rot_A=noise.rot_B,
-        trans_A=noise.trans_B,
-        cov_A=None if SA is None else _sym(SA).astype(dtype),
-        cov_B=_sym(SB).astype(dtype),
-    )
+    poses = {"robot": ("A", T_robot), "sensor": ("B", T_sensor)}
+    kw = {}
+    for out, (source, inverse) in (("A", SETUP[setup].A), ("B", SETUP[setup].B)):
+        which, T = poses[source]
+        if inverse:  # a right perturbation of T^-1 is Ad_T of the left one (module docstring)
+            kw[f"cov_{out}"] = _sym(inverted(full(which, T), T.astype(np.float64))).astype(dtype)
+            continue
+        S = _side(noise, which, T)
+        kw[f"rot_{out}"] = getattr(noise, f"rot_{which}")
+        kw[f"trans_{out}"] = getattr(noise, f"trans_{which}")
+        kw[f"cov_{out}"] = None if S is None else _sym(S).astype(dtype)
+    as_measured = SETUP[setup].A == ("robot", False) and SETUP[setup].B == ("sensor", False)
+    if as_measured and kw["cov_A"] is None and kw["cov_B"] is None:
+        return noise  # both poses taken as they are, and neither side changes: nothing to carry
+    return NoiseModel(**kw)
 
 
 # ------------------------------------------------------------------------------------ builders
@@ -440,7 +405,7 @@ def from_motions(
 
     Each pair is treated as an independent measurement with the noise model's covariance. For
     motions derived from absolute poses, build the absolute problem instead (the motions share
-    poses and are correlated; ``hecal.losses`` explains why the absolute form is exact ML).
+    poses and are correlated; ``hecal.ml.losses`` explains why the absolute form is exact ML).
     """
     return build("motions", A, B, noise)
 
@@ -461,10 +426,10 @@ def from_streams(
     """Pair two timestamped pose streams and build the problem of ``setup``.
 
     Without ``time_model`` the robot stream is interpolated on SE(3) (geodesic,
-    ``hecal.pairing.pair_streams``) at each sensor sample with ``time_offset`` taken as known.
+    ``hecal.data.pairing.pair_streams``) at each sensor sample with ``time_offset`` taken as known.
     With ``time_model="offset"`` or ``"offset+drift"`` the faster stream is interpolated by a C1
     spline at the slower stream's corrected instants and ``hecal.calibrate`` estimates the offset
-    (and the drift) with X and Z (``hecal.timing``); ``time_offset`` is then the start.
+    (and the drift) with X and Z (``hecal.data.timing``); ``time_offset`` is then the start.
 
     Args:
         t_robot, T_base_gripper: robot times (s, robot clock) and forward kinematics.
@@ -473,22 +438,23 @@ def from_streams(
         time_offset: sensor clock minus robot clock, in s: an event at robot time ``t`` is
             stamped ``t + time_offset`` by the sensor, so sensor sample ``t_s`` is paired with
             the robot at ``t_s - time_offset``. ``"auto"`` estimates it by cross-correlating
-            angular speeds (``hecal.pairing.estimate_time_offset``, whose own offset has the
+            angular speeds (``hecal.data.pairing.estimate_time_offset``, whose own offset has the
             opposite sign: it is what is added to sensor stamps). Default: 0 without a time
             model, ``"auto"`` with one.
         max_gap: robot gaps longer than this (s) are not interpolated across.
         time_model: ``None`` (the offset is known), ``"offset"`` or ``"offset+drift"``
-            (``hecal.timing.TIME_MODELS``): estimated by ``hecal.calibrate``, whose ``Estimate``
+            (``hecal.data.timing.TIME_MODELS``): estimated by ``hecal.calibrate``, whose
+            ``Estimate``
             carries ``time_offset``, ``clock_drift`` and their standard deviations. The sensor
             stamps an event at robot time ``t`` as ``t + offset + drift (t - t_robot[0])``.
         on_unobservable: with a time model, data that cannot determine the offset (stop-and-go,
-            constant angular speed: ``hecal.timing.unobservable_reason``) raise
+            constant angular speed: ``hecal.data.timing.unobservable_reason``) raise
             ``hecal.TimingNotObservableError`` naming the reason (``"raise"``), or, with
             ``"fix"`` and a numeric ``time_offset``, are paired at that offset, kept fixed
             (``time_model`` of the estimate ``"fixed"``), with a ``hecal.NotIdentifiableWarning``.
     """
-    from .errors import NotIdentifiableWarning, TimingNotObservableError
-    from .pairing import estimate_time_offset, pair_streams
+    from hecal.data.pairing import estimate_time_offset, pair_streams
+    from hecal.errors import NotIdentifiableWarning, TimingNotObservableError
 
     if time_model is None:
         time_offset = 0.0 if time_offset is None else time_offset

@@ -100,7 +100,7 @@ def _table(header: list[str], rows: list[list], fmt: str = "{:.4f}") -> str:
 
 
 def render_html(result: Mapping, tangent_samples: np.ndarray | None = None) -> str:
-    """HTML text of the report of a ``hecal calibrate`` result dict (see ``hecal.cli``).
+    """HTML text of the report of a ``hecal calibrate`` result dict (see ``hecal.cli.commands``).
 
     ``result`` holds, per transform name in ``result["transforms"]``, a dict with ``matrix``
     (4x4), ``std_translation_mm``, ``std_rotation_deg`` and optionally ``posterior`` (with

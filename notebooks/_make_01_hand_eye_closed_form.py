@@ -10,7 +10,7 @@ CELLS = [
         """
         # 01 · Closed-form hand-eye calibration
 
-        **Conventions** (fixed once for the package, `shared/DESIGN.md`):
+        **Conventions** (fixed once for the package, `docs/conventions.md`):
 
         * `T_a_b` is a 4x4 homogeneous transform mapping coordinates in frame `b` to frame `a`:
           `p_a = T_a_b @ p_b`. Stacks of poses have shape `(..., N, 4, 4)`.
@@ -18,7 +18,7 @@ CELLS = [
           `{e}` marker cluster. `A_i = T_r_h(i)` (robot), `B_i = T_c_e(i)` (tracker), unknowns
           `X = T_h_e` and `Z = T_r_c`, with **`A_i X = Z B_i`**.
         * Relative motions `A_ij = A_i^-1 A_j`, `B_ij = B_i^-1 B_j` satisfy **`A_ij X = X B_ij`**
-          (`hecal.relative_motions`).
+          (`hecal.batch.relative_motions`).
         * Quaternions are `wxyz` inside jaxlie; every file reader names its order
           (`quat_order="xyzw"` by default, as ROS and the ethz files). Units are SI; a reader takes
           millimetres only when told (`units="mm"`).
@@ -38,7 +38,8 @@ CELLS = [
         import numpy as np
 
         import hecal
-        from hecal import lie, synthetic
+        from robocal import lie
+        from hecal.data import synthetic
 
         def errors(T, T_true):
             return (np.degrees(float(lie.rotation_error(T, T_true))),
@@ -60,19 +61,19 @@ CELLS = [
             jax.random.PRNGKey(0), 8, rot_range=np.deg2rad(30.0),
             rot_A=1e-5, trans_A=1e-5, rot_B=np.deg2rad(0.02), trans_B=2.5e-4)
         A, B = np.asarray(prob.A), np.asarray(prob.B)  # A_i = T_r_h, B_i = T_c_e
-        Am, Bm = hecal.relative_motions(A, B, pairs="all")  # 28 motion pairs
-        print("AX = XB methods:", hecal.AXXB_METHODS)
+        Am, Bm = hecal.batch.relative_motions(A, B, pairs="all")  # 28 motion pairs
+        print("AX = XB methods:", hecal.batch.AXXB_METHODS)
         print(f"{'method':11s} {'rot err (deg)':>14s} {'trans err (mm)':>15s}")
-        for m in hecal.AXXB_METHODS:
-            X = hecal.solve_axxb(Am, Bm, method=m)
+        for m in hecal.batch.AXXB_METHODS:
+            X = hecal.batch.solve_axxb(Am, Bm, method=m)
             print(f"{m:11s} {errors(X, prob.X)[0]:14.4f} {errors(X, prob.X)[1]:15.3f}")
         """
     ),
     code(
         """
-        print("AX = ZB methods (absolute poses):", hecal.AXZB_METHODS)
-        for m in hecal.AXZB_METHODS:
-            X, Z = hecal.solve_axzb(A, B, method=m)
+        print("AX = ZB methods (absolute poses):", hecal.batch.AXZB_METHODS)
+        for m in hecal.batch.AXZB_METHODS:
+            X, Z = hecal.batch.solve_axzb(A, B, method=m)
             (rx, tx), (rz, tz) = errors(X, prob.X), errors(Z, prob.Z)
             print(f"{m:9s} X: {rx:.4f} deg {tx:.3f} mm   Z: {rz:.4f} deg {tz:.3f} mm")
         """
@@ -149,7 +150,7 @@ CELLS = [
         `ethz-asl/hand_eye_calibration` (BSD-3-Clause). Its README names the files `poses_B_H`
         (hand in robot base) and `poses_W_E` (camera in target frame): so `A_i = T_B_H`,
         `B_i = T_W_E`, `X = T_H_E`, and in OpenCV's eye-in-hand terms `T_cam_target = T_W_E^-1`
-        (`tests/test_hecal_realdata.py` checks the direction empirically: the other inversions
+        (`tests/hecal/test_hecal_realdata.py` checks the direction empirically: the other inversions
         leave residuals 20x larger). The two streams run at 50 and 30 Hz on different clocks:
         the hand stream is interpolated on SE(3) at the camera instants, after estimating the
         clock offset from the angular speeds. Eight poses spread over the recording are enough
@@ -166,15 +167,15 @@ CELLS = [
             root = data / "handeye" / "ethz_robot_arm_real"
             th, H = hecal.read_pose_csv(root / "hand_base_link_sr300_hinge.csv", quat_order="xyzw")
             te, E = hecal.read_pose_csv(root / "eye_target_ir.csv", quat_order="xyzw")
-            est = hecal.estimate_time_offset(th, H, te, E, search=0.5)
+            est = hecal.data.pairing.estimate_time_offset(th, H, te, E, search=0.5)
             print(f"clock offset {1e3 * est.offset:+.1f} ms (correlation {est.correlation:.2f})")
             p = hecal.pair_streams(th, H, te, E, time_offset=est.offset)
             idx = np.linspace(0, len(p.t) - 1, 8).round().astype(int)
             T_B_H, T_W_E = p.A[idx], p.B[idx]
-            Ai, Bi = hecal.relative_motions(T_B_H, T_W_E, pairs="all")
+            Ai, Bi = hecal.batch.relative_motions(T_B_H, T_W_E, pairs="all")
             Ai, Bi = np.asarray(Ai), np.asarray(Bi)
             print(hecal.motion_diagnostics(Ai, Bi).summary())
-            for m in hecal.AXXB_METHODS:
+            for m in hecal.batch.AXXB_METHODS:
                 X = np.asarray(hecal.calibrate_hand_eye(T_B_H, np.linalg.inv(T_W_E), method=m))
                 L, R = Ai @ X, X @ Bi
                 r = np.degrees(np.asarray(lie.rotation_error(L, R)))

@@ -27,7 +27,7 @@ CELLS = [
           log-probability), reporting autocorrelation time, acceptance and a warning when the
           chain is too short.
 
-        The problem is the seed's rig (DESIGN.md): a robot holds a marker cluster tracked by a
+        The problem is the seed's rig (`experiments/default.py`): a robot holds a marker cluster tracked by a
         Polaris-like tracker (eye-to-hand: `A = T_r_h`, `B = T_c_e`, `X = T_h_e`, `Z = T_r_c`).
         """
     ),
@@ -41,7 +41,8 @@ CELLS = [
         import numpy as np
 
         import hecal
-        from hecal import lie, synthetic
+        from robocal import lie
+        from hecal.data import synthetic
 
         # The default study's noise: robot 0.1 mrad / 0.1 mm, tracker 2 mrad / 0.25 mm.
         noise_kw = dict(rot_A=1e-4, trans_A=1e-4, rot_B=2e-3, trans_B=2.5e-4)
@@ -114,7 +115,7 @@ CELLS = [
         kick = np.concatenate([rng.normal(0, 0.05, (4, 3)), rng.normal(0, np.deg2rad(10), (4, 3))], 1)
         Bo[bad] = B[bad] @ np.asarray(lie.exp(kick))
         bad_problem = hecal.eye_to_hand(A, Bo, noise=noise)
-        Xc, Zc = hecal.solve_axzb(A, Bo, method="shah")
+        Xc, Zc = hecal.batch.solve_axzb(A, Bo, method="shah")
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # the chi-square says the data do not fit the noise
             plain = hecal.calibrate(bad_problem, start=(Xc, Zc))

@@ -15,7 +15,7 @@ CELLS = [
     code(
         "import os\nos.environ.setdefault('JAX_PLATFORMS', 'cpu')\nimport jax\n"
         "jax.config.update('jax_enable_x64', True)\nimport numpy as np\nimport dynid\n"
-        "from dynid.urdf import robot_to_urdf"
+        "from dynid.model.urdf import robot_to_urdf"
     ),
     md(
         "## Models\nBoth are data files in `dynid/data` with their sources cited. Link frames are "

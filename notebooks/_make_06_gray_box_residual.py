@@ -15,7 +15,7 @@ CELLS = [
         "jointly by regularised least squares, the prior chosen by the marginal likelihood on the "
         "identification samples; a blocked cross-validation guard keeps the rigid-body model "
         "unchanged when the residual does not help out of sample. The math is in "
-        "`dynid.residual`'s docstring."
+        "`dynid.identification.residual`'s docstring."
     ),
     code(
         "import warnings\n"
@@ -76,7 +76,7 @@ CELLS = [
         "The rigid-only model takes the unmodelled torque for noise: its noise estimate grows "
         "and its interval is wider than the data need (its coverage is not 95 %, and its errors "
         "are structured, not noise). With the residual, the interval is calibrated on the "
-        "held-out draw (`tests/test_dynid_residual.py` checks it against the binomial "
+        "held-out draw (`tests/dynid/test_dynid_residual.py` checks it against the binomial "
         "quantiles).\n\n"
         "## Where there is nothing to learn, the guard says so\n"
         "The same robot without the unmodelled torques: the cross-validated improvement is not "

@@ -15,14 +15,14 @@ from pathlib import Path
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 # The command line's caches of compiled programs (on by default) stay off in tests that call it
-# in this process: a test must not write to the user's home; tests/test_hecal_programs.py
+# in this process: a test must not write to the user's home; tests/hecal/test_hecal_programs.py
 # checks the caches in a folder of its own.
 os.environ["ROBOCAL_JAX_CACHE"] = "off"
 
 import jax  # noqa: E402
 import pytest  # noqa: E402
 
-from hecal.runtime import configure_xla  # noqa: E402
+from robocal.runtime import configure_xla  # noqa: E402
 
 configure_xla()  # the XLA flag hecal needs, before any backend starts (importing jax starts none)
 jax.config.update("jax_enable_x64", True)

@@ -2,9 +2,10 @@
 and the words its message must hold (the problem and, where there is one, the fix). Every row
 is refused before anything is compiled, so the table costs seconds; the cases that need the
 data's fit to be told apart (swapped files, units, quaternion order, noise in degrees) are in
-``tests/test_hecal_bad_input.py``, dynid's units, non-finite values and clocks in
-``tests/test_dynid_bad_input.py``, the caches in ``tests/test_hecal_programs.py`` and the
-shared results folders in ``tests/test_experiments_store_safety.py``."""
+``tests/hecal/test_hecal_bad_input.py``, dynid's units, non-finite values and clocks in
+``tests/dynid/test_dynid_bad_input.py``, the caches in ``tests/hecal/test_hecal_programs.py`` and
+the
+shared results folders in ``tests/experiments/test_experiments_store_safety.py``."""
 
 import jax
 import numpy as np
@@ -13,7 +14,7 @@ import pytest
 import dynid
 import hecal
 from experiments.spec import spec_from_dict
-from hecal import synthetic
+from hecal.data import synthetic
 
 NOISE = dict(rot_A=1e-3, trans_A=1e-3, rot_B=1e-3, trans_B=1e-3)
 

@@ -1,6 +1,6 @@
 """The command lines start without jax: ``--help`` and ``--version`` answer at once, and the
 package faces (``import hecal``, ``dynid``, ``experiments``) import their kernels only when a
-name is first used (``hecal.lazy``)."""
+name is first used (``robocal.lazy``)."""
 
 import os
 import subprocess
@@ -41,15 +41,16 @@ def test_help_and_version_do_not_import_jax(module, flag):
 
 def test_the_faces_are_lazy_and_complete():
     code = (
-        "import sys, hecal, dynid, experiments\n"
+        "import sys, robocal, hecal, dynid, experiments\n"
         "assert 'jax' not in sys.modules\n"
         "for pkg in (hecal, dynid, experiments):\n"
         "    for name in pkg.__all__:\n"
         "        assert getattr(pkg, name) is not None, (pkg.__name__, name)\n"
-        "assert hecal.lie.__name__ == 'hecal.lie' and hecal.calibrate.__module__ == "
+        "assert robocal.lie.__name__ == 'robocal.lie' and hecal.calibrate.__module__ == "
         "'hecal.calibration'\n"
         "# a submodule outside the face is still reached by its name\n"
-        "assert dynid.urdf.robot_to_urdf and hecal.cache.cache_folder\n"
+        "assert dynid.model.urdf.robot_to_urdf and robocal.cache.cache_folder\n"
+        "assert hecal.batch.refine_batch.__module__ == 'hecal.ml.refine'\n"
         "try:\n"
         "    hecal.no_such_name\n"
         "    raise SystemExit('no AttributeError')\n"

@@ -1,7 +1,7 @@
 """The JAX problems of ``docs/known-issues.md``: each upstream reproducer, run after
 ``import hecal`` in a fresh process, must neither crash nor return a wrong sum.
 
-On jaxlib 0.10.2 each of them fails without the XLA flag that :mod:`hecal.runtime` sets (two
+On jaxlib 0.10.2 each of them fails without the XLA flag that :mod:`robocal.runtime` sets (two
 segfault, one returns 267911424 for 268435456); on 0.9.2 and 0.12.1 they pass either way. A
 fresh process each: a crash must not take the test runner with it, and XLA reads its flags
 once, when the first backend starts.
@@ -59,7 +59,7 @@ def test_upstream_reproducer_is_harmless_after_import_hecal(issue):
 def test_the_flag_is_set_only_where_jaxlib_needs_it_and_a_users_choice_wins():
     code = (
         "import os, hecal\n"
-        "from hecal.runtime import FIRST_AFFECTED, YNN_FLAG, jaxlib_version\n"
+        "from robocal.runtime import FIRST_AFFECTED, YNN_FLAG, jaxlib_version\n"
         "flags = os.environ.get('XLA_FLAGS', '')\n"
         "if os.environ.get('CASE') == 'user':\n"
         "    assert flags == '--xla_cpu_experimental_ynn_fusion_type=-reduce', flags\n"
@@ -85,7 +85,7 @@ def test_condition_number_of_a_panda_sized_log_needs_no_square_workspace():
     import jax.numpy as jnp
     import numpy as np
 
-    from dynid.problem import condition_number
+    from dynid.identification.setup import condition_number
 
     Phi = np.random.default_rng(0).normal(size=(20544, 6, 60)) * np.logspace(0, 3, 60)
     s = np.linalg.svd(Phi.reshape(-1, 60), compute_uv=False)

@@ -5,8 +5,9 @@ level or inside a function (a lazy import is still a dependency, and a cycle thr
 a cycle). The test fails on
 
 (a) an import cycle between modules of the three packages;
-(b) an upward import: the packages are layered ``hecal < dynid < experiments`` (hecal imports
-    neither dynid nor experiments, dynid does not import experiments);
+(b) an upward or sideways import: the packages are layered ``robocal < {hecal, dynid} <
+    experiments``: the floor imports none of the others, hecal and dynid are siblings that
+    import neither each other nor experiments;
 (c) a private name imported across modules: ``from x import _name`` where ``x`` is one of the
     packages' modules, or a private module ``pkg._mod`` imported from outside ``pkg``. Anything
     used by another module is public, with a docstring. Tests may import private names only from
@@ -28,8 +29,8 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = ("hecal", "dynid", "experiments")  # bottom layer first
-LAYER = {p: k for k, p in enumerate(PACKAGES)}
+PACKAGES = ("robocal", "hecal", "dynid", "experiments")  # bottom layer first
+LAYER = {"robocal": 0, "hecal": 1, "dynid": 1, "experiments": 2}
 
 
 def _module_name(path: Path) -> str:
@@ -162,9 +163,11 @@ def _cycle_edges(comp: list[str]) -> list[Import]:
 
 def test_the_walk_sees_the_packages():
     # guards the test itself: a walk that found no modules or no imports would pass vacuously
-    assert {"hecal", "dynid", "experiments", "dynid.robot", "dynid.dynamics"} <= set(MODULES)
-    assert "dynid.dynamics" in GRAPH["dynid.robot"]
-    assert "dynid.kernels" in GRAPH["dynid.chain"]
+    assert {"hecal", "dynid", "experiments", "dynid.model.robot", "dynid.dynamics.batched"} <= set(
+        MODULES
+    )
+    assert "dynid.dynamics.batched" in GRAPH["dynid.model.robot"]
+    assert "dynid.dynamics.kernels" in GRAPH["dynid.dynamics.chain"]
 
 
 @pytest.mark.parametrize("package", PACKAGES)
@@ -183,10 +186,13 @@ def test_no_upward_imports(package):
         for mod, imps in IMPORTS.items()
         if _package(mod) == package
         for imp in imps
-        if _package(imp.module) in LAYER and LAYER[_package(imp.module)] > LAYER[package]
+        if _package(imp.module) in LAYER
+        and _package(imp.module) != package
+        and LAYER[_package(imp.module)] >= LAYER[package]
     ]
-    assert not bad, f"{package} imports a higher layer ({' > '.join(reversed(PACKAGES))}):\n" + (
-        "\n".join(map(repr, bad))
+    assert not bad, (
+        f"{package} imports a package of its own or a higher layer "
+        "(robocal < hecal, dynid < experiments):\n" + "\n".join(map(repr, bad))
     )
 
 
@@ -225,7 +231,7 @@ def test_no_private_names_across_modules(package):
 
 def test_tests_import_private_names_only_from_their_helpers():
     bad = []
-    for path in sorted((ROOT / "tests").glob("*.py")):
+    for path in sorted((ROOT / "tests").rglob("*.py")):
         bad += _private_imports(_imports(path, f"tests.{path.stem}"), f"tests.{path.stem}")
     assert not bad, "tests import private names of the packages:\n" + "\n".join(map(repr, bad))
 
@@ -267,21 +273,100 @@ def _lazy_table(path: Path) -> dict[str, str] | None:
 
 @pytest.mark.parametrize("package", PACKAGES)
 def test_the_lazy_face_agrees_with_its_type_checking_imports(package):
-    """Each ``__init__``'s table of public names (``hecal.lazy``) names, for every name, the
+    """Each ``__init__``'s table of public names (``robocal.lazy``) names, for every name, the
     module that its ``TYPE_CHECKING`` import takes it from, and nothing else is re-exported."""
     path = ROOT / package / "__init__.py"
     table = _lazy_table(path)
     assert table is not None, f"{package}/__init__.py has no _EXPORTS table"
     imported = {}
     for imp in IMPORTS[package]:
-        if not imp.module.startswith(package) or imp.module in ("hecal.runtime", "hecal.lazy"):
+        if _package(imp.module) not in LAYER or imp.module in ("robocal.runtime", "robocal.lazy"):
             continue  # the face's machinery, not a re-export
         for name in imp.names:
             sub = f"{imp.module}.{name}"
             imported[name] = sub if sub in MODULES else imp.module
-    resolved = {
-        n: (f"{package}{m}.{n}" if f"{package}{m}.{n}" in MODULES else f"{package}{m}")
-        for n, m in table.items()
-    }
+    absolute = {n: (f"{package}{m}" if m.startswith(".") else m) for n, m in table.items()}
+    resolved = {n: (f"{m}.{n}" if f"{m}.{n}" in MODULES else m) for n, m in absolute.items()}
     assert {n: imported.get(n) for n in table} == resolved
     assert set(imported) - {n for n in imported if n.startswith("_")} == set(table)
+
+
+SCRIPTS = sorted(p for d in ("benchmarks", "validation") for p in (ROOT / d).glob("*.py"))
+
+
+def test_the_scripts_are_walked():
+    # guards the two tests below: no scripts found would pass them vacuously
+    assert {p.parent.name for p in SCRIPTS} == {"benchmarks", "validation"}
+
+
+def test_benchmarks_and_validation_import_no_private_names():
+    bad = []
+    for path in SCRIPTS:
+        name = f"{path.parent.name}.{path.stem}"
+        bad += [
+            imp
+            for imp in _private_imports(_imports(path, name), name)
+            if _package(imp.module) in LAYER
+        ]
+    assert not bad, "scripts import private names of the packages:\n" + "\n".join(map(repr, bad))
+
+
+def _module_aliases(tree: ast.AST, module: str) -> dict[str, str]:
+    """The local names of a file bound to modules of the packages (``import hecal.ml.noise as
+    noise``, ``from hecal.ml import noise``, ``import robocal``)."""
+    is_package = module.endswith(".__init__") or module in PACKAGES
+    package = module if is_package else module.rpartition(".")[0]
+    out = {}
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            for a in node.names:
+                if _package(a.name) in LAYER:
+                    out[a.asname or a.name.split(".")[0]] = (
+                        a.asname and a.name or a.name.split(".")[0]
+                    )
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:
+                parts = package.split(".")
+                parts = parts[: len(parts) - (node.level - 1)] if node.level > 1 else parts
+                base = ".".join(parts + ([node.module] if node.module else []))
+            for a in node.names:
+                if f"{base}.{a.name}" in MODULES:
+                    out[a.asname or a.name] = f"{base}.{a.name}"
+    return out
+
+
+def _dotted(node: ast.AST) -> list[str] | None:
+    parts = []
+    while isinstance(node, ast.Attribute):
+        parts.append(node.attr)
+        node = node.value
+    if not isinstance(node, ast.Name):
+        return None
+    return [node.id, *reversed(parts)]
+
+
+def _private_attribute_reads(path: Path, module: str) -> list[str]:
+    """``module._name`` reads of another module's private name: through a name bound to a module
+    of the packages (``noise._helper``, ``hecal.ml.noise._helper``)."""
+    tree = ast.parse(path.read_text(), filename=str(path))
+    aliases = _module_aliases(tree, module)
+    bad = []
+    for node in ast.walk(tree):
+        if not isinstance(node, ast.Attribute) or not _is_private(node.attr):
+            continue
+        chain = _dotted(node.value)
+        if not chain or chain[0] not in aliases:
+            continue
+        target = ".".join([aliases[chain[0]], *chain[1:]])
+        if target in MODULES and target != module:
+            bad.append(f"{path.relative_to(ROOT)}:{node.lineno}: {target}.{node.attr}")
+    return bad
+
+
+def test_no_private_attribute_reads_across_modules():
+    files = [(p, m) for m, p in MODULES.items()]
+    files += [(p, f"tests.{p.stem}") for p in sorted((ROOT / "tests").rglob("test_*.py"))]
+    files += [(p, f"{p.parent.name}.{p.stem}") for p in SCRIPTS]
+    bad = [b for path, mod in files for b in _private_attribute_reads(path, mod)]
+    assert not bad, "private names read through another module:\n" + "\n".join(bad)

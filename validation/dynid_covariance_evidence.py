@@ -1,12 +1,12 @@
 """Does the covariance of the identified base parameters hold under preprocessing? The default
 study's TX90 impairment sweep (``[dynid_sweep]`` of ``experiments/studies/default.toml``: noise,
 query jitter, torque delay, torque quantisation, rate, one at a time) run with many trials per
-cell by the sweep engine (:mod:`experiments.dynid_task`: simulated asynchronous controller log,
+cell by the sweep engine (:mod:`experiments.tasks.dynid`: simulated asynchronous controller log,
 ``dynid.preprocess``, Gautier's two-step WLS), scored against the simulated robot's true base
 parameters.
 
 Per cell, for the white covariance ``(Phi^T S^-1 Phi)^-1`` (before) and ``dynid.identify``'s
-default HAC covariance (:mod:`dynid.hac`; after):
+default HAC covariance (:mod:`robocal.hac`; after):
 
 * coverage of the 95 % confidence region of the ``P`` base parameters: the fraction of trials
   with ``e^T C^-1 e <= chi2_P(0.95)`` (``e`` the error against the truth, ``C`` that trial's

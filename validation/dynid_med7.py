@@ -8,7 +8,8 @@ the robot ``tau_ext`` is that model's error; no time stamps. The robot is
 ``robots/kuka_med7dock.urdf``, read as it is (a half-expanded xacro: fixed joints after the
 flange folded into link 7).
 
-What is fitted (:func:`dynid.identify_static`, :mod:`dynid.quasistatic`): the gravity base
+What is fitted (:func:`dynid.identify_static`, :mod:`dynid.identification.quasistatic`): the
+gravity base
 parameters (12 combinations of masses and first moments), per joint a Coulomb coefficient on
 the friction state (the sign of the position change between rows; 100 encoder steps of
 6e-8 rad as the motion threshold) and an offset, by Gautier's two-step weighted least squares.
@@ -47,9 +48,9 @@ import time
 import numpy as np
 
 import dynid
-from dynid.friction import position_resolution
-from dynid.problem import static_regressor
-from dynid.quasistatic import held_out_predictions, residual_autocorrelation
+from dynid.identification.quasistatic import held_out_predictions, residual_autocorrelation
+from dynid.identification.setup import static_regressor
+from dynid.model.friction import position_resolution
 from experiments.data import require_data
 
 URDF = "robots/kuka_med7dock.urdf"

@@ -1,4 +1,5 @@
-"""Is :func:`dynid.identify`'s overfitting verdict (:mod:`dynid.overfitting`) calibrated? Its
+"""Is :func:`dynid.identify`'s overfitting verdict (:mod:`dynid.identification.overfitting`)
+calibrated? Its
 false-alarm rate on simulated TX90 controller logs identified with the true model, and its
 detection of a fit with too many parameters for its rows.
 

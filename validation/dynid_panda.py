@@ -6,12 +6,13 @@ prediction; (b) by whole periods: the trajectory is periodic with fundamental 0.
 (period 13.33 s) after a 0.5 s ramp, so the first full period [0.5, 13.83) s identifies and the
 rest of the log is predicted. Figures: per-joint RMSE (N m) and relative error
 ``|tau_pred - tau|_F / |tau|_F`` against the measured torque after 10 Hz zero-phase filtering
-(the issue's and Gaz et al.'s convention), also against the raw (spline-resampled, unfiltered)
+(Gaz et al.'s convention), also against the raw (spline-resampled, unfiltered)
 torque. Rows: "plain LS" (dynid.preprocess defaults, OLS), ours (8 Hz, logged velocity) with
 OLS, WLS and physical, Gaz (URDF inertials + their sigmoid friction), and "all defaults":
 ``dynid.identify(robot, raw_log)`` of the identification part, whose cutoff, Coulomb smoothing
 and friction model are chosen by blocked cross-validation on that part alone
-(:mod:`dynid.selection`; the choice and the best candidates' cross-validated scores printed), the
+(:mod:`dynid.identification.selection`; the choice and the best candidates' cross-validated scores
+printed), the
 held-out log preprocessed with the chosen cutoff (``selection.preprocess``).
 
 Run: ``.venv/bin/python -m validation.dynid_panda`` (a few minutes on 2 cores).
@@ -25,7 +26,7 @@ import time
 import numpy as np
 
 import dynid
-from dynid.friction import gaz_friction
+from dynid.model.friction import gaz_friction
 from experiments.data import require_data
 
 URDF = "robots/panda_gaz_nohand.urdf"
@@ -50,7 +51,7 @@ def _reference(test, t):
 def evaluate(robot, setup, train, test, label):
     ours = dict(cutoff=8.0, velocity="logged")
     s_tr, s_te = dynid.preprocess(train, **ours), dynid.preprocess(test, **ours)
-    # the plain baseline differentiates the logged positions (as the issue's 1.4 % LS fit)
+    # the plain baseline differentiates the logged positions (its least-squares fit: 1.4 %)
     plain_kw = dict(velocity="positions")
     p_tr, p_te = dynid.preprocess(train, **plain_kw), dynid.preprocess(test, **plain_kw)
     ref = _reference(test, np.asarray(s_te.t))

@@ -56,7 +56,9 @@ def evaluate(dynid, robot, setup, train, test, label, models):
             if not f.helps:  # what the residual would have done
                 bypass = f.rigid_beta.shape[0]
                 Phi_te = np.asarray(
-                    dynid.problem.identification_regressor(setup, s_te.q, s_te.qd, s_te.qdd)
+                    dynid.identification.setup.identification_regressor(
+                        setup, s_te.q, s_te.qd, s_te.qdd
+                    )
                 )
                 forced = Phi_te @ np.asarray(f.beta)[:bypass] + np.asarray(
                     f.torque(s_te.q, s_te.qd)
@@ -73,7 +75,7 @@ def main() -> int:
 
     jax.config.update("jax_enable_x64", True)
     import dynid
-    import dynid.problem  # noqa: F401  (identification_regressor for the forced figures)
+    import dynid.identification.setup  # noqa: F401  (identification_regressor for the forced figures)
 
     robot = dynid.robot_from_urdf(DATA / "robots" / "panda_gaz_nohand.urdf")
     log = dynid.JointLog.from_gaz(DATA / "dynid" / "panda_gaz_trajectory1")

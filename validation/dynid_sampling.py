@@ -2,7 +2,7 @@
 identification, with and without preprocessing, on the simulated Staubli TX90.
 
 A designed excitation (``dynid.optimize_excitation``, 5 harmonics, 10 s period) runs for two
-periods; ``dynid.log.simulate_controller_arrays`` (vmapped over random keys) produces the
+periods; ``dynid.data.log.simulate_controller_arrays`` (vmapped over random keys) produces the
 controller's log with one impairment at a time, then all together. Each log is turned into
 samples two ways:
 
@@ -37,7 +37,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import dynid
-from dynid.log import JointLog, SamplingModel, simulate_controller_arrays
+from dynid.data.log import JointLog, SamplingModel, simulate_controller_arrays
 
 RATE = 250.0  # Hz, the controller's query loop
 DURATION = 20.0  # s, two periods

@@ -37,7 +37,7 @@ def main(argv=None) -> int:
 
     jax.config.update("jax_enable_x64", True)
     import dynid
-    from dynid.problem import identification_setup
+    from dynid.identification.setup import identification_setup
 
     robot = dynid.models.tx90(coupled_wrist=True).with_friction_eps(EPS)
     n = robot.n_joints

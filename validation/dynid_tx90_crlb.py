@@ -30,7 +30,7 @@ def main(argv=None) -> int:
 
     jax.config.update("jax_enable_x64", True)
     import dynid
-    from dynid.problem import identification_regressor
+    from dynid.identification.setup import identification_regressor
 
     argv = sys.argv[1:] if argv is None else argv
     n_trials = int(argv[0]) if argv else 8

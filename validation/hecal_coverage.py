@@ -4,7 +4,7 @@ For each trial of the default study's rig (``experiments/studies/default.toml`` 
 poses, 10 deg rotation range, 10 cm cube, robot noise 0.1 mrad / 0.1 mm, Polaris-like tracker
 noise 2 mrad / 0.25 mm; times a noise scale), with a fresh truth and fresh noise:
 
-1. closed form (``hecal.axzb.solve``, Shah) and ML refinement of ``A_k X = Z B_k``
+1. closed form (``hecal.closed_form.axzb.solve``, Shah) and ML refinement of ``A_k X = Z B_k``
    (``hecal.calibrate`` per trial, the true noise model);
 2. Laplace: ``delta_true = (log(X_est^-1 X_true), log(Z_est^-1 Z_true))`` is inside the 95 %
    ellipsoid iff ``delta^T C^-1 delta <= chi2_12(0.95)`` (and for X alone with its 6x6 block and
@@ -38,11 +38,12 @@ import numpy as np
 from scipy import stats
 
 import hecal
-from hecal import axzb, synthetic
-from hecal.lie import inverse, log
-from hecal.mcmc import ChainTooShortWarning
-from hecal.noise import NoiseModel
-from hecal.sampling import Posterior, posterior
+from hecal.closed_form import axzb
+from hecal.data import synthetic
+from hecal.ml.bayes import Posterior, posterior
+from hecal.ml.noise import NoiseModel
+from robocal.lie import inverse, log
+from robocal.mcmc import ChainTooShortWarning
 
 BASE = dict(rot_A=1e-4, trans_A=1e-4, rot_B=2e-3, trans_B=2.5e-4)
 RIG = dict(rot_range=np.deg2rad(10.0), trans_range=0.05)

@@ -29,7 +29,7 @@ import numpy as np
 import hecal
 from experiments.data import SHARED
 from experiments.data import root as data_root
-from hecal.se3 import rotation_vectors
+from robocal.se3 import rotation_vectors
 
 # ../shared/data, else the cache of `python -m experiments.data fetch`
 DATA = (data_root() or SHARED) / "handeye"
@@ -86,7 +86,7 @@ def direction_check(p, n):
         ("T_B_H^-1", "T_W_E^-1", inv(A), inv(B)),
     ):
         Am, Bm = all_pairs(AA, BB)
-        X = np.asarray(hecal.solve_axxb(Am, Bm, method="park"))
+        X = np.asarray(hecal.batch.solve_axxb(Am, Bm, method="park"))
         r, t = residuals(Am, Bm, X)
         print(
             f"  A = {la:9s} B = {lb:9s}: {np.median(r):7.3f} deg {np.median(t):8.2f} mm   "
@@ -100,7 +100,7 @@ def direction_check(p, n):
 
 def offset_check(th, H, te, E, n):
     t0 = time.perf_counter()
-    est = hecal.estimate_time_offset(th, H, te, E, search=0.5)
+    est = hecal.data.pairing.estimate_time_offset(th, H, te, E, search=0.5)
     print(
         f"time offset (angular-speed correlation): {1e3 * est.offset:+.1f} ms, correlation "
         f"{est.correlation:.3f} ({time.perf_counter() - t0:.2f} s)"
@@ -110,7 +110,7 @@ def offset_check(th, H, te, E, n):
     for off in grid:
         Am, Bm = all_pairs(*subsample(hecal.pair_streams(th, H, te, E, time_offset=off), n))
         try:
-            X = np.asarray(hecal.solve_axxb(Am, Bm, method="park"))
+            X = np.asarray(hecal.batch.solve_axxb(Am, Bm, method="park"))
         except ValueError as e:  # far from the right offset the pairs become inconsistent
             rms.append(np.inf)
             print(f"  offset {1e3 * off:+.0f} ms refused: {str(e)[:90]}...")
@@ -132,7 +132,7 @@ def calibrate_all(A, B):
 
     Tct = np.linalg.inv(B)  # OpenCV's target2cam
     Xs = {}
-    for m in hecal.AXXB_METHODS:
+    for m in hecal.batch.AXXB_METHODS:
         Xs[m] = np.asarray(hecal.calibrate_hand_eye(A, Tct, setup="eye_in_hand", method=m))
     cv = {}
     for m in CV_FLAGS:

@@ -3,7 +3,7 @@
 Run: ``.venv/bin/python -u -m validation.hecal_planning_evidence [--trials 200] [--n 12]
 [--draws 20000] [--restarts 20]``
 
-The rig (``experiments.pose_planning.seed_rig``): the TX90 at a nominal posture, rotations
+The rig (``experiments.tasks.planning.seed_rig``): the TX90 at a nominal posture, rotations
 within 10 deg of it, translations within +-5 cm, a Polaris-like tracker 1.6 m from the marker,
 the default study's noise (rot_A = 1e-4 rad, trans_A = 0.1 mm, rot_B = 2e-3 rad, trans_B =
 0.25 mm); candidates seen by the tracker and reached by the TX90 within its joint limits.
@@ -15,9 +15,10 @@ the default study's noise (rot_A = 1e-4 rad, trans_A = 0.1 mm, rot_B = 2e-3 rad,
    seed; of 20000, by 0.2 %) and the 17-pose star; and the best translation trace that
    ``"translation"`` + exchange finds from ``--restarts`` random starts, what the candidates
    allow at all (X's translation is determined through the spread of the rotations, so the 10
-   deg cone bounds it: ``hecal.planning``'s docstring).
+   deg cone bounds it: ``hecal.planning.design``'s docstring).
 2. Realised MSE / predicted over ``--trials`` Monte Carlo draws of the planned poses (Shah's
-   closed form, then ML by ``hecal.ml.refine_batch``), with the whitened statistic's chi-square
+   closed form, then ML by ``hecal.ml.refine.refine_batch``), with the whitened statistic's
+   chi-square
    interval (99 %).
 3. Online against batch: ``hecal.OnlineCalibration`` on the planned sequence, measured with
    noise; after each pose the largest ``|delta| / std`` between it and ``hecal.calibrate`` on
@@ -36,8 +37,8 @@ import jax
 import numpy as np
 
 import hecal
-from experiments import pose_planning as pp
-from hecal.se3 import numpy_exp, numpy_log
+from experiments.tasks import planning as pp
+from robocal.se3 import numpy_exp, numpy_log
 
 
 def _traces(F):
@@ -59,7 +60,7 @@ def main(argv=None) -> None:
     T = cand.T_base_gripper
     X, Z, nz = rig["X"], rig["Z"], rig["noise"]
     print(f"candidates: {cand.summary()}  ({time.perf_counter() - t0:.0f} s)")
-    W = np.asarray(hecal.planning.candidate_information(T, X, Z, nz))
+    W = np.asarray(hecal.planning.design.candidate_information(T, X, Z, nz))
     G = np.einsum("mki,mkj->mij", W, W)
 
     print(
@@ -76,7 +77,7 @@ def main(argv=None) -> None:
     star_why = [r for r in rig["view"].reasons(star) if r] + [
         r for r in rig["reachable"](star) if r
     ]
-    Ws = np.asarray(hecal.planning.candidate_information(star, X, Z, nz))
+    Ws = np.asarray(hecal.planning.design.candidate_information(star, X, Z, nz))
     F_star = np.einsum("mki,mkj->ij", Ws, Ws)
     st = _traces(F_star)
     print(
@@ -87,7 +88,7 @@ def main(argv=None) -> None:
         f"   17-pose star: {st[0]:.4g} deg^2, {st[1]:.4g} mm^2 "
         f"(refused by the rig: {star_why or 'none'})"
     )
-    runs = [(crit, crit, {}) for crit in hecal.planning.CRITERIA]
+    runs = [(crit, crit, {}) for crit in hecal.planning.design.CRITERIA]
     runs.append(("balanced (1.1, 1)", "balanced", dict(balance=(1.1, 1.0))))
     runs.append(
         (f"translation, {args.restarts} restarts", "translation", dict(restarts=args.restarts))
@@ -119,7 +120,7 @@ def main(argv=None) -> None:
     print("\n3. online against batch after each pose (max |delta| / batch std over X and Z)")
     rng = np.random.default_rng(1)
     A_true = T[plan.indices]
-    B_true = np.asarray(hecal.planning.expected_sensor_poses("eye_to_hand", A_true, X, Z))
+    B_true = np.asarray(hecal.planning.design.expected_sensor_poses("eye_to_hand", A_true, X, Z))
 
     def noisy(P, s_t, s_r):
         return P @ numpy_exp(rng.normal(size=(len(P), 6)) * np.r_[[s_t] * 3, [s_r] * 3])

@@ -1,4 +1,4 @@
-"""Evidence for issue 3 (refinement, CRLB, Laplace coverage, robustness), printed as tables.
+"""Evidence for the refinement ( CRLB, Laplace coverage, robustness), printed as tables.
 
 Run: ``.venv/bin/python -u -m validation.hecal_refine_evidence [--trials 500]``
 
@@ -13,8 +13,8 @@ Run: ``.venv/bin/python -u -m validation.hecal_refine_evidence [--trials 500]``
    OpenCV method and our ML refinement see the same draws. Our noise model is the generating one:
    additive Rodrigues noise is a right perturbation with covariance ``s^2 J_r(r) J_r(r)^T``
    (``J_r`` the right Jacobian of SO(3)), the additive translation noise is ``s^2 I`` in the
-   measured frame, and the eye-in-hand setup inverts the camera poses (``hecal.noise.inverted``).
-2. Efficiency: the seed's rig (``hecal.synthetic``), N = 15 poses, several noise levels, fixed
+   measured frame, and the eye-in-hand setup inverts the camera poses (``hecal.ml.noise.inverted``).
+2. Efficiency: the seed's rig (``hecal.data.synthetic``), N = 15 poses, several noise levels, fixed
    true poses per level; MSE of the ML estimate vs the trace of the CRLB per block.
 3. Coverage of the 95 % Laplace ellipsoid (X alone, 6 dof; and X with Z, 12 dof), same trials.
 4. 20 % gross outliers on the tracker poses, N = 20: RANSAC (consensus + ML on the inliers) vs
@@ -32,9 +32,11 @@ import numpy as np
 from scipy.stats import chi2
 
 import hecal
-from hecal import axzb, lie, synthetic
-from hecal.ml import refine_arrays
-from hecal.noise import NoiseModel, inverted
+from hecal.closed_form import axzb
+from hecal.data import synthetic
+from hecal.ml.noise import NoiseModel, inverted
+from hecal.ml.refine import refine_arrays
+from robocal import lie
 
 # ------------------------------------------------------------------------------------------
 # 1. OpenCV's protocol

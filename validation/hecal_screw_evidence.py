@@ -1,4 +1,5 @@
-"""Evidence for the screw-axis solver (``hecal.screw``): efficiency against the bound, speed,
+"""Evidence for the screw-axis solver (``hecal.closed_form.screw``): efficiency against the bound,
+speed,
 consistency checks, printed as tables.
 
 Run: ``.venv/bin/python -u -m validation.hecal_screw_evidence [--trials 200]``
@@ -8,7 +9,8 @@ Run: ``.venv/bin/python -u -m validation.hecal_screw_evidence [--trials 200]``
    rot_A = 1e-4 rad, trans_A = 0.1 mm, rot_B = 2e-3 rad, trans_B = 0.25 mm; 20 poses, rotations
    up to 10 deg, a 10 cm cube), every closed form on the same draws: ``screw`` weighted by the
    noise model on all pairs of poses (what ``hecal.calibrate(problem, method="screw")`` uses),
-   ``screw`` unweighted on consecutive motions (what the sweep calls, ``hecal.axxb.solve``),
+   ``screw`` unweighted on consecutive motions (what the sweep calls,
+   ``hecal.closed_form.axxb.solve``),
    each classic AX=XB method on consecutive motions (the sweep's scheme) and on all pairs
    (``hecal.calibrate``'s), and the AX=ZB methods.
 2. The same across the default study's rotation-range sweep (2-90 deg).
@@ -27,8 +29,11 @@ import jax.numpy as jnp
 import numpy as np
 
 import hecal
-from hecal import axxb, axzb, lie, screw, synthetic
-from hecal.bound import crlb_arrays
+import robocal
+from hecal.closed_form import axxb, axzb, screw
+from hecal.data import synthetic
+from hecal.ml.bound import crlb_arrays
+from robocal import lie
 
 BASE_NOISE = dict(rot_A=1e-4, trans_A=1e-4, rot_B=2e-3, trans_B=2.5e-4)
 CLASSIC = ("tsai", "park", "horaud", "andreff", "daniilidis", "chou")
@@ -50,8 +55,8 @@ def _trial_fn(n: int):
     def trial(key, rot_range):
         p = synthetic.sample_problem(key, n, rot_range=rot_range, trans_range=0.05, **BASE_NOISE)
         cA, cB = noise.covariances(n, p.A.dtype)
-        Ac, Bc = hecal.relative_motions(p.A, p.B, "consecutive")
-        Aa, Ba = hecal.relative_motions(p.A, p.B, "all")
+        Ac, Bc = hecal.batch.relative_motions(p.A, p.B, "consecutive")
+        Aa, Ba = hecal.batch.relative_motions(p.A, p.B, "all")
         Xs = [screw.solve_axzb(p.A, p.B, cA, cB)[0], screw.solve(Ac, Bc)]
         Xs += [axxb.solve(Ac, Bc, m) for m in CLASSIC]
         Xs += [axxb.solve(Aa, Ba, m) for m in CLASSIC]
@@ -121,10 +126,10 @@ def timing_section(batch: int = 256, n: int = 20, trials: int = 200):
         return screw.solve_axzb(A, B, cA, cB, steps=steps)[0]
 
     def park(A, B, pairs):
-        return axxb.solve(*hecal.relative_motions(A, B, pairs), "park")
+        return axxb.solve(*hecal.batch.relative_motions(A, B, pairs), "park")
 
     def screw_cons(A, B):
-        return screw.solve(*hecal.relative_motions(A, B, "consecutive"))
+        return screw.solve(*hecal.batch.relative_motions(A, B, "consecutive"))
 
     cases = [
         ("park, consecutive motions", jax.jit(jax.vmap(lambda A, B: park(A, B, "consecutive")))),
@@ -164,7 +169,7 @@ def consistency_section(n: int = 20):
     print("   clean data:")
     print("     " + str(hecal.screw_consistency(hecal.eye_to_hand(A, B, noise=noise))))
     Bo = B.copy()
-    Bo[14] = Bo[14] @ np.asarray(hecal.se3.exp(jnp.array([0.0, 0.0, 0.002, 0.0, 0.05, 0.0])))
+    Bo[14] = Bo[14] @ np.asarray(robocal.se3.exp(jnp.array([0.0, 0.0, 0.002, 0.0, 0.05, 0.0])))
     print("   pose 14's tracker pose turned by a further 2.9 deg and moved 2 mm:")
     c = hecal.screw_consistency(hecal.eye_to_hand(A, Bo, noise=noise))
     print("     " + "\n     ".join(c.messages))

@@ -1,19 +1,20 @@
-"""The clock offset and drift estimated with X and Z (``hecal.timing``): error against the bound,
+"""The clock offset and drift estimated with X and Z (``hecal.data.timing``): error against the
+bound,
 coverage, X against known timing, the ethz real data, the refusal on stop-and-go data.
 
-Monte Carlo (``--trials``, default 500): streams of the knee rig (``hecal.synthetic
+Monte Carlo (``--trials``, default 500): streams of the knee rig (``hecal.data.synthetic
 .sample_streams``: 20 s, the flange's six tangent components sums of sines at 0.05-0.4 Hz within
 10 deg / 5 cm, controller 250 Hz, tracker 20 Hz with 2 ms jitter of its instants), the default
 study's noise (robot 0.1 mrad / 0.1 mm per sample, Polaris 2 mrad / 0.25 mm), offsets uniform in
 0-150 ms and drifts in 0-100 ppm, fresh truth per trial. Per trial:
 
-1. the start: the cross-correlation of angular speeds (``hecal.estimate_time_offset``, quadratic
-   peak fit), drift 0; the pairs at that start, Shah's closed form and the ML of ``(X, Z)``
-   (``hecal.ml.refine_batch``): the estimate that treats the start's offset as known;
-2. the joint ML of ``X``, ``Z``, offset and drift (``hecal.ml.refine_time``, vmapped over a
+1. the start: the cross-correlation of angular speeds (``hecal.data.pairing.estimate_time_offset``,
+   quadratic peak fit), drift 0; the pairs at that start, Shah's closed form and the ML of ``(X,
+   Z)`` (``hecal.ml.refine.refine_batch``): the estimate that treats the start's offset as known;
+2. the joint ML of ``X``, ``Z``, offset and drift (``hecal.ml.refine.refine_time``, vmapped over a
    chunk) and its Laplace covariance;
 3. known timing: the same spline's pairs at the true offset and drift, the same ML of ``(X, Z)``;
-4. the bound: ``hecal.bound.fisher_information`` with the time rates of the noise-free streams
+4. the bound: ``hecal.ml.bound.fisher_information`` with the time rates of the noise-free streams
    at the truth (the measurement model's own Jacobians), inverted on ``phi``.
 
 Printed: RMS offset error against the RMS of its bound and against the tracker period (aim:
@@ -37,10 +38,12 @@ import jax.numpy as jnp
 import numpy as np
 
 import hecal
-from hecal import axzb, bound, ml
-from hecal.lie import rotation_error, translation_error
-from hecal.synthetic import sample_streams
-from hecal.timing import build_time_model
+from hecal.closed_form import axzb
+from hecal.data.synthetic import sample_streams
+from hecal.data.timing import build_time_model
+from hecal.ml import bound
+from hecal.ml import refine as ml
+from robocal.lie import rotation_error, translation_error
 
 NOISE = dict(rot_A=1e-4, trans_A=1e-4, rot_B=2e-3, trans_B=2.5e-4)
 DESIGN = dict(duration=20.0, robot_rate=250.0, sensor_rate=20.0, sensor_jitter=0.002)
@@ -94,7 +97,7 @@ def monte_carlo(trials: int, chunk: int, seed: int = 2026) -> dict:
             s0 = sample_streams(10_000 + k, time_offset=off, clock_drift=dr, **DESIGN)
             args = (s.t_robot, s.T_base_gripper, s.t_sensor, s.T_sensor)
             # the start of hecal.from_streams: minus the offset added to the sensor stamps
-            start = -hecal.estimate_time_offset(*args).offset
+            start = -hecal.data.pairing.estimate_time_offset(*args).offset
             models.append(build_time_model(*args, "offset+drift", start, 0.0, noise=noise))
             truths.append(
                 build_time_model(
@@ -174,7 +177,7 @@ def report_monte_carlo(r: dict) -> None:
 
 def ethz() -> None:
     from experiments.data import root
-    from hecal import io as hio
+    from hecal.data import io as hio
 
     r = root()
     if r is None:
@@ -183,7 +186,7 @@ def ethz() -> None:
     folder = r / "handeye" / "ethz_robot_arm_real"
     th, H = hio.read_pose_csv(folder / "hand_base_link_sr300_hinge.csv")
     te, E = hio.read_pose_csv(folder / "eye_target_ir.csv")
-    xc = hecal.estimate_time_offset(th, H, te, E, search=0.5)
+    xc = hecal.data.pairing.estimate_time_offset(th, H, te, E, search=0.5)
     print(
         f"\nethz real data ({len(th)} hand poses at {1 / np.median(np.diff(th)):.0f} Hz, "
         f"{len(te)} eye poses at {1 / np.median(np.diff(te)):.0f} Hz, {th[-1] - th[0]:.0f} s)"

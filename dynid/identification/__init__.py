@@ -1,0 +1,15 @@
+"""dynid.identification: the setup and regressor, cutoff and friction selection, the overfitting
+verdict, the gray-box residual, the identification pipeline and its result, physically consistent
+fits, quasi-static identification and the posterior.
+"""
+
+from robocal.lazy import attribute as _attribute
+
+#: no names of its own: the package binds its submodules when first read
+_EXPORTS = {}
+__all__: list[str] = []
+
+
+def __getattr__(name: str):
+    # submodules are imported when first read, as an eagerly imported package would bind them
+    return _attribute(__name__, _EXPORTS, globals(), name)

@@ -1,0 +1,62 @@
+"""hecal.batch: the array layer under ``hecal.calibrate``, for ``jit``, ``vmap`` and the sweeps.
+
+Everything here takes stacks of 4x4 poses (``(..., N, 4, 4)``, metres and radians) and a
+``hecal.NoiseModel`` instead of a ``hecal.Problem``, so that many problems run as one program:
+
+* closed forms, checked once and vmapped over every batch axis: :func:`solve_axxb` (``A_ij X =
+  X B_ij``), :func:`solve_axzb` (``A_i X = Z B_i``), :func:`relative_motions` and the method and
+  pair-scheme names :data:`AXXB_METHODS`, :data:`AXZB_METHODS`, :data:`PAIR_SCHEMES`;
+* maximum-likelihood refinement on SE(3): :func:`refine_arrays` (one problem, any solver),
+  :func:`refine_fast` (the fused chord solver), :func:`refine_batch` (many problems, padded to a
+  size bucket) and :func:`refine_time` (with the clock offset and drift);
+* the Cramer-Rao bound and the covariance of an information matrix: :func:`crlb_arrays`,
+  :func:`information_factors`, :func:`covariance_from_information`;
+* the residuals of the likelihood: :func:`absolute_residuals`, :func:`motion_residuals`,
+  :func:`whitened_residuals`;
+* the input checks the user's path runs first: :func:`check_poses`, :func:`check_pose_pairs`,
+  :func:`check_observability`.
+
+The math of each is in its own module's docstring (``hecal.closed_form``, ``hecal.ml``).
+"""
+
+from hecal.checks.diagnostics import check_observability as check_observability
+from hecal.closed_form.solvers import AXXB_METHODS as AXXB_METHODS
+from hecal.closed_form.solvers import AXZB_METHODS as AXZB_METHODS
+from hecal.closed_form.solvers import PAIR_SCHEMES as PAIR_SCHEMES
+from hecal.closed_form.solvers import relative_motions as relative_motions
+from hecal.closed_form.solvers import solve_axxb as solve_axxb
+from hecal.closed_form.solvers import solve_axzb as solve_axzb
+from hecal.ml.bound import covariance_from_information as covariance_from_information
+from hecal.ml.bound import crlb_arrays as crlb_arrays
+from hecal.ml.bound import information_factors as information_factors
+from hecal.ml.losses import absolute_residuals as absolute_residuals
+from hecal.ml.losses import motion_residuals as motion_residuals
+from hecal.ml.losses import whitened_residuals as whitened_residuals
+from hecal.ml.refine import refine_arrays as refine_arrays
+from hecal.ml.refine import refine_batch as refine_batch
+from hecal.ml.refine import refine_fast as refine_fast
+from hecal.ml.refine import refine_time as refine_time
+from robocal.lie import check_pose_pairs as check_pose_pairs
+from robocal.lie import check_poses as check_poses
+
+__all__ = [
+    "AXXB_METHODS",
+    "AXZB_METHODS",
+    "PAIR_SCHEMES",
+    "absolute_residuals",
+    "check_observability",
+    "check_pose_pairs",
+    "check_poses",
+    "covariance_from_information",
+    "crlb_arrays",
+    "information_factors",
+    "motion_residuals",
+    "refine_arrays",
+    "refine_batch",
+    "refine_fast",
+    "refine_time",
+    "relative_motions",
+    "solve_axxb",
+    "solve_axzb",
+    "whitened_residuals",
+]

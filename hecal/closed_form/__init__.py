@@ -1,0 +1,15 @@
+"""hecal.closed_form: the closed-form solvers of ``A X = X B`` and ``A X = Z B`` (every classic
+method, the screw-axis algorithm) and their checked, batched front
+(:mod:`hecal.closed_form.solvers`).
+"""
+
+from robocal.lazy import attribute as _attribute
+
+#: no names of its own: the package binds its submodules when first read
+_EXPORTS = {}
+__all__: list[str] = []
+
+
+def __getattr__(name: str):
+    # submodules are imported when first read, as an eagerly imported package would bind them
+    return _attribute(__name__, _EXPORTS, globals(), name)

@@ -1,0 +1,14 @@
+"""hecal.data: pose readers and writers, pairing of streams, pair schemes, the time model and
+synthetic poses.
+"""
+
+from robocal.lazy import attribute as _attribute
+
+#: no names of its own: the package binds its submodules when first read
+_EXPORTS = {}
+__all__: list[str] = []
+
+
+def __getattr__(name: str):
+    # submodules are imported when first read, as an eagerly imported package would bind them
+    return _attribute(__name__, _EXPORTS, globals(), name)

@@ -1,0 +1,14 @@
+"""hecal.planning: planned poses for a small workspace (:mod:`hecal.planning.design`) and the
+workspace and candidate poses (:mod:`hecal.planning.workspace`).
+"""
+
+from robocal.lazy import attribute as _attribute
+
+#: no names of its own: the package binds its submodules when first read
+_EXPORTS = {}
+__all__: list[str] = []
+
+
+def __getattr__(name: str):
+    # submodules are imported when first read, as an eagerly imported package would bind them
+    return _attribute(__name__, _EXPORTS, globals(), name)

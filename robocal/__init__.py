@@ -1,0 +1,25 @@
+"""robocal: the floor under hecal and dynid.
+
+What both packages need and neither owns: XLA settings for entry points (:mod:`robocal.runtime`),
+the compilation caches (:mod:`robocal.cache`, :mod:`robocal.programs`), lazy package faces
+(:mod:`robocal.lazy`), the SO(3)/SE(3) and quaternion kernels (:mod:`robocal.lie`,
+:mod:`robocal.se3`, :mod:`robocal.quat`), normal equations and least squares
+(:mod:`robocal.lsq`, :mod:`robocal.hac`) and the MCMC driver (:mod:`robocal.mcmc`). It imports
+neither hecal nor dynid. Importing it sets the XLA flag of :mod:`robocal.runtime` (said there).
+"""
+
+from robocal.runtime import configure_xla as _configure_xla
+
+# before anything imports jax's backend: an XLA flag that this jaxlib's results need
+_configure_xla()
+
+from robocal.lazy import attribute as _attribute  # noqa: E402
+
+#: no names of its own: the package binds its submodules when first read
+_EXPORTS = {}
+__all__: list[str] = []
+
+
+def __getattr__(name: str):
+    # submodules are imported when first read, as an eagerly imported package would bind them
+    return _attribute(__name__, _EXPORTS, globals(), name)
