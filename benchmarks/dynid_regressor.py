@@ -2,8 +2,7 @@
 
 Same process, same robot (the shipped Staubli TX90; Pinocchio reads the URDF that
 ``dynid.model.urdf.robot_to_urdf`` writes for it, and the script first checks that both give the
-same
-torques), same 100,000 random states, float64:
+same torques), same 100,000 random states, float64:
 
 * ``robot.regressor`` (N x 6 x 84) vs a Python loop over ``pin.computeJointTorqueRegressor``
   (inertial columns only: Pinocchio's regressor has no armature or friction columns). Writing
@@ -18,8 +17,7 @@ torques), same 100,000 random states, float64:
   ``[qdd, qd, sgn qd, 1]`` and the torques filled for the whole chunk at once, one BLAS
   ``W^T W`` per chunk (its BLAS on as many threads as OpenBLAS is given). Ours runs a long log
   as ``dynid.dynamics.batched.NE_PARTS_CPU`` (2) concurrent parts, one core each; its time on one
-  core
-  (one part) is shown beside. The per-sample loop ``A += W_i^T W_i`` (inertial columns only) is
+  core (one part) is shown beside. The per-sample loop ``A += W_i^T W_i`` (inertial columns only) is
   shown too.
 
 The Python loops are timed on a subset (``--loop-samples``) and scaled to N (said in the output).

@@ -9,8 +9,7 @@ commands preprocess the log with :func:`dynid.preprocess` (``--cutoff``, ``--vel
 ``validate`` the same options as ``identify``. The output JSON is
 :meth:`dynid.Identification.to_json`; ``identify`` also prints whether the estimate overfits the
 log (blocked cross-validation, :mod:`dynid.identification.overfitting`; ``--cv-folds 0`` turns it
-off).
-Errors print one line to stderr and exit with status 2.
+off). Errors print one line to stderr and exit with status 2.
 """
 
 from __future__ import annotations

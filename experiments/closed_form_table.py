@@ -2,8 +2,7 @@
 
 The seed's rig (a TX90 holding a specimen, a fixed Polaris tracking a marker cluster on it) with
 small rotations: ``hecal.data.synthetic.sample_problem`` with rotations up to 10 degrees, N = 30
-poses,
-tracker noise 0.25 mm / 1e-3 rad on ``B = T_c_e`` and robot noise 0.05 mm / 1e-4 rad on
+poses, tracker noise 0.25 mm / 1e-3 rad on ``B = T_c_e`` and robot noise 0.05 mm / 1e-4 rad on
 ``A = T_r_h`` (right perturbations, per axis). For each of ``trials`` independent draws:
 
 * ``A_ij X = X B_ij`` solvers (``hecal.batch.AXXB_METHODS``) on all ``N (N - 1) / 2`` motion pairs

@@ -18,10 +18,9 @@ The steps, each of which refuses or flags what it cannot vouch for:
    ``hecal.NotIdentifiableWarning``.
 3. **Closed-form start**: ``method`` (one of ``hecal.batch.AXZB_METHODS`` for absolute poses, or of
    ``hecal.batch.AXXB_METHODS``, whose ``X`` from the motions of all pairs of poses, or consecutive
-   ones
-   above 64 poses, gives ``Z`` by ``hecal.closed_form.axzb.z_from_x``); default Shah for absolute
-   poses, Park
-   for motions. ``robust="ransac"`` starts from consensus over minimal sets instead.
+   ones above 64 poses, gives ``Z`` by ``hecal.closed_form.axzb.z_from_x``); default Shah for
+   absolute poses, Park for motions. ``robust="ransac"`` starts from consensus over minimal sets
+   instead.
 4. **ML refinement** (``hecal.ml.refine.refine_arrays``: Levenberg-Marquardt or Gauss-Newton,
    optimistix or jaxopt) with the Laplace covariance; ``refine=False`` returns the closed form
    alone, with the Laplace covariance at it. The measurements are padded to a size bucket (256, 512,
@@ -29,17 +28,15 @@ The steps, each of which refuses or flags what it cannot vouch for:
    poses in a bucket (``robust="ransac"`` runs on the measurements as they are).
 5. **Time model** (problems of ``hecal.from_streams(..., time_model=...)``): the joint ML of
    ``X``, ``Z`` and the clock offset (and drift), ``hecal.ml.refine.refine_time``, started from
-   step 4's
-   estimate on the pairs at the start offset, with the joint Laplace covariance; a singular joint
-   information along a time direction raises ``hecal.TimingNotObservableError`` (or warns, with
-   ``on_degenerate="warn"``). A fixed offset (``on_unobservable="fix"``) is carried as given.
+   step 4's estimate on the pairs at the start offset, with the joint Laplace covariance; a singular
+   joint information along a time direction raises ``hecal.TimingNotObservableError`` (or warns,
+   with ``on_degenerate="warn"``). A fixed offset (``on_unobservable="fix"``) is carried as given.
 6. **Fit**: ``Estimate.chi2`` against ``Estimate.dof`` under a stated noise model.
 
    * Above its distribution (upper-tail p-value below ``P_FAR = 1e-6``): the other
      explanations are fitted by maximum likelihood too, the two stacks swapped
      (``hecal.checks.guard.swapped_problem``: the same equation with X and Z inverted, the noise
-     model
-     on the other stacks) and the noise of either stack read in its other frame (``frame_A`` /
+     model on the other stacks) and the noise of either stack read in its other frame (``frame_A`` /
      ``frame_B``: the same numbers as a left perturbation instead of a right one). An
      explanation fits when its chi2 lies within its distribution (upper-tail p-value at least
      ``P_FITS = 1e-3``: below ``chi2.ppf(0.999, dof)``). When the swap alone fits,

@@ -2,9 +2,8 @@ r"""The one result type of every hand-eye estimator: :class:`Estimate`.
 
 Single problems (``hecal.calibrate``, ``hecal.ml.refine.refine_arrays``), batches under ``jax.vmap``
 (``hecal.ml.refine.refine_fast``, ``hecal.ml.refine.refine_batch``), the command line and the
-sweeps all return
-it. Fields a path does not compute are ``None`` (the batched path has no covariance); every other
-field means the same everywhere:
+sweeps all return it. Fields a path does not compute are ``None`` (the batched path has no
+covariance); every other field means the same everywhere:
 
 * ``X``, ``Z`` (``None`` for ``A_k X = X B_k``): the estimate;
 * ``covariance``: of ``delta`` in ``T_true = T_est @ exp(delta)``, 6x6 (X) or 12x12 (X then Z),

@@ -4,12 +4,11 @@ r"""Calibration that follows the poses as they are taken, and suggests the next 
 it returns the maximum-likelihood estimate of all the poses so far with its Laplace covariance
 (an incremental, re-linearised ML): the first time the motions determine X and Z
 (``hecal.checks.diagnostics.check_observability``) from ``hecal.calibrate``'s closed form and
-convention
-check, afterwards from the previous estimate (``hecal.calibrate(..., start=)``), whose Gauss-Newton
-steps converge in a few iterations because one new pose moves the optimum by a fraction of its
-standard deviation. The result is therefore the batch estimate of the same poses (the tests check
-it to a small fraction of a standard deviation), not a filter's approximation of it; the work per
-pose grows with the number of poses, which at the tens of poses of a calibration is milliseconds
+convention check, afterwards from the previous estimate (``hecal.calibrate(..., start=)``), whose
+Gauss-Newton steps converge in a few iterations because one new pose moves the optimum by a fraction
+of its standard deviation. The result is therefore the batch estimate of the same poses (the tests
+check it to a small fraction of a standard deviation), not a filter's approximation of it; the work
+per pose grows with the number of poses, which at the tens of poses of a calibration is milliseconds
 once the size bucket's programs are compiled (``hecal.ml.padding``).
 
 :meth:`~OnlineCalibration.suggest` plans the next pose among candidates at the current estimate

@@ -444,9 +444,8 @@ def from_streams(
         max_gap: robot gaps longer than this (s) are not interpolated across.
         time_model: ``None`` (the offset is known), ``"offset"`` or ``"offset+drift"``
             (``hecal.data.timing.TIME_MODELS``): estimated by ``hecal.calibrate``, whose
-            ``Estimate``
-            carries ``time_offset``, ``clock_drift`` and their standard deviations. The sensor
-            stamps an event at robot time ``t`` as ``t + offset + drift (t - t_robot[0])``.
+            ``Estimate`` carries ``time_offset``, ``clock_drift`` and their standard deviations. The
+            sensor stamps an event at robot time ``t`` as ``t + offset + drift (t - t_robot[0])``.
         on_unobservable: with a time model, data that cannot determine the offset (stop-and-go,
             constant angular speed: ``hecal.data.timing.unobservable_reason``) raise
             ``hecal.TimingNotObservableError`` naming the reason (``"raise"``), or, with

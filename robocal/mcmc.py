@@ -2,8 +2,7 @@
 
 The generic driver under every posterior of the library (``hecal.posterior`` on the tangent space
 of SE(3), ``dynid.identification.posterior`` on base parameters): emcee's ``EnsembleSampler``
-(Goodman & Weare
-2010, "Ensemble samplers with affine invariance"; Foreman-Mackey et al. 2013) with
+(Goodman & Weare 2010, "Ensemble samplers with affine invariance"; Foreman-Mackey et al. 2013) with
 ``vectorize=True``, walkers started from a Gaussian (the Laplace approximation of the caller), the
 integrated autocorrelation time from ``get_autocorr_time(tol=0)``, and a
 :class:`ChainTooShortWarning` when the kept chain is shorter than ``50 tau`` (emcee's rule of

@@ -4,8 +4,7 @@ is refused before anything is compiled, so the table costs seconds; the cases th
 data's fit to be told apart (swapped files, units, quaternion order, noise in degrees) are in
 ``tests/hecal/test_hecal_bad_input.py``, dynid's units, non-finite values and clocks in
 ``tests/dynid/test_dynid_bad_input.py``, the caches in ``tests/hecal/test_hecal_programs.py`` and
-the
-shared results folders in ``tests/experiments/test_experiments_store_safety.py``."""
+the shared results folders in ``tests/experiments/test_experiments_store_safety.py``."""
 
 import jax
 import numpy as np

@@ -9,10 +9,9 @@ the robot ``tau_ext`` is that model's error; no time stamps. The robot is
 flange folded into link 7).
 
 What is fitted (:func:`dynid.identify_static`, :mod:`dynid.identification.quasistatic`): the
-gravity base
-parameters (12 combinations of masses and first moments), per joint a Coulomb coefficient on
-the friction state (the sign of the position change between rows; 100 encoder steps of
-6e-8 rad as the motion threshold) and an offset, by Gautier's two-step weighted least squares.
+gravity base parameters (12 combinations of masses and first moments), per joint a Coulomb
+coefficient on the friction state (the sign of the position change between rows; 100 encoder steps
+of 6e-8 rad as the motion threshold) and an offset, by Gautier's two-step weighted least squares.
 Three models:
 
 * ``static``: exactly that, no Coulomb term at rest;

@@ -1,7 +1,6 @@
 """Is :func:`dynid.identify`'s overfitting verdict (:mod:`dynid.identification.overfitting`)
-calibrated? Its
-false-alarm rate on simulated TX90 controller logs identified with the true model, and its
-detection of a fit with too many parameters for its rows.
+calibrated? Its false-alarm rate on simulated TX90 controller logs identified with the true model,
+and its detection of a fit with too many parameters for its rows.
 
 * Null: per seed a random Fourier trajectory (period 4 s, the CLI test's
   recipe: ``0.4 N(0, 1)`` sine and cosine coefficients, three harmonics), a controller log of

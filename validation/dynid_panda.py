@@ -12,8 +12,7 @@ OLS, WLS and physical, Gaz (URDF inertials + their sigmoid friction), and "all d
 ``dynid.identify(robot, raw_log)`` of the identification part, whose cutoff, Coulomb smoothing
 and friction model are chosen by blocked cross-validation on that part alone
 (:mod:`dynid.identification.selection`; the choice and the best candidates' cross-validated scores
-printed), the
-held-out log preprocessed with the chosen cutoff (``selection.preprocess``).
+printed), the held-out log preprocessed with the chosen cutoff (``selection.preprocess``).
 
 Run: ``.venv/bin/python -m validation.dynid_panda`` (a few minutes on 2 cores).
 """

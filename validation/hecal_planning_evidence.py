@@ -18,8 +18,7 @@ the default study's noise (rot_A = 1e-4 rad, trans_A = 0.1 mm, rot_B = 2e-3 rad,
    deg cone bounds it: ``hecal.planning.design``'s docstring).
 2. Realised MSE / predicted over ``--trials`` Monte Carlo draws of the planned poses (Shah's
    closed form, then ML by ``hecal.ml.refine.refine_batch``), with the whitened statistic's
-   chi-square
-   interval (99 %).
+   chi-square interval (99 %).
 3. Online against batch: ``hecal.OnlineCalibration`` on the planned sequence, measured with
    noise; after each pose the largest ``|delta| / std`` between it and ``hecal.calibrate`` on
    the same poses.

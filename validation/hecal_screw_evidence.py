@@ -1,6 +1,5 @@
 """Evidence for the screw-axis solver (``hecal.closed_form.screw``): efficiency against the bound,
-speed,
-consistency checks, printed as tables.
+speed, consistency checks, printed as tables.
 
 Run: ``.venv/bin/python -u -m validation.hecal_screw_evidence [--trials 200]``
 

@@ -1,6 +1,5 @@
 """The clock offset and drift estimated with X and Z (``hecal.data.timing``): error against the
-bound,
-coverage, X against known timing, the ethz real data, the refusal on stop-and-go data.
+bound, coverage, X against known timing, the ethz real data, the refusal on stop-and-go data.
 
 Monte Carlo (``--trials``, default 500): streams of the knee rig (``hecal.data.synthetic
 .sample_streams``: 20 s, the flange's six tangent components sums of sines at 0.05-0.4 Hz within

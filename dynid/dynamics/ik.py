@@ -18,8 +18,7 @@ Revolute angles are then wrapped by multiples of 2 pi towards the middle of thei
 same pose) before the joint limits are checked.
 
 :class:`Reachability` is the filter :func:`hecal.planning.workspace.candidate_poses` takes: poses
-in, one
-reason per pose out (``""``: reachable within the limits).
+in, one reason per pose out (``""``: reachable within the limits).
 """
 
 from __future__ import annotations
@@ -156,8 +155,7 @@ def inverse_kinematics(
 
 class Reachability:
     """The reachability filter of ``hecal.planning.workspace.candidate_poses``: a pose is reachable
-    when
-    :func:`inverse_kinematics` from ``q0`` reaches it within the joint limits (shrunk by
+    when :func:`inverse_kinematics` from ``q0`` reaches it within the joint limits (shrunk by
     ``margin`` rad at both ends).
 
     ``reasons(T)`` (also the call) gives ``""`` or ``"unreachable: ..."`` / ``"joint limit:

@@ -8,14 +8,12 @@ the result, :class:`CrossValidation`, is ``Identification.cross_validation``.
 ``S_1 .. S_K`` (with several logs, block ``k`` of every log belongs to fold ``k``); fold ``k``
 fits on the samples outside ``S_k`` and outside ``gap`` samples on either side of it
 (:func:`dynid.identification.selection.segment_masks`, hv-block cross-validation: the zero-phase
-filter of
-:func:`dynid.preprocess` spreads a torque sample's noise over its neighbours, which the gap keeps
-out of the fit; :func:`dynid.identify` sets ``gap = 2 rate / cutoff`` samples for preprocessed
-samples, the rule of :mod:`dynid.identification.selection`) and predicts ``S_k``. Blocked rather
-than random
-folds because neighbouring samples of a log are correlated (Bergmeir & Benitez 2012; Racine
-2000). The fold fits are the main fit's estimator: OLS or Gautier's two-step WLS, each fold's
-noise per joint re-estimated from its own rows
+filter of :func:`dynid.preprocess` spreads a torque sample's noise over its neighbours, which the
+gap keeps out of the fit; :func:`dynid.identify` sets ``gap = 2 rate / cutoff`` samples for
+preprocessed samples, the rule of :mod:`dynid.identification.selection`) and predicts ``S_k``.
+Blocked rather than random folds because neighbouring samples of a log are correlated (Bergmeir &
+Benitez 2012; Racine 2000). The fold fits are the main fit's estimator: OLS or Gautier's two-step
+WLS, each fold's noise per joint re-estimated from its own rows
 (:func:`dynid.identification.selection.fold_estimate` from the
 per-joint normal equations; several logs: :func:`robocal.lsq.weighted_least_squares` with the
 logs' own noise levels, the held-out rows zeroed). A ``"physical"`` identification is

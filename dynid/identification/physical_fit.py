@@ -331,9 +331,8 @@ def active_constraint_names(setup: IdentificationSetup, sol: BarrierSolution) ->
 
 def identify_physical(setup, Phi_f, tau, w, wls, cond, initial, prior_std, max_steps, bar):
     """The ``"physical"`` :class:`dynid.identification.result.Identification` from the full
-    regressor
-    ``Phi_f (T, n, d)`` of the samples, their torques, the WLS weights ``w`` and fit ``wls``
-    (its ``beta`` starts the default ``initial``), the condition number ``cond`` of the base
+    regressor ``Phi_f (T, n, d)`` of the samples, their torques, the WLS weights ``w`` and fit
+    ``wls`` (its ``beta`` starts the default ``initial``), the condition number ``cond`` of the base
     regressor, and ``bar`` a progress callback (stage name). Keeps the weighted normal equations
     for :func:`dynid.identification_posterior`."""
     T, n = tau.shape

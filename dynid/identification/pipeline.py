@@ -6,8 +6,7 @@ The model (regressor columns, base reduction, excitation check) is
 estimators are :func:`robocal.lsq.least_squares` (``"ols"``), Gautier's two-step
 :func:`robocal.lsq.weighted_least_squares` (``"wls"``) and the convex estimate under the LMIs of
 physical consistency of :mod:`dynid.identification.physical_fit` (``"physical"``, an interior point
-with a
-certified duality gap), with the WLS weights; the result is a
+with a certified duality gap), with the WLS weights; the result is a
 :class:`dynid.identification.result.Identification`.
 
 - ``"ols"``: ``beta = argmin |Phi beta - tau|^2`` by QR. Covariance (Gautier 1991, and Swevers
@@ -32,22 +31,18 @@ certified duality gap), with the WLS weights; the result is a
 With ``residual=dynid.HighOrderResidual(...)`` (``"ols"``/``"wls"``) a high-order neural
 residual is identified jointly with the base parameters, by regularised least squares with the
 prior chosen on these samples (:mod:`dynid.identification.residual`); where blocked
-cross-validation finds that
-it does not lower the held-out error, a
+cross-validation finds that it does not lower the held-out error, a
 :class:`dynid.identification.residual.ResidualNotHelpfulWarning` says so
 and the rigid-body estimate is returned unchanged (with the fit's figures in ``.residual``).
 
 Before any estimate the data are checked at the boundary, because a wrong input fits as well as
 a right one: non-finite values are refused with the column and the first bad row
 (:class:`dynid.JointLog`, :func:`dynid.identification.setup.check_sample_states`), and the torques'
-scale is
-compared with the gravity torques of the robot's nominal inertials at the logged positions
+scale is compared with the gravity torques of the robot's nominal inertials at the logged positions
 (:func:`dynid.identification.setup.check_torque_scale`; a torque log in mN m fits to 0.07 % with
-every
-parameter 1000 times too large). A ratio beyond 30 either way raises
+every parameter 1000 times too large). A ratio beyond 30 either way raises
 :class:`dynid.identification.setup.TorqueUnitError` naming the likely factor; ``check_units=False``
-skips the
-check for a robot whose nominal inertials are known to be far off.
+skips the check for a robot whose nominal inertials are known to be far off.
 """
 
 from __future__ import annotations
@@ -120,13 +115,12 @@ def identify(
     raw identification :class:`dynid.JointLog` itself: then the preprocessing cutoff, the
     Coulomb smoothing and the friction model are chosen by blocked cross-validation on that log
     alone (:func:`dynid.select_defaults`, :mod:`dynid.identification.selection`;
-    ``friction``/``eps`` given fix
-    those choices, ``selection=`` a precomputed or custom-grid one), the log is preprocessed with
-    the chosen cutoff (``selection.preprocess(log)``, which also prepares new logs to predict)
-    and ``Identification.selection`` reports every candidate's score and the choice.
-    ``method``: ``"ols"``, ``"wls"`` (default) or ``"physical"``. ``friction``, ``eps`` (rad/s,
-    the Coulomb smoothing ``tanh(qd / eps)``, ``0``: ``sign(qd)``) and ``offsets`` choose the
-    friction columns (:mod:`dynid.model.friction`; for samples the defaults are
+    ``friction``/``eps`` given fix those choices, ``selection=`` a precomputed or custom-grid one),
+    the log is preprocessed with the chosen cutoff (``selection.preprocess(log)``, which also
+    prepares new logs to predict) and ``Identification.selection`` reports every candidate's score
+    and the choice. ``method``: ``"ols"``, ``"wls"`` (default) or ``"physical"``. ``friction``,
+    ``eps`` (rad/s, the Coulomb smoothing ``tanh(qd / eps)``, ``0``: ``sign(qd)``) and ``offsets``
+    choose the friction columns (:mod:`dynid.model.friction`; for samples the defaults are
     ``"viscous+coulomb"``
     and ``eps = 0.01``). ``base``: a precomputed ``dynid.base_parameters(robot)``;
     ``setup``: a precomputed :func:`identification_setup` (overrides friction/eps/offsets/base).
@@ -134,8 +128,7 @@ def identify(
     from (default: the robot's inertials and armature, the friction of the least-squares
     estimate), ``prior_std`` the prior's width relative to each body's scale
     (:func:`dynid.identification.physical_fit.prior_widths`), ``max_steps`` the interior point's
-    Newton
-    budget. ``residual``: a residual model (``dynid.HighOrderResidual()``)
+    Newton budget. ``residual``: a residual model (``dynid.HighOrderResidual()``)
     identified jointly with the base parameters of ``"ols"``/``"wls"`` (module docstring).
     Several logs: ``samples`` a list ``[samples_1, samples_2, ...]`` (different trajectories,
     days, payloads) of the same robot, identified together (:func:`_identify_logs`): one set of
@@ -160,17 +153,15 @@ def identify(
     to RMS nominal gravity torque outside ``[1 / 30, 30]``: 10 for nominal masses within an
     order of magnitude, times 3 for the dynamic and friction share; a unit prefix error is 1000)
     with :class:`dynid.identification.setup.TorqueUnitError`, which names the likely factor (1000:
-    mN m given
-    for N m; for currents, mA or gains in the wrong unit). It runs on every log, on the raw log
-    before the cross-validation, and on currents times the stated ``gains``; currents without
-    gains (gains identified) have no scale to check. Pass ``False`` when the nominal inertials
-    are known to be far off.
-    ``cv_folds`` (default 5; ``0``: off): the blocked cross-validation of the estimate on that
+    mN m given for N m; for currents, mA or gains in the wrong unit). It runs on every log, on the
+    raw log before the cross-validation, and on currents times the stated ``gains``; currents
+    without gains (gains identified) have no scale to check. Pass ``False`` when the nominal
+    inertials are known to be far off. ``cv_folds`` (default 5; ``0``: off): the blocked
+    cross-validation of the estimate on that
     many contiguous blocks of each log, whose verdict on overfitting is
     ``Identification.cross_validation`` (:mod:`dynid.identification.overfitting`: held-out against
-    in-sample
-    error and each parameter's spread over the folds against their exact law under the fit's
-    noise model, the share of the noise the fit absorbs; a ``"physical"`` estimate is
+    in-sample error and each parameter's spread over the folds against their exact law under the
+    fit's noise model, the share of the noise the fit absorbs; a ``"physical"`` estimate is
     cross-validated with WLS). For preprocessed samples
     (:class:`dynid.Samples`) a fold's fit leaves out ``2 rate / cutoff`` samples on either side
     of its held-out block, which the low-pass filter correlates with it.
@@ -494,8 +485,8 @@ def _with_cross_validation(
     names=None,
 ):  # fmt: skip
     """``est`` with its :func:`dynid.identification.overfitting.cross_validate` verdict
-    (``n_folds`` 0: none;
-    a residual model in use: none, the residual reports its own held-out figures)."""
+    (``n_folds`` 0: none; a residual model in use: none, the residual reports its own held-out
+    figures)."""
     if not n_folds or est.uses_residual:
         return est
     T = Phi.shape[0]

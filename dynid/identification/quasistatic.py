@@ -140,9 +140,8 @@ def identify_static(
     in time, :func:`residuals_correlated`, else ``"white"``), ``"hac"`` or ``"white"``;
     ``bandwidth`` the HAC's (rows). ``base``: a precomputed ``dynid.base_parameters(robot,
     static=True)``; ``setup``: a precomputed :func:`dynid.identification.setup.static_setup`
-    (overrides
-    the model options). ``check_units``: refuse torques off the scale of the nominal gravity
-    torques (:func:`dynid.identification.setup.check_torque_scale`).
+    (overrides the model options). ``check_units``: refuse torques off the scale of the nominal
+    gravity torques (:func:`dynid.identification.setup.check_torque_scale`).
 
     Returns a :class:`dynid.Identification` (``covariance_kind`` says which covariance;
     ``predict(q)`` predicts other rows in time order). Raises ``ValueError`` for wrong

@@ -1,8 +1,7 @@
 """A high-order neural residual beside the rigid-body model (gray-box identification).
 
 The joint torques are the rigid-body model of :mod:`dynid.identification.setup` plus a residual
-that is
-linear in its weights,
+that is linear in its weights,
 
     tau_j = Phi_j(q, qd, qdd) beta + r_j(q, qd) + e_j,    r_j(q, qd) = w_j^T z_j(q, qd),
 

@@ -47,18 +47,17 @@ class Identification(eqx.Module):
       ``duality_gap`` (whitened cost units,
       :func:`dynid.identification.physical_fit.solve_physical`) is below
       :data:`dynid.identification.physical_fit.COST_TOL`, and the Newton steps taken;
-      ``active_constraints``
-      names the physical-consistency constraints the optimum lies on (a body's pseudo-inertia
-      at a rank limit, a coefficient at 0). ``None`` for least squares.
+      ``active_constraints`` names the physical-consistency constraints the optimum lies on (a
+      body's pseudo-inertia at a rank limit, a coefficient at 0). ``None`` for least squares.
     * ``normal_equations``: for ``"physical"``, the weighted normal equations of the full
       regressor on the identification samples (``Phi^T S^-1 Phi``, ``Phi^T S^-1 tau``, float64),
       from which the estimate was computed and on which :func:`dynid.identification_posterior`
       samples; ``None`` for least squares.
     * ``residual``: the residual model fitted beside the rigid body (``identify(...,
       residual=dynid.HighOrderResidual())``, :mod:`dynid.identification.residual`), ``None``
-      without one. When
-      ``residual.helps`` the estimate above is the joint fit's and :meth:`predict` adds the
-      residual; otherwise the estimate is the rigid body's alone and the residual is left out.
+      without one. When ``residual.helps`` the estimate above is the joint fit's and :meth:`predict`
+      adds the residual; otherwise the estimate is the rigid body's alone and the residual is left
+      out.
     * Several logs (``identify(robot, [samples_1, ...])``): ``log_noise_std (L, n)`` (N m) the
       noise of each log and joint that weighted its rows (``"wls"``/``"physical"``);
       ``log_offsets``/``log_offsets_std (L, k)`` with ``log_offsets=True``: the torque offset
@@ -75,13 +74,11 @@ class Identification(eqx.Module):
     * ``selection``: for ``identify(robot, log)`` of a raw :class:`dynid.JointLog`, the cutoff,
       Coulomb smoothing and friction model chosen by blocked cross-validation on the log
       (:class:`dynid.identification.selection.Selection`: every candidate's score, the choice);
-      ``None`` when
-      preprocessed samples were given.
+      ``None`` when preprocessed samples were given.
     * ``cross_validation``: whether the estimate overfits its log, by blocked cross-validation
       (:class:`dynid.identification.overfitting.CrossValidation`: held-out against in-sample RMS
-      error per
-      joint, the spread of each parameter over the folds against its law under the noise model,
-      the share of the noise the fit absorbs, the verdict ``.overfit``). ``None`` when turned
+      error per joint, the spread of each parameter over the folds against its law under the noise
+      model, the share of the noise the fit absorbs, the verdict ``.overfit``). ``None`` when turned
       off (``identify(..., cv_folds=0)``), with a residual model in use (its own held-out
       figures are in ``residual``), for identified drive gains and for a log without time.
     * A log without time (:func:`dynid.identify_static`, ``setup.static`` set): the base
@@ -170,9 +167,8 @@ class Identification(eqx.Module):
         covariance of the estimate and ``sigma_j`` the noise of joint ``j`` (``residual_std``).
         With a residual in use, ``a`` and ``C`` include its weights (their joint Gaussian
         posterior, :mod:`dynid.identification.residual`). The Gaussian interval ``predict +- 1.96
-        std`` is the
-        95 % predictive interval. ``C`` accounts for the residuals' correlation in time where
-        :attr:`covariance_kind` is ``"hac"``; ``sigma_j`` is one sample's noise (a single
+        std`` is the 95 % predictive interval. ``C`` accounts for the residuals' correlation in time
+        where :attr:`covariance_kind` is ``"hac"``; ``sigma_j`` is one sample's noise (a single
         measured torque), and the intervals of neighbouring samples are correlated. For a log
         without time (``setup.static``): ``predict_std(q)``, positions in time order."""
         single = np.ndim(q) == 1 and self.setup.static is None

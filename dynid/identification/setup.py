@@ -18,8 +18,7 @@ works on the full vector ``[pi (10 n), Ia (n), friction]`` (``setup.full_names``
 parameters are ``full_to_base(setup)`` times it.
 
 Logs without time (quasi-static, :mod:`dynid.identification.quasistatic`). For rows of positions
-and torques
-with no time stamps the setup carries a :class:`StaticModel` (``setup.static``) and the
+and torques with no time stamps the setup carries a :class:`StaticModel` (``setup.static``) and the
 regressor of a sequence of positions is :func:`static_regressor`,
 
     tau_t = [W_g(q_t), kappa_col(q), S(q), 1] beta,

@@ -11,9 +11,8 @@ its own coefficient:
   estimates lag), or ``sign(qd)`` itself with ``eps = 0`` (right where the velocities are
   resolved: a joint creeping at ``|qd| << 0.01`` rad/s keeps its full holding torque, which the
   smoothed step scales by ``tanh(|qd| / eps)``; :mod:`dynid.identification.selection` chooses
-  between them
-  from the data); ``offset``: a constant (torque-sensor or motor-current offset, also absorbs the
-  asymmetry of Coulomb friction between the two directions);
+  between them from the data); ``offset``: a constant (torque-sensor or motor-current offset, also
+  absorbs the asymmetry of Coulomb friction between the two directions);
 - ``stribeck``: ``tanh(qd / eps_s) - tanh(qd / eps)`` with ``eps_s = 10 eps``, a second smooth
   step that lets the fit bend the friction curve near zero velocity (linear-in-parameters stand-in
   for Gaz et al.'s sigmoid, RA-L 2019, eq. (11)).
@@ -24,9 +23,8 @@ keeps the viscous and Coulomb coefficients non-negative; ``stribeck`` and ``offs
 
 Logs without time (rows of positions and torques in time order, a quasi-static log:
 :mod:`dynid.identification.quasistatic`) have no velocity, only the position change between
-consecutive rows,
-``dq_t = q_t - q_(t-1)``. There the Coulomb column is a *friction state* ``s_t`` in
-``[-1, 1]`` (:func:`friction_state`), ``tau_f = f_c s_t``:
+consecutive rows, ``dq_t = q_t - q_(t-1)``. There the Coulomb column is a *friction state* ``s_t``
+in ``[-1, 1]`` (:func:`friction_state`), ``tau_f = f_c s_t``:
 
 - a joint moves at row ``t`` when ``|dq_t| > threshold``; the default threshold
   (:func:`motion_threshold`) is 100 times the position resolution, the smallest non-zero
@@ -134,10 +132,10 @@ def friction_regressor(
     coefficients of joint 1, then joint 2...).
 
     With a ``transmission`` the friction is the motors' (:mod:`dynid.model.transmission`): the
-    viscous
-    basis is motor ``k``'s velocity ``(T qd)_k``, the Coulomb (and Stribeck) smoothing acts on its
-    speed seen from its joint, ``(C qd)_k`` (so ``eps`` stays in joint rad/s), and each motor's
-    torque reaches the joints through ``T^T`` (:func:`dynid.model.transmission.motor_columns`); the
+    viscous basis is motor ``k``'s velocity ``(T qd)_k``, the Coulomb (and Stribeck) smoothing acts
+    on its speed seen from its joint, ``(C qd)_k`` (so ``eps`` stays in joint rad/s), and each
+    motor's torque reaches the joints through ``T^T``
+    (:func:`dynid.model.transmission.motor_columns`); the
     coefficients are motor-side (N m s/rad, N m). Without one, motor = joint."""
     qd = jnp.asarray(qd)
     if transmission is None:

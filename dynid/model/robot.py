@@ -44,11 +44,10 @@ This module is the model only: it knows no file format (the loaders are function
 :class:`Robot`: :func:`dynid.model.urdf.robot_from_urdf`, :func:`dynid.model.dh.robot_from_dh`,
 :func:`dynid.model.tree.robot_from_tree`) and no algorithm. The algorithms sit below it and read a
 robot through its fields: single-sample kernels in :mod:`dynid.dynamics.kernels`, the serial-chain
-fast path
-in :mod:`dynid.dynamics.chain`, the batched, jitted functions in :mod:`dynid.dynamics.batched`. The
-methods of
-:class:`Robot` are their checked front end: they validate their input (shape, finiteness) and
-accept one state ``(n,)`` or a batch ``(N, n)``.
+fast path in :mod:`dynid.dynamics.chain`, the batched, jitted functions in
+:mod:`dynid.dynamics.batched`. The
+methods of :class:`Robot` are their checked front end: they validate their input (shape, finiteness)
+and accept one state ``(n,)`` or a batch ``(N, n)``.
 """
 
 from __future__ import annotations
@@ -337,9 +336,8 @@ class Robot(eqx.Module):
 
         The rotor inertia and friction become the motors' (motor side, module docstring of
         :mod:`dynid.model.transmission`): ``armature``, ``viscous``, ``coulomb``, ``offset``
-        ``(n,)``
-        give them (kg m^2, N m s/rad, N m, N m; default: zero, since joint-side values do not
-        carry over to motors).
+        ``(n,)`` give them (kg m^2, N m s/rad, N m, N m; default: zero, since joint-side values do
+        not carry over to motors).
         """
         n = self.n_joints
         if transmission is not None:

@@ -2,9 +2,8 @@
 
 The description is a ``dict`` (the ``dynid-robot-tree/1`` schema of the shipped JSON models, and
 what :func:`dynid.model.urdf.parse_urdf` makes of a URDF file): links with an optional inertial
-(mass,
-COM pose, inertia about the COM), joints with type, parent, child, origin, axis, limits and joint
-terms. Conversion rules:
+(mass, COM pose, inertia about the COM), joints with type, parent, child, origin, axis, limits and
+joint terms. Conversion rules:
 
 * Joint types: ``revolute`` and ``prismatic`` map to themselves, ``continuous`` is a revolute joint
   without position limits, ``fixed`` joints are merged: the child link's inertia is moved into the

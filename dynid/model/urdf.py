@@ -22,8 +22,7 @@ ignored. Refused with a ``ValueError``: malformed XML, a missing required attrib
 number list, an element that may appear once given several times, and two links or joints of
 the same name. The conversion rules (fixed joints merged, continuous joints, the refusals of the
 model) are those of :func:`dynid.model.tree.robot_from_tree`; ``<dynamics damping friction>`` are
-the
-viscous and Coulomb friction, and the URDF has no armature, so it starts at zero.
+the viscous and Coulomb friction, and the URDF has no armature, so it starts at zero.
 
 Files written from a xacro that was only partly expanded (as URDFs found in the wild often are)
 are read as they are where what is left is harmless: a name such as ``$(arg robot_name)_joint``

@@ -8,9 +8,8 @@ Staubli TX90 for the condition number of its base regressor, from the spec's ``h
 2. on the device (jit + vmap over the chunk): two controller logs of the excitation by
    :func:`dynid.data.log.simulate_controller_arrays` with the cell's impairments (a traced
    :class:`dynid.data.log.SamplingModel`): the identification log, ``round(duration rate)`` rows
-   from
-   ``t = 0``, and a held-out log, ``round(min(duration, period) rate)`` rows from half a period on,
-   with its own draws;
+   from ``t = 0``, and a held-out log, ``round(min(duration, period) rate)`` rows from half a period
+   on, with its own draws;
 3. on the host (:meth:`DynidTask.finish`, numpy/scipy): ``dynid.preprocess`` of both logs with
    the known ``torque_delay``; the base regressor ``Phi = [W_b, F]`` of the identification
    samples (``dynid.identify``'s, compiled for fixed-size chunks of samples); Gautier's two-step

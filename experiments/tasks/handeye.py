@@ -165,8 +165,7 @@ def batched_trial(
 
     Three stages: the draw and the closed forms (vmapped per trial), the refinement of every
     start (``hecal.ml.refine.refine_batch``, with its Gauss-Newton fallback), the errors and the
-    bound
-    (vmapped per trial).
+    bound (vmapped per trial).
     """
 
     def start(seed_key, cell, trial, v):

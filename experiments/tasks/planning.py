@@ -7,9 +7,8 @@ away; workspace rotations within 10 deg of the nominal posture about the flange'
 translations within +-5 cm (a 10 cm cube, the default study's ``rot_range`` and
 ``trans_range``); Polaris-like noise (the default study's baseline). Candidates
 (``seed_candidates``): ``hecal.planning.workspace.candidate_poses`` with the tracker's visibility
-model
-and the TX90's joint limits through ``dynid.dynamics.ik.Reachability`` (damped least-squares inverse
-kinematics from the nominal posture).
+model and the TX90's joint limits through ``dynid.dynamics.ik.Reachability`` (damped least-squares
+inverse kinematics from the nominal posture).
 
 The comparison (``planning_case``, part of the default study, and
 ``validation/hecal_planning_evidence.py``): predicted traces of X's rotation (deg^2) and

@@ -30,7 +30,7 @@ Setups, all solved as ``A_k X = Z B_k`` on absolute poses (the exact ML form, se
   ``Z = T_cam_gripper``.
 
 ``--invert-robot`` / ``--invert-tracker`` invert a file whose poses map the other way (the ethz
-data's eye file holds ``T_target_cam``, see ``experiments/validation/hecal_ethz.py``); the noise
+data's eye file holds ``T_target_cam``, see ``validation/hecal_ethz.py``); the noise
 options always describe the poses as stored in the files, and every inversion moves the noise
 through it exactly (``hecal.ml.noise.inverted``).
 

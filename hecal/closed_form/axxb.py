@@ -2,8 +2,7 @@
 
 Each ``A_k``, ``B_k`` is a *relative motion* (``A_k = T_r_h(i)^-1 T_r_h(j)`` and
 ``B_k = T_c_e(i)^-1 T_c_e(j)`` in the seed's frames, see ``hecal.batch.relative_motions``).
-Splitting
-``A X = X B`` into rotation and translation,
+Splitting ``A X = X B`` into rotation and translation,
 
     R_A R_X = R_X R_B                      (rotation)
     (R_A - I) t_X = R_X t_B - t_A          (translation),
@@ -40,8 +39,7 @@ Design differences from OpenCV (``cv2.calibrateHandEye``, same algorithms otherw
   normal matrix (``3x3``, ``4x4``, ``8x8``, ``12x12``) instead of an SVD of the stacked rows,
   and for Horaud, Chou, Tsai, Daniilidis and Andreff the normal matrix is summed in closed form
   from small moments of the data (``hecal.closed_form.axxb._horaud_matrix``, ``_sum_PtP``), which
-  is what
-  makes the batched kernel fast on CPU. The price is some cancellation for tiny rotations
+  is what makes the batched kernel fast on CPU. The price is some cancellation for tiny rotations
   (noise-free errors ~1e-13 at 3 degrees for Horaud and Andreff instead of 1e-15), far below any
   measurement noise. The rotation projections use the q-method (a 4x4 eigenproblem) instead of
   a 3x3 SVD; the result is the same rotation.
@@ -64,8 +62,7 @@ Design differences from OpenCV (``cv2.calibrateHandEye``, same algorithms otherw
 
 All functions take one problem, ``(N, 4, 4)`` stacks, and are jit- and vmap-friendly with the
 method static; they do no validation (``hecal.batch.solve_axxb`` is the checked, batched entry
-point).
-Quaternions are ``wxyz``.
+point). Quaternions are ``wxyz``.
 """
 
 from __future__ import annotations
@@ -323,8 +320,7 @@ def solve(
     are ``(N, 4, 4)`` relative motions with ``N >= 2`` and non-parallel rotation axes; nothing is
     checked here (degenerate input gives a meaningless or non-finite result), use
     ``hecal.batch.solve_axxb`` at the boundary. Cost is linear in ``N``. See the module docstring
-    for
-    the math and the references.
+    for the math and the references.
     """
     if method == "andreff":
         R, t = _andreff(A[:, :3, :3], A[:, :3, 3], B[:, :3, :3], B[:, :3, 3])
@@ -347,9 +343,8 @@ def solve_indexed(
 
     One compiled function serves every method (the shared steps, quaternions and the first
     estimate, are compiled once), which is what ``hecal.batch.solve_axxb`` uses: compile time
-    matters
-    more than the few extra operations. Under ``vmap`` keep ``index`` unbatched, so that only
-    the chosen branch runs.
+    matters more than the few extra operations. Under ``vmap`` keep ``index`` unbatched, so that
+    only the chosen branch runs.
     """
     RA, tA = A[:, :3, :3], A[:, :3, 3]
     RB, tB = B[:, :3, :3], B[:, :3, 3]
@@ -537,8 +532,7 @@ def solve_pairs(
     about 0.08 us a pair on one CPU core (N = 1000), so all ``N (N - 1) / 2`` pairs, OpenCV's
     scheme, cost what a few hundred flops should. Other methods form the motions in the kernel
     and call ``solve``. No validation (``hecal.batch.solve_axxb(..., pairs=...)`` is the checked
-    entry
-    point).
+    entry point).
     """
     i, j = pair_indices(A.shape[0], pairs)
     if method == "park":

@@ -66,8 +66,7 @@ by the noise model flag outliers, mis-paired samples and timing offsets before a
 ("pose 14: the robot turned 4.1 deg, the tracker saw 1.2 deg").
 
 How this differs from the classic closed forms (``hecal.closed_form.axxb``, OpenCV): Chen's and
-Fassi &
-Legnani's screw-axis derivations are unweighted and, like Tsai, Park or Daniilidis, fit
+Fassi & Legnani's screw-axis derivations are unweighted and, like Tsai, Park or Daniilidis, fit
 ``R_X`` to the rotations alone; here every line carries its inverse covariance from the noise
 model, and the last step registers directions and moments jointly.
 

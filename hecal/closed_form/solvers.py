@@ -236,8 +236,7 @@ def _axxb_on_poses(A, B, method: str, pairs: str, invert: tuple[bool, bool], nam
     where ``invert`` says, checked as ``check_pose_pairs`` then ``check_observability`` on the
     star motions would, at the cost of one fused pass: the compiled solver flags the problems
     those checks might refuse (``hecal.checks.diagnostics.suspect_poses``), and only when it flags
-    one
-    do the numpy checks run, to decide and to name the cause."""
+    one do the numpy checks run, to decide and to name the cause."""
     A, B = check_pose_pair_shapes(A, B, 3, names)
     Aj, Bj, p = _as_jax(A, B)
     X, suspect = _axxb_pairs_batched(Aj, Bj, method, pairs, invert)
@@ -289,8 +288,7 @@ def calibrate_hand_eye(
             ``T_base_cam`` (OpenCV ``cam2base``).
         method: one of ``AXXB_METHODS``; ``"tsai"``, ``"park"``, ``"horaud"``, ``"andreff"``,
             ``"daniilidis"`` are OpenCV's ``CALIB_HAND_EYE_*`` (see ``hecal.closed_form.axxb`` for
-            where
-            ours differs by design).
+            where ours differs by design).
         pairs: ``"all"`` (default) uses every pair ``i < j`` as OpenCV does, in OpenCV's order and
             direction (``A = A_j^-1 A_i``), so the result matches OpenCV on noisy data too;
             ``"consecutive"`` or ``"star"`` make the cost linear in ``N``.

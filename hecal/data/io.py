@@ -296,8 +296,7 @@ def read_pose_csv(
 
     A first row that names the columns (``t, x, y, z, qx, qy, qz, qw``, or aliases such as
     ``timestamp``, ``tx``, ``pos_x``, ``orientation_w``: ``hecal.data.io.COLUMN_NAMES``; in any
-    order,
-    other columns ignored) selects them by name; the quaternion order is then the header's.
+    order, other columns ignored) selects them by name; the quaternion order is then the header's.
 
     Args:
         path: the CSV file.

@@ -17,9 +17,8 @@ Instants outside the stream, or inside a gap between two samples longer than ``m
 not interpolated.
 
 :class:`PoseSpline` is the smooth interpolant of the time model (``hecal.data.timing``): a
-cumulative
-cubic Hermite curve on SE(3), C1 in time, whose derivative JAX takes, so that residuals built on
-it are differentiable in the instants where it is evaluated.
+cumulative cubic Hermite curve on SE(3), C1 in time, whose derivative JAX takes, so that residuals
+built on it are differentiable in the instants where it is evaluated.
 
 Time offsets follow one convention everywhere here: ``time_offset`` is added to the time stamps of
 stream ``b`` to express them on the clock of stream ``a``: the ``b`` sample stamped ``t_b`` was

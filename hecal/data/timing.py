@@ -20,9 +20,8 @@ slower stream's corrected instants: a sensor sample stamped ``s`` is paired with
 ``t = t0 + (s - t0 - tau) / (1 + delta)``; a robot sample at ``t`` with the sensor at ``s(t)``.
 The residuals of ``A_i X = Z B_i`` on those pairs are then differentiable in ``(tau, delta)``
 (``hecal.ml.refine.refine_time`` estimates them with ``X`` and ``Z``). The samples kept are those
-whose
-instant at the start lies at least one slower-stream period inside the faster stream (so that a
-start off by a period stays inside) and outside its gaps; the set is fixed for the estimation.
+whose instant at the start lies at least one slower-stream period inside the faster stream (so that
+a start off by a period stays inside) and outside its gaps; the set is fixed for the estimation.
 
 Parameters
 ----------
@@ -42,8 +41,7 @@ velocity at the paired instant. Two kinds of data therefore leave it undetermine
   stream, so ``v = 0`` wherever the residuals are evaluated;
 * **constant angular speed**: ``|omega(t)|`` has no feature for the cross-correlation start of
   :func:`hecal.data.pairing.estimate_time_offset` to align (and with a constant body twist a shift
-  in
-  time is a constant pose, absorbed into ``X``: the joint information is singular, which
+  in time is a constant pose, absorbed into ``X``: the joint information is singular, which
   ``hecal.calibrate`` reports in the same way).
 
 Limits

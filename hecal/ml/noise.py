@@ -1,8 +1,7 @@
 """Noise model of the measured poses: rotation and translation standard deviations on A and B.
 
 Convention (the same as ``hecal.data.synthetic``): every measured pose is the true pose perturbed
-on the
-right by a zero-mean Gaussian tangent vector in jaxlie order (translation first),
+on the right by a zero-mean Gaussian tangent vector in jaxlie order (translation first),
 
     A_k = A_k_true @ exp(a_k),   a_k ~ N(0, Sigma_A_k),   Sigma_A_k = diag(trans_A^2 I3, rot_A^2 I3)
     B_k = B_k_true @ exp(b_k),   b_k ~ N(0, Sigma_B_k),   Sigma_B_k = diag(trans_B^2 I3, rot_B^2 I3)

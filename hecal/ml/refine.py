@@ -30,9 +30,8 @@ All return ``hecal.Estimate``.
 Time model. ``refine_time`` adds the clock offset and drift of a problem built from two
 streams (``hecal.data.timing``) to the unknowns: ``y = (delta_X, delta_Z, d phi)`` with the pairs
 ``(A_i(phi), B_i(phi))`` re-interpolated at every evaluation (``hecal.data.pairing.PoseSpline``,
-C1, so
-the residuals are differentiable in ``phi``); the same solvers, and the Laplace covariance of the
-joint ``J`` (``hecal.ml.bound.covariance_from_information`` on ``phi = (tau, delta D)``, whose
+C1, so the residuals are differentiable in ``phi``); the same solvers, and the Laplace covariance of
+the joint ``J`` (``hecal.ml.bound.covariance_from_information`` on ``phi = (tau, delta D)``, whose
 entries carry information of one scale, then returned in ``(s, dimensionless)``). The noise of
 the pairs is the problem's, propagated at the start's pairing: the interpolated poses move by
 the timing's correction only (milliseconds of motion), far below what changes their

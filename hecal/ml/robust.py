@@ -118,8 +118,7 @@ def consensus(
     ``absolute=True``: ``A_k X = Z B_k`` on absolute poses (closed form
     ``hecal.closed_form.axzb.solve``);
     ``False``: ``A_k X = X B_k`` on motion pairs (``hecal.closed_form.axxb.solve``). The inlier
-    mask uses
-    ``s_k <= threshold`` at the best hypothesis; ``score`` is its truncated cost with the
+    mask uses ``s_k <= threshold`` at the best hypothesis; ``score`` is its truncated cost with the
     threshold inflated by ``hypothesis_inflation`` (minimal sets are noisy).
     """
     from hecal.closed_form import axxb, axzb  # the minimal-set solvers

@@ -2,8 +2,7 @@ r"""Pose planning: choose the robot poses that make X (and Z) best determined.
 
 Given candidate robot poses ``T_base_gripper`` (what the robot can reach and the tracker can
 see, e.g. from :func:`hecal.planning.workspace.candidate_poses`), a prior estimate of ``X`` and
-``Z`` and
-the noise model, :func:`plan_poses` picks ``n`` of them that minimise a criterion of the
+``Z`` and the noise model, :func:`plan_poses` picks ``n`` of them that minimise a criterion of the
 predicted covariance, the inverse of the Fisher information of ``hecal.ml.bound`` (the Cramer-Rao
 bound, attained to first order by the ML estimate of ``hecal.calibrate``).
 

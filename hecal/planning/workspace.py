@@ -22,8 +22,7 @@ Every candidate then passes, or is refused with the reason in words:
 * **reachability**: a callable that maps the poses ``(M, 4, 4)`` to one reason per pose, ``""``
   where the robot reaches it within its joint limits. hecal has no robot model: dynid's
   ``dynid.dynamics.ik.Reachability`` (damped least-squares inverse kinematics with the joint limits
-  of a
-  ``dynid.Robot``, e.g. the TX90) is one.
+  of a ``dynid.Robot``, e.g. the TX90) is one.
 
 The measurement volume of an NDI Polaris is a truncated pyramid; the cone here is a simpler
 stand-in (``TrackerView.polaris_like`` takes near 0.95 m, far 2.4 m, 25 deg, markers facing

@@ -19,8 +19,7 @@ nothing.
 
 The fixture is a simulated TX90 log with the identification model of
 ``tests/dynid/test_dynid_identify.py`` (viscous + Coulomb with ``eps = 0.01``, offsets) and fewer
-than
-512 samples after preprocessing, so that the regressor runs the program that file compiles (one
+than 512 samples after preprocessing, so that the regressor runs the program that file compiles (one
 chunk of 512 rows). Its 1024 rows are stamped on a ``2^-20`` s (about 1 us) grid, which float64
 holds exactly up to ``2^32`` s: the shifted stamps are then exact, and so are the times relative
 to the first row.

@@ -1,7 +1,6 @@
 """dynid.dynamics.ik on the shipped TX90: targets from the forward kinematics are reached (the
-joint angles
-reproduce the target pose), a target out of reach and one past a joint limit are refused with the
-reason, as hecal.planning.workspace.candidate_poses reports them."""
+joint angles reproduce the target pose), a target out of reach and one past a joint limit are
+refused with the reason, as hecal.planning.workspace.candidate_poses reports them."""
 
 from __future__ import annotations
 

@@ -1,10 +1,9 @@
 """dynid.identify's overfitting verdict (dynid.identification.overfitting): blocked
-cross-validation on simulated
-TX90 torques. A short log identified with a friction term too many (Stribeck) overfits; a filtered
-controller log of one trajectory period with the true model does not, and its per-parameter
-stability statistics follow their null law. The exact fold law itself is checked by Monte Carlo
-on a small regression whose blocks excite different directions. The robot, its torques and the
-noise are test_dynid_identify's."""
+cross-validation on simulated TX90 torques. A short log identified with a friction term too many
+(Stribeck) overfits; a filtered controller log of one trajectory period with the true model does
+not, and its per-parameter stability statistics follow their null law. The exact fold law itself is
+checked by Monte Carlo on a small regression whose blocks excite different directions. The robot,
+its torques and the noise are test_dynid_identify's."""
 
 from types import SimpleNamespace
 

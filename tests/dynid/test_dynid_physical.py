@@ -1,8 +1,7 @@
 """Log-Cholesky chart of the pseudo-inertia (dynid.model.physical): PD-ness, round trip,
-derivatives;
-the physical estimate (dynid.identification.physical_fit) on a boundary optimum: certified gap,
-active
-constraints named, KKT checked on the objective rebuilt from the regressor; an interior one."""
+derivatives; the physical estimate (dynid.identification.physical_fit) on a boundary optimum:
+certified gap, active constraints named, KKT checked on the objective rebuilt from the regressor; an
+interior one."""
 
 from types import SimpleNamespace
 

@@ -1,7 +1,6 @@
 """Identification from logs without time (dynid.identification.quasistatic) on simulated rows with
-known truth,
-the friction state, the per-row differences, and the URDF reader's account of half-expanded
-xacro files.
+known truth, the friction state, the per-row differences, and the URDF reader's account of
+half-expanded xacro files.
 
 The simulated log: the TX90 (dynid.models.tx90()) moving slowly along a smooth path with two
 stretches at rest, positions quantised to 1 urad encoder steps, the torques of its gravity

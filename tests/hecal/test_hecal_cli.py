@@ -186,7 +186,7 @@ def test_python_dash_m_hecal_runs(tmp_path):
 
 
 def test_ethz_real_data_end_to_end(shared_data, tmp_path):
-    # A2 established the directions (experiments/validation/hecal_ethz.py): the hand file holds
+    # validation/hecal_ethz.py established the directions: the hand file holds
     # T_base_hand, the eye file T_target_cam; the camera is on the hand (eye-in-hand).
     folder = shared_data / "handeye" / "ethz_robot_arm_real"
     out = tmp_path / "ethz.json"

@@ -14,11 +14,10 @@ equations vs SVD): observed 1e-15 to 1e-12, asserted at 1e-9 (rad-scale matrix e
 on noisy data, far below the noise effect (1e-3).
 
 Differences by design (documented in ``hecal.closed_form.axxb``): ``"tsai"`` solves Tsai-Lenz's
-equations in a
-pre-rotated frame (so X at 180 degrees works) and keeps every motion, while OpenCV >= 4.10 drops
-motions turning by less than 17.2 or more than 116.4 degrees; ``"tsai_plain"`` (the unrotated
-form) matches OpenCV when no motion is dropped. ``"chou"`` and ``"dornaika"`` have no OpenCV
-counterpart.
+equations in a pre-rotated frame (so X at 180 degrees works) and keeps every motion, while OpenCV >=
+4.10 drops motions turning by less than 17.2 or more than 116.4 degrees; ``"tsai_plain"`` (the
+unrotated form) matches OpenCV when no motion is dropped. ``"chou"`` and ``"dornaika"`` have no
+OpenCV counterpart.
 """
 
 import numpy as np

@@ -34,8 +34,7 @@ RTOL_REGULARISER = 1e-5
 
 def _rig(rng, n):
     """Poses of the seed's rig (hecal.data.synthetic's scene, in numpy): a nominal flange pose,
-    random
-    rotations of up to 10 deg about the flange's axes and translations in a +-5 cm cube."""
+    random rotations of up to 10 deg about the flange's axes and translations in a +-5 cm cube."""
     from scipy.spatial.transform import Rotation
 
     axis = rng.normal(size=(n, 3))

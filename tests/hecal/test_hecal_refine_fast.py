@@ -215,9 +215,8 @@ def test_first_order_information_is_jacobian_gram(absolute):
 
 def test_sweep_refinement_of_a_member_does_not_depend_on_its_chunk():
     """hecal.ml.refine.refine_batch (the sweep's solver): a clean trial, one with gross outliers
-    (needs
-    the Gauss-Newton fallback) and a planar one (unidentifiable: it does not send its chunk to
-    the fallback and is reported so) give the same answers together as each alone."""
+    (needs the Gauss-Newton fallback) and a planar one (unidentifiable: it does not send its chunk
+    to the fallback and is reported so) give the same answers together as each alone."""
     from hecal.ml.refine import refine_batch
 
     def _refine_chunk(A, B, X0, Z0, nz):

@@ -177,9 +177,8 @@ def _refused(A, B):
 )
 def test_suspect_screen_flags_everything_the_checks_refuse(seed, defect, noise):
     """The solver's fused screen (``hecal.checks.diagnostics.suspect_poses``) is conservative: on
-    every
-    input the numpy checks refuse, it flags; and ``solve_axxb(..., pairs=...)`` then raises what
-    those checks raise."""
+    every input the numpy checks refuse, it flags; and ``solve_axxb(..., pairs=...)`` then raises
+    what those checks raise."""
     rng = np.random.default_rng(seed)
     A, B, X, Z = _problem("full", seed=seed)
     if defect in ("planar", "translation", "tiny"):
