@@ -62,10 +62,23 @@ class Import:
         return f"{self.where}:{self.line}: {self.module}{names}"
 
 
+def _enclosing_package(path: Path, module: str) -> str:
+    """The package that relative imports of ``module`` (the file ``path``) start from."""
+    return module if path.name == "__init__.py" else module.rpartition(".")[0]
+
+
+def _from_target(node: ast.ImportFrom, package: str) -> str:
+    """The absolute module of ``from ... import`` written in ``package``."""
+    if not node.level:
+        return node.module or ""
+    base = package.split(".") if package else []
+    base = base[: len(base) - (node.level - 1)] if node.level > 1 else base
+    return ".".join(base + ([node.module] if node.module else []))
+
+
 def _imports(path: Path, module: str) -> list[Import]:
     tree = ast.parse(path.read_text(), filename=str(path))
-    is_package = path.name == "__init__.py"
-    package = module if is_package else module.rpartition(".")[0]
+    package = _enclosing_package(path, module)
     where = str(path.relative_to(ROOT))
     out = []
     for node in ast.walk(tree):
@@ -73,14 +86,8 @@ def _imports(path: Path, module: str) -> list[Import]:
             for alias in node.names:
                 out.append(Import(alias.name, (), node.lineno, where))
         elif isinstance(node, ast.ImportFrom):
-            if node.level:
-                base = package.split(".") if package else []
-                base = base[: len(base) - (node.level - 1)] if node.level > 1 else base
-                target = ".".join(base + ([node.module] if node.module else []))
-            else:
-                target = node.module or ""
             names = tuple(alias.name for alias in node.names)
-            out.append(Import(target, names, node.lineno, where))
+            out.append(Import(_from_target(node, package), names, node.lineno, where))
     return out
 
 
@@ -311,25 +318,20 @@ def test_benchmarks_and_validation_import_no_private_names():
     assert not bad, "scripts import private names of the packages:\n" + "\n".join(map(repr, bad))
 
 
-def _module_aliases(tree: ast.AST, module: str) -> dict[str, str]:
+def _module_aliases(tree: ast.AST, path: Path, module: str) -> dict[str, str]:
     """The local names of a file bound to modules of the packages (``import hecal.ml.noise as
     noise``, ``from hecal.ml import noise``, ``import robocal``)."""
-    is_package = module.endswith(".__init__") or module in PACKAGES
-    package = module if is_package else module.rpartition(".")[0]
+    package = _enclosing_package(path, module)
     out = {}
     for node in ast.walk(tree):
         if isinstance(node, ast.Import):
             for a in node.names:
                 if _package(a.name) in LAYER:
-                    out[a.asname or a.name.split(".")[0]] = (
-                        a.asname and a.name or a.name.split(".")[0]
-                    )
+                    # ``import a.b`` binds ``a``; ``import a.b as c`` binds ``c`` to ``a.b``
+                    top = a.name.split(".")[0]
+                    out[a.asname or top] = a.name if a.asname else top
         elif isinstance(node, ast.ImportFrom):
-            base = node.module or ""
-            if node.level:
-                parts = package.split(".")
-                parts = parts[: len(parts) - (node.level - 1)] if node.level > 1 else parts
-                base = ".".join(parts + ([node.module] if node.module else []))
+            base = _from_target(node, package)
             for a in node.names:
                 if f"{base}.{a.name}" in MODULES:
                     out[a.asname or a.name] = f"{base}.{a.name}"
@@ -350,7 +352,7 @@ def _private_attribute_reads(path: Path, module: str) -> list[str]:
     """``module._name`` reads of another module's private name: through a name bound to a module
     of the packages (``noise._helper``, ``hecal.ml.noise._helper``)."""
     tree = ast.parse(path.read_text(), filename=str(path))
-    aliases = _module_aliases(tree, module)
+    aliases = _module_aliases(tree, path, module)
     bad = []
     for node in ast.walk(tree):
         if not isinstance(node, ast.Attribute) or not _is_private(node.attr):
