@@ -33,7 +33,7 @@ later ones; tests/test_layers.py checks that the imports form no cycle):
 from typing import TYPE_CHECKING
 
 # hecal first: it sets the XLA flag this jaxlib's results need before jax starts a backend
-from robocal.lazy import attribute as _attribute
+from robocal.lazy import getattr_of as _getattr_of
 
 #: each public name and the module that defines it (imported when first read: robocal.lazy)
 _EXPORTS = {
@@ -152,8 +152,7 @@ if TYPE_CHECKING:
 __all__ = list(_EXPORTS)
 
 
-def __getattr__(name: str):
-    return _attribute(__name__, _EXPORTS, globals(), name)
+__getattr__ = _getattr_of(__name__, _EXPORTS, globals())
 
 
 def __dir__() -> list[str]:

@@ -25,7 +25,7 @@ from robocal.runtime import configure_xla as _configure_xla
 
 _configure_xla()
 
-from robocal.lazy import attribute as _attribute
+from robocal.lazy import getattr_of as _getattr_of
 
 #: each public name and the module that defines it (imported when first read: robocal.lazy)
 _EXPORTS = {
@@ -119,8 +119,7 @@ if TYPE_CHECKING:
 __all__ = list(_EXPORTS)
 
 
-def __getattr__(name: str):
-    return _attribute(__name__, _EXPORTS, globals(), name)
+__getattr__ = _getattr_of(__name__, _EXPORTS, globals())
 
 
 def __dir__() -> list[str]:

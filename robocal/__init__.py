@@ -13,13 +13,11 @@ from robocal.runtime import configure_xla as _configure_xla
 # before anything imports jax's backend: an XLA flag that this jaxlib's results need
 _configure_xla()
 
-from robocal.lazy import attribute as _attribute  # noqa: E402
+from robocal.lazy import getattr_of as _getattr_of  # noqa: E402
 
 #: no names of its own: the package binds its submodules when first read
 _EXPORTS = {}
 __all__: list[str] = []
 
 
-def __getattr__(name: str):
-    # submodules are imported when first read, as an eagerly imported package would bind them
-    return _attribute(__name__, _EXPORTS, globals(), name)
+__getattr__ = _getattr_of(__name__, _EXPORTS, globals())

@@ -15,7 +15,7 @@ from __future__ import annotations
 import importlib
 import importlib.util
 
-__all__ = ["attribute"]
+__all__ = ["attribute", "getattr_of"]
 
 
 def attribute(package: str, exports: dict[str, str], namespace: dict, name: str):
@@ -35,3 +35,13 @@ def attribute(package: str, exports: dict[str, str], namespace: dict, name: str)
     value = module if module.__name__ == f"{package}.{name}" else getattr(module, name)
     namespace[name] = value
     return value
+
+
+def getattr_of(package: str, exports: dict[str, str], namespace: dict):
+    """The module ``__getattr__`` (PEP 562) of a face: :func:`attribute` of ``package`` with its
+    table ``exports`` and its ``namespace`` (the ``__init__``'s ``globals()``)."""
+
+    def __getattr__(name: str):
+        return attribute(package, exports, namespace, name)
+
+    return __getattr__

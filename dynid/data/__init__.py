@@ -2,13 +2,11 @@
 trajectories.
 """
 
-from robocal.lazy import attribute as _attribute
+from robocal.lazy import getattr_of as _getattr_of
 
 #: no names of its own: the package binds its submodules when first read
 _EXPORTS = {}
 __all__: list[str] = []
 
 
-def __getattr__(name: str):
-    # submodules are imported when first read, as an eagerly imported package would bind them
-    return _attribute(__name__, _EXPORTS, globals(), name)
+__getattr__ = _getattr_of(__name__, _EXPORTS, globals())
