@@ -5,13 +5,17 @@ the compilation caches (:mod:`robocal.cache`, :mod:`robocal.programs`), lazy pac
 (:mod:`robocal.lazy`), the SO(3)/SE(3) and quaternion kernels (:mod:`robocal.lie`,
 :mod:`robocal.se3`, :mod:`robocal.quat`), normal equations and least squares
 (:mod:`robocal.lsq`, :mod:`robocal.hac`) and the MCMC driver (:mod:`robocal.mcmc`). It imports
-neither hecal nor dynid. Importing it sets the XLA flag of :mod:`robocal.runtime` (said there).
+neither hecal nor dynid. Importing it sets the XLA flag of :mod:`robocal.runtime` (said there),
+and warns when the installed jaxlib is one that can deadlock.
 """
 
 from robocal.runtime import configure_xla as _configure_xla
+from robocal.runtime import warn_deadlocking_jaxlib as _warn_deadlocking_jaxlib
 
 # before anything imports jax's backend: an XLA flag that this jaxlib's results need
 _configure_xla()
+# a jaxlib outside the declared range whose batched linear algebra can hang: said at import
+_warn_deadlocking_jaxlib()
 
 from robocal.lazy import getattr_of as _getattr_of  # noqa: E402
 

@@ -17,6 +17,9 @@ in the README, and on the ``robocal.runtime`` logger. XLA reads the variable whe
 first backend, so a process that has already computed something with jax before importing
 hecal keeps its old flags: then :func:`configure_xla` warns once (:class:`XlaFlagWarning`) that
 results of this jaxlib may be wrong and how to set the flag.
+
+jaxlib 0.10.0-0.11.0 can deadlock in batched linear algebra (:func:`warn_deadlocking_jaxlib`);
+the declared range leaves them out, and importing the library with one of them warns.
 """
 
 from __future__ import annotations
@@ -26,18 +29,35 @@ import os
 import sys
 import warnings
 
-__all__ = ["YNN_FLAG", "XlaFlagWarning", "configure_xla", "jaxlib_version", "package_version"]
+__all__ = [
+    "DEADLOCKING",
+    "YNN_FLAG",
+    "JaxlibDeadlockWarning",
+    "XlaFlagWarning",
+    "configure_xla",
+    "jaxlib_version",
+    "package_version",
+    "warn_deadlocking_jaxlib",
+]
 
 #: empty value: XLA:CPU fuses nothing into YNNPACK kernels
 YNN_FLAG = "--xla_cpu_experimental_ynn_fusion_type="
 #: the first jaxlib whose CPU backend fuses into YNNPACK by default (0.10.1 parses the flag)
 FIRST_AFFECTED = (0, 10, 2)
+#: jaxlib releases whose batched LAPACK kernels fan out onto XLA's own pool and wait there
+#: (``jax::ParallelBatchMap``): from ``DEADLOCKING[0]`` up to, not including, ``DEADLOCKING[1]``
+DEADLOCKING = ((0, 10, 0), (0, 11, 1))
 _LOG = logging.getLogger(__name__)
 _DONE = [False]
+_WARNED = [False]
 
 
 class XlaFlagWarning(RuntimeWarning):
     """jax computed before hecal could set an XLA flag its results need."""
+
+
+class JaxlibDeadlockWarning(RuntimeWarning):
+    """The installed jaxlib can deadlock in batched linear algebra on the CPU."""
 
 
 def jaxlib_version() -> tuple[int, ...]:
@@ -98,5 +118,34 @@ def configure_xla() -> bool:
     os.environ["XLA_FLAGS"] = f"{flags} {YNN_FLAG}".strip()
     _LOG.info(
         "set XLA_FLAGS=%s (jaxlib's YNN fusion: docs/known-issues.md)", os.environ["XLA_FLAGS"]
+    )
+    return True
+
+
+def warn_deadlocking_jaxlib(version: tuple[int, ...] | None = None, once: bool = True) -> bool:
+    """Warn once (:class:`JaxlibDeadlockWarning`) when the installed jaxlib is in
+    :data:`DEADLOCKING`; returns whether it is.
+
+    On those releases each batched LAPACK call (Cholesky, SVD, QR, eigh ... of a stack of
+    matrices, which every ``vmap`` of a solve produces) splits its batch into tasks on XLA:CPU's
+    intra-op pool and blocks until they finish. When as many such calls run at once as the pool
+    has threads (two on a 2-core machine), every thread waits for tasks queued behind the others
+    and the program never returns, at 0 % CPU. The declared range (``pyproject.toml``) leaves
+    these releases out; this warning is for an environment that has one anyway.
+
+    ``version`` defaults to the installed jaxlib's; ``once=False`` warns again on every call.
+    """
+    v = jaxlib_version() if version is None else tuple(version)
+    affected = bool(v) and DEADLOCKING[0] <= v < DEADLOCKING[1]
+    if not affected or (once and _WARNED[0]):
+        return affected
+    _WARNED[0] = True
+    warnings.warn(
+        f"jaxlib {'.'.join(map(str, v))} can deadlock in batched linear algebra on the CPU "
+        "(a vmapped solve may never return, at 0 % CPU; docs/known-issues.md). robocal "
+        "supports jax/jaxlib 0.9.2 and >= 0.11.1: `pip install 'jax==0.9.2' 'jaxlib==0.9.2'` on "
+        "Python 3.11, or jax 0.12 on Python >= 3.12.",
+        JaxlibDeadlockWarning,
+        stacklevel=3,
     )
     return True

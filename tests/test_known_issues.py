@@ -10,6 +10,7 @@ once, when the first backend starts.
 import os
 import subprocess
 import sys
+import warnings
 
 import pytest
 
@@ -90,3 +91,58 @@ def test_condition_number_of_a_panda_sized_log_needs_no_square_workspace():
     Phi = np.random.default_rng(0).normal(size=(20544, 6, 60)) * np.logspace(0, 3, 60)
     s = np.linalg.svd(Phi.reshape(-1, 60), compute_uv=False)
     np.testing.assert_allclose(condition_number(jnp.asarray(Phi)), s[0] / s[-1], rtol=1e-10)
+
+
+def _declared(name: str):
+    import tomllib
+
+    from packaging.requirements import Requirement
+
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    with open(os.path.join(root, "pyproject.toml"), "rb") as f:
+        deps = tomllib.load(f)["project"]["dependencies"]
+    return next(Requirement(d).specifier for d in deps if Requirement(d).name == name)
+
+
+def test_declared_range_leaves_out_the_jaxlib_whose_batched_lapack_deadlocks():
+    from robocal.runtime import DEADLOCKING
+
+    lo, hi = (".".join(map(str, v)) for v in DEADLOCKING)
+    for name in ("jax", "jaxlib"):
+        spec = _declared(name)
+        for v in ("0.10.0", "0.10.1", "0.10.2", "0.11.0"):
+            assert v not in spec, (name, v, str(spec))
+        for v in ("0.9.2", "0.11.1", "0.11.2", "0.12.1"):
+            assert v in spec, (name, v, str(spec))
+    assert (lo, hi) == ("0.10.0", "0.11.1")
+
+
+def test_the_deadlock_warning_names_the_fix_and_only_for_those_releases():
+    from robocal.runtime import JaxlibDeadlockWarning, warn_deadlocking_jaxlib
+
+    for v in ((0, 10, 0), (0, 10, 2), (0, 11, 0)):
+        with pytest.warns(JaxlibDeadlockWarning, match=r"deadlock.*0\.9\.2.*Python >= 3\.12"):
+            assert warn_deadlocking_jaxlib(v, once=False)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        for v in ((0, 9, 2), (0, 11, 1), (0, 12, 1), ()):
+            assert not warn_deadlocking_jaxlib(v, once=False)
+
+
+def test_installed_jaxlib_fans_out_its_lapack_batches_only_if_we_warn():
+    """The mechanism, read from the installed binary: the LAPACK kernels of jaxlib 0.10.0-0.11.0
+    call ``jax::ParallelBatchMap`` (0.9.2, 0.11.1 and later loop over the batch inline). Fails
+    if a release
+    we accept brings the fan-out back, or if our range names releases that lack it."""
+    import glob
+
+    import jaxlib
+
+    from robocal.runtime import jaxlib_version, warn_deadlocking_jaxlib
+
+    (lib,) = glob.glob(os.path.join(os.path.dirname(jaxlib.__file__), "cpu", "_lapack*.so"))
+    with open(lib, "rb") as f:
+        fans_out = b"ParallelBatchMap" in f.read()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        assert fans_out == warn_deadlocking_jaxlib(jaxlib_version(), once=False), lib

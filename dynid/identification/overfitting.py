@@ -330,9 +330,9 @@ def _group_fold_fit(Phi, tau, mask, groups, n_groups: int, method: str):
     return weighted_least_squares(A, y, groups=g, n_groups=n_groups + 1).wls.beta
 
 
-# One fold at a time, not vmapped over the folds: a vmapped solve batches LAPACK's
-# triangular solves, and on jaxlib 0.10.2 that program hung (every thread waiting) in a
-# several-log identification; the per-fold program is the one the full fit already runs.
+# One fold at a time, not vmapped over the folds: the per-fold program is the one the full fit
+# already runs, and a vmapped solve is a batched LAPACK call, the form that deadlocks on the
+# jaxlib releases the declared range leaves out (docs/known-issues.md).
 _group_fold_fit_jit = jax.jit(_group_fold_fit, static_argnames=("n_groups", "method"))
 
 
