@@ -110,6 +110,24 @@ def panda_urdf() -> str:
 
 
 @pytest.fixture(scope="session")
+def ur5_urdf_path() -> Path:
+    """``ur_description/urdf/ur5_robot.urdf`` of the installed example-robot-data: a URDF written
+    by others (meshes, a ``world`` link, fixed frames after the flange), for the reader's tests.
+    Skips, or fails in CI, when the package is not installed."""
+    from importlib import metadata
+
+    member = "ur_description/urdf/ur5_robot.urdf"
+    try:
+        dist = metadata.distribution("example-robot-data")
+    except metadata.PackageNotFoundError:
+        missing_data("example-robot-data is not installed (pip install robocal[test])")
+    hits = [f for f in dist.files or () if str(f).endswith(member)]
+    if len(hits) != 1:
+        missing_data(f"example-robot-data {dist.version} holds {len(hits)} files {member}")
+    return Path(dist.locate_file(hits[0]))
+
+
+@pytest.fixture(scope="session")
 def panda_robot(panda_urdf):
     """:func:`dynid.models.panda` (skips like :func:`panda_urdf` without its package)."""
     import dynid

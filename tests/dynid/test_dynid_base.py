@@ -12,26 +12,48 @@ COUNTS = {
 }
 
 
-@pytest.fixture(scope="module", params=["staubli_tx90.urdf", "panda()", "tx90()"])
+def _pinocchio_counts(urdf_path) -> tuple[int, int, int, int]:
+    """The four counts as ranks of Pinocchio's joint-torque regressor (an independent
+    implementation) over 60 random states, with the joint columns appended: armature
+    ``qdd_j``, viscous ``qd_j``, Coulomb ``sign(qd_j)`` and offset ``1`` on joint ``j``'s row."""
+    pin = pytest.importorskip("pinocchio")
+    model = pin.buildModelFromUrdf(str(urdf_path))
+    data, n, rng = model.createData(), model.nv, np.random.default_rng(0)
+    rows = []
+    for _ in range(60):
+        q, (qd, qdd) = pin.randomConfiguration(model), rng.normal(size=(2, n))
+        Y = pin.computeJointTorqueRegressor(model, data, q, qd, qdd)
+        rows.append(np.hstack([Y, np.diag(qdd), np.diag(qd), np.diag(np.sign(qd)), np.eye(n)]))
+    A, P = np.vstack(rows), 10 * n
+
+    def rank(cols):
+        s = np.linalg.svd(A[:, cols], compute_uv=False)
+        return int(np.sum(s > 1e-10 * s[0]))
+
+    inertial, arm, fric = list(range(P)), list(range(P, P + n)), list(range(P + n, P + 4 * n))
+    return rank(inertial), rank(inertial + arm), rank(inertial + fric), rank(inertial + arm + fric)
+
+
+@pytest.fixture(scope="module", params=["ur5_robot.urdf", "panda()", "tx90()"])
 def robot(request):
-    """The TX90 of the shared URDF, and the robots that need no recorded data: the Panda of
-    ``dynid.models.panda()`` (the shared Panda URDF, byte for byte) and the shipped TX90, which
-    has the TX90 URDF's counts."""
+    """Robots that need no recorded data: the UR5 URDF of example-robot-data read as it is (its
+    counts from Pinocchio's regressor), the Panda of ``dynid.models.panda()`` and the shipped
+    TX90, which has the TX90 URDF's counts."""
     if request.param == "tx90()":
-        return "staubli_tx90.urdf", dynid.models.tx90()
+        return COUNTS["staubli_tx90.urdf"], dynid.models.tx90()
     if request.param == "panda()":
-        return "panda_gaz_nohand.urdf", request.getfixturevalue("panda_robot")
-    path = request.getfixturevalue("shared_data") / "robots" / request.param
-    return request.param, dynid.robot_from_urdf(path)
+        return COUNTS["panda_gaz_nohand.urdf"], request.getfixturevalue("panda_robot")
+    path = request.getfixturevalue("ur5_urdf_path")
+    return _pinocchio_counts(path), dynid.robot_from_urdf(path)
 
 
 def test_counts(robot):
-    """36 (TX90) and 43 (Panda, Gaz et al. 2019) base inertial parameters. Armature: joint 1's
+    """36 (TX90) and 43 (Panda, Gaz et al. 2019) base inertial parameters; the UR5's from
+    Pinocchio's regressor (:func:`_pinocchio_counts`). Armature: joint 1's
     rotor regroups with link 1's inertia about the vertical axis and joint 2's with link 2's
     about its own axis (perpendicular to joint 1), so n - 2 new ones; viscous, Coulomb and
     offset are independent for every joint (3 n: 18 and 21, the Panda's 21 of the data README)."""
-    name, r = robot
-    inertial, arm, fric, every = COUNTS[name]
+    (inertial, arm, fric, every), r = robot
     assert dynid.base_parameters(r).count == inertial
     assert dynid.base_parameters(r, include=("inertial", "armature")).count == arm
     assert dynid.base_parameters(r, include=("inertial", "friction", "offset")).count == fric
@@ -39,7 +61,7 @@ def test_counts(robot):
 
 
 def test_base_regressor_reproduces_full_regressor(robot):
-    name, r = robot
+    _, r = robot
     n = r.n_joints
     rng = np.random.default_rng(7)
     # random physical-looking joint terms so that every column matters

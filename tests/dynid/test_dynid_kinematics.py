@@ -19,7 +19,8 @@ pk = pytest.importorskip("pytorch_kinematics")
 N = 4
 TOL = 1e-9
 CASES = [
-    ("staubli_tx90.urdf", "tool0"),
+    # a URDF written by others, read as it is: UR5 of example-robot-data (no recorded data)
+    ("ur5_robot.urdf", "tool0"),
     # the shared Panda URDF's text, from example-robot-data (dynid.models.panda_urdf): no
     # recorded data
     ("panda()", "panda_link8"),
@@ -34,7 +35,7 @@ def _robot_and_urdf(request, fname):
         return robot, robot_to_urdf(robot).encode()
     if fname == "panda()":
         return dynid.models.panda(), request.getfixturevalue("panda_urdf").encode()
-    path = request.getfixturevalue("shared_data") / "robots" / fname
+    path = request.getfixturevalue("ur5_urdf_path")
     return dynid.robot_from_urdf(path), path.read_bytes()
 
 
