@@ -56,11 +56,11 @@ _EXPORTS = {
     "NotIdentifiableWarning": ".errors",
     "NoiseOverstatedWarning": ".errors",
     "ModelMismatchWarning": ".calibration",
-    "screw_consistency": ".closed_form.screw",
-    "ScrewConsistency": ".closed_form.screw",
+    "screw_consistency": ".checks.consistency",
+    "ScrewConsistency": ".checks.consistency",
     "NoiseModel": ".ml.noise",
-    "crlb": ".ml.bound",
-    "posterior": ".ml.bayes",
+    "crlb": ".uncertainty",
+    "posterior": ".uncertainty",
     "Posterior": ".ml.bayes",
     "ChainTooShortWarning": "robocal.mcmc",
     "Plan": ".planning.design",
@@ -77,9 +77,9 @@ _EXPORTS = {
 if TYPE_CHECKING:
     from robocal.mcmc import ChainTooShortWarning
     from hecal.calibration import calibrate, ModelMismatchWarning
+    from hecal.checks.consistency import screw_consistency, ScrewConsistency
     from hecal.checks.diagnostics import motion_diagnostics, MotionDiagnostics
     from hecal.checks.guard import diagnose, Diagnosis
-    from hecal.closed_form.screw import screw_consistency, ScrewConsistency
     from hecal.closed_form.solvers import calibrate_hand_eye
     from hecal.data.io import (
         from_opencv,
@@ -101,8 +101,7 @@ if TYPE_CHECKING:
         TimingNotObservableError,
     )
     from hecal.estimate import Estimate
-    from hecal.ml.bayes import Posterior, posterior
-    from hecal.ml.bound import crlb
+    from hecal.ml.bayes import Posterior
     from hecal.ml.noise import NoiseModel
     from hecal.online import OnlineCalibration
     from hecal.planning.design import Plan, plan_poses
@@ -115,6 +114,7 @@ if TYPE_CHECKING:
         Problem,
         robot_world,
     )
+    from hecal.uncertainty import crlb, posterior
 
 __all__ = list(_EXPORTS)
 

@@ -335,7 +335,9 @@ def _closed_form(problem: Problem, method: str, A=None, B=None, weights=None):
     """The unchecked closed form (the checks ran before), on the padded stacks ``A``, ``B`` with
     their ``weights`` when given (one compiled program per size bucket), else on the problem's."""
     if method in (screw.METHOD, screw.METHOD_AXZB):  # weighted by the problem's noise
-        return screw.solve_problem(problem)
+        return screw.solve_poses(
+            problem.A, problem.B, *problem.pose_covariances(), absolute=problem.absolute
+        )
     if A is None:
         A, B, weights = problem.A, problem.B, None
     A, B = jnp.asarray(A), jnp.asarray(B)

@@ -197,6 +197,13 @@ class Problem(eqx.Module):
         """Names of the frames of ``X`` and ``Z``, e.g. ``("T_gripper_target", "T_base_cam")``."""
         return FRAMES[self.setup]
 
+    def pose_covariances(self):
+        """``(cov_A, cov_B)``, each ``(N, 6, 6)``: the covariances of the right perturbations of
+        ``A`` and ``B`` under :attr:`noise` (rad^2, m^2); ``(None, None)`` for unknown noise."""
+        if bool(self.noise.is_unspecified):
+            return None, None
+        return self.noise.covariances(self.n, self.A.dtype)
+
     def subset(self, keep) -> Problem:
         """The problem restricted to the pose pairs where ``keep`` (bool ``(N,)`` or indices)."""
         idx = np.arange(self.n)[np.asarray(keep)]

@@ -203,6 +203,26 @@ def test_no_upward_imports(package):
     )
 
 
+#: the kernel folders of hecal: arrays in, arrays out; a ``hecal.Problem`` is unpacked by the
+#: stages above them (``hecal.calibration``, ``hecal.uncertainty``, ``hecal.checks``, ...)
+KERNELS = ("hecal.closed_form", "hecal.ml", "hecal.data")
+
+
+def test_kernels_import_no_problem():
+    kernels = [m for m in MODULES if m.startswith(tuple(k + "." for k in KERNELS))]
+    assert len(kernels) >= 15, kernels
+    bad = [
+        imp
+        for mod in kernels
+        for imp in IMPORTS[mod]
+        if "hecal.problem" in _dependencies(imp) or "Problem" in imp.names
+    ]
+    assert not bad, (
+        "a kernel imports hecal.problem (take arrays; let the stage unpack the Problem):\n"
+        + "\n".join(map(repr, bad))
+    )
+
+
 def _private_imports(imps: list[Import], importer: str) -> list[Import]:
     """The imports of module ``importer`` that take a private name of another module, or reach
     into a private module (``pkg._mod``) from outside ``pkg`` (inside its package a private

@@ -181,16 +181,14 @@ def posterior(
 ) -> Posterior:
     """Sample the posterior of X (and Z) around ``estimate`` (the output of ``hecal.calibrate``).
 
-    ``posterior(estimate, problem)`` with the ``hecal.Problem`` it was calibrated on, or
     ``posterior(estimate, A, B, noise)`` with the arrays (without ``estimate.Z`` the model is
-    ``A_k X = X B_k`` on motion pairs, with it ``A_k X = Z B_k`` on absolute poses). See the
-    module docstring for the model, the prior and the sampler.
+    ``A_k X = X B_k`` on motion pairs, with it ``A_k X = Z B_k`` on absolute poses);
+    ``hecal.posterior(estimate, problem)`` takes the ``hecal.Problem`` it was calibrated on
+    (:mod:`hecal.uncertainty`). See the module docstring for the model, the prior and the
+    sampler.
     """
-    from hecal.problem import Problem
     from robocal.lie import check_pose_pairs
 
-    if isinstance(A, Problem):  # posterior(estimate, problem): its poses and noise
-        A, B, noise = A.A, A.B, (A.noise if noise is None else noise)
     A, B = check_pose_pairs(A, B, min_count=2)
     if A.ndim != 3:
         raise ValueError(

@@ -173,33 +173,21 @@ def crlb_arrays(A, B, X, Z, noise, rtol=None, rates=None) -> Covariance:
 _crlb_jit = jax.jit(crlb_arrays, static_argnames=("rtol",))
 
 
-def crlb(A, B, X=None, Z=None, noise: NoiseModel | None = None) -> Float[Array, "p p"]:
-    """Cramer-Rao bound on the tangent perturbation of X (6x6) or (X, Z) (12x12).
-
-    ``crlb(problem, X, Z)`` takes a ``hecal.Problem`` (its ``A``, ``B`` and propagated noise:
-    build it from the true poses for the bound of a simulated design), or the arrays as below.
+def crlb(
+    A, B, X, Z=None, noise: NoiseModel | None = None, timing=None, setup: str | None = None
+) -> Float[Array, "p p"]:
+    """Cramer-Rao bound on the tangent perturbation of X (6x6) or (X, Z) (12x12), checked.
 
     ``A``, ``B``: the true (noise-free) poses, shape ``(N, 4, 4)``; motion pairs when ``Z`` is
     None (``A_k X = X B_k``), absolute poses otherwise (``A_k X = Z B_k``). ``noise``: the
-    ``NoiseModel`` of the measurements; it must be specified (not all zero).
+    ``NoiseModel`` of the measurements; it must be specified (not all zero). ``timing``, with the
+    problem's ``setup``: a time model (``hecal.data.timing.TimeModel``) at its ``start``, for the
+    joint bound of ``(X, Z, time_offset [s], clock_drift)``, 13x13 or 14x14.
 
     Returns the bound in the layout of ``Estimate.covariance``, with ``+inf`` along directions the
     data do not determine (see the module docstring); use ``crlb_arrays`` for rank and null space.
-
-    A problem with a time model (``hecal.from_streams(..., time_model=...)``, built from the true
-    streams at the true offset and drift: its ``timing.start``) gives the bound of the joint
-    estimate in the layout of ``Estimate.joint_covariance``: ``(X, Z, time_offset [s],
-    clock_drift)``, 13x13 or 14x14.
+    ``hecal.crlb`` takes a ``hecal.Problem`` instead (:mod:`hecal.uncertainty`).
     """
-    from hecal.problem import Problem
-
-    timing = None
-    if isinstance(A, Problem):  # crlb(problem, X, Z): its poses and propagated noise
-        problem, X, Z = A, B, X
-        A, B = problem.A, problem.B
-        noise = problem.noise if noise is None else noise
-        if problem.timing is not None and problem.timing.n_params:
-            timing = problem.timing
     if noise is None:
         raise ValueError("crlb needs the noise model: pass noise=hecal.NoiseModel(...).")
     A, B = check_pose_pairs(A, B, min_count=1)
@@ -216,7 +204,7 @@ def crlb(A, B, X=None, Z=None, noise: NoiseModel | None = None) -> Float[Array, 
     if timing is None:
         return _crlb_jit(A, B, X, Z, noise).covariance
     # on phi = (tau, delta D), whose entries share one scale (hecal.data.timing), then in (s, 1)
-    rates = timing.rates(problem.setup, timing.params(*timing.start))
+    rates = timing.rates(setup, timing.params(*timing.start))
     return timing.covariance_in_seconds(_crlb_jit(A, B, X, Z, noise, rates=rates).covariance)
 
 

@@ -101,7 +101,7 @@ def test_noise_free_absolute_poses_through_calibrate():
     for method in ("screw", "screw_axzb"):
         est = hecal.calibrate(prob, method=method, refine=False)
         assert max(_err(est.X, p.X) + _err(est.Z, p.Z)) < TOL, method
-    X, Z = screw.solve_problem(prob)
+    X, Z = screw.solve_poses(prob.A, prob.B, *prob.pose_covariances(), absolute=prob.absolute)
     np.testing.assert_allclose(est.X, X, atol=1e-12)
 
 
