@@ -11,10 +11,10 @@ same torques), same 100,000 random states, float64:
 * ``robot.inverse_dynamics`` vs a Python loop over ``pin.rnea`` and vs ``pin.rneaInParallel``
   (Pinocchio's own batched call, ``ModelPool``, 2 threads);
 * what identification needs: the normal equations ``W^T W``, ``W^T tau`` accumulated chunk by
-  chunk (``dynid.regressor_normal_equations``, all ``14 n`` columns), vs the Pinocchio pipeline
-  a user would write for the same ``14 n`` columns: ``pin.computeJointTorqueRegressor`` into a
-  preallocated chunk ``[W | tau]`` of ``--pin-chunk`` samples, the armature and friction columns
-  ``[qdd, qd, sgn qd, 1]`` and the torques filled for the whole chunk at once, one BLAS
+  chunk (``dynid.batch.regressor_normal_equations``, all ``14 n`` columns), vs the Pinocchio
+  pipeline a user would write for the same ``14 n`` columns: ``pin.computeJointTorqueRegressor``
+  into a preallocated chunk ``[W | tau]`` of ``--pin-chunk`` samples, the armature and friction
+  columns ``[qdd, qd, sgn qd, 1]`` and the torques filled for the whole chunk at once, one BLAS
   ``W^T W`` per chunk (its BLAS on as many threads as OpenBLAS is given). Ours runs a long log
   as ``dynid.dynamics.batched.NE_PARTS_CPU`` (2) concurrent parts, one core each; its time on one
   core (one part) is shown beside. The per-sample loop ``A += W_i^T W_i`` (inertial columns only) is
@@ -167,16 +167,16 @@ def main(argv=None) -> dict:
         None,
         chunk=chunk,
     )
-    ne = dynid.regressor_normal_equations(robot, q, qd, qdd, taun, chunk=chunk)  # warm up
+    ne = dynid.batch.regressor_normal_equations(robot, q, qd, qdd, taun, chunk=chunk)  # warm up
     res["ne_jax_s"], ne = _best(
-        lambda: dynid.regressor_normal_equations(robot, qj, qdj, qddj, taun, chunk=chunk),
+        lambda: dynid.batch.regressor_normal_equations(robot, qj, qdj, qddj, taun, chunk=chunk),
         args.repeat,
     )
     # the same on one core: one part (the default runs R.NE_PARTS_CPU parts at once)
     parts, R.NE_PARTS_CPU = R.NE_PARTS_CPU, 1
     try:
         res["ne_jax_one_s"], _ = _best(
-            lambda: dynid.regressor_normal_equations(robot, qj, qdj, qddj, taun, chunk=chunk),
+            lambda: dynid.batch.regressor_normal_equations(robot, qj, qdj, qddj, taun, chunk=chunk),
             args.repeat,
         )
     finally:
@@ -197,7 +197,7 @@ def main(argv=None) -> dict:
     W_sub = np.asarray(robot.regressor(q[:n_loop], qd[:n_loop], qdd[:n_loop]))[..., : 10 * n]
     W_sub = W_sub.reshape(-1, 10 * n)
     err_ne = np.abs(A - W_sub.T @ W_sub).max() / np.abs(A).max()
-    ne_full = dynid.regressor_normal_equations(
+    ne_full = dynid.batch.regressor_normal_equations(
         robot, q[:n_loop], qd[:n_loop], qdd[:n_loop], taun[:n_loop], chunk=chunk
     )
     err_ne2 = np.abs(np.asarray(ne_full.WtW)[: 10 * n, : 10 * n] - A).max() / np.abs(A).max()

@@ -42,7 +42,7 @@ def main(argv=None) -> dict:
     print(f"device: {dev.platform} {dev.device_kind}; robot {robot.name}, N = {N}, float64")
 
     def build():
-        ne = dynid.regressor_normal_equations(robot, q, qd, qdd, tau, chunk=args.chunk)
+        ne = dynid.batch.regressor_normal_equations(robot, q, qd, qdd, tau, chunk=args.chunk)
         return jax.block_until_ready(ne.WtW)
 
     t = time.perf_counter()

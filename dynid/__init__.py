@@ -45,16 +45,7 @@ _EXPORTS = {
     "base_parameters": ".model.base",
     "BaseParameters": ".model.base",
     "NormalEquations": "robocal.lsq",
-    "forward_kinematics": ".dynamics.batched",
-    "jacobian": ".dynamics.batched",
-    "inverse_dynamics": ".dynamics.batched",
-    "regressor": ".dynamics.batched",
-    "regressor_normal_equations": ".dynamics.batched",
-    "mass_matrix": ".dynamics.batched",
-    "gravity": ".dynamics.batched",
-    "coriolis": ".dynamics.batched",
-    "coriolis_matrix": ".dynamics.batched",
-    "forward_dynamics": ".dynamics.batched",
+    "Reachability": ".dynamics.ik",
     "normal_equations": "robocal.lsq",
     "least_squares": "robocal.lsq",
     "LeastSquares": "robocal.lsq",
@@ -115,18 +106,7 @@ if TYPE_CHECKING:
     )
     from dynid.data.log import JointLog, SamplingModel, simulate_controller_log
     from dynid.data.samples import estimate_torque_delay, preprocess, Samples
-    from dynid.dynamics.batched import (
-        coriolis,
-        coriolis_matrix,
-        forward_dynamics,
-        forward_kinematics,
-        gravity,
-        inverse_dynamics,
-        jacobian,
-        mass_matrix,
-        regressor,
-        regressor_normal_equations,
-    )
+    from dynid.dynamics.ik import Reachability
     from dynid.identification.overfitting import cross_validate, CrossValidation
     from dynid.identification.pipeline import identify, relative_error, rmse
     from dynid.identification.posterior import identification_posterior, IdentificationPosterior

@@ -1,6 +1,6 @@
 """``python -m experiments candidates``: candidate robot poses for ``hecal plan``.
 
-A workspace about a nominal posture (``hecal.planning.workspace``'s JSON), the poses of it the
+A workspace about a nominal posture (``hecal.workspace_from_dict``'s JSON), the poses of it the
 tracker sees, and of those the ones the robot reaches within its joint limits
 (``dynid.dynamics.ik``'s inverse kinematics). It joins hecal and dynid, so it lives in the
 layer above both.
@@ -39,8 +39,6 @@ def run(args) -> int:
 
     import dynid
     import hecal
-    from dynid.dynamics.ik import Reachability
-    from hecal.planning.workspace import workspace_from_dict
 
     doc = json.loads(Path(args.workspace).read_text())
     robot = dynid.robot_from_urdf(args.urdf) if args.urdf else dynid.models.tx90()
@@ -59,8 +57,8 @@ def run(args) -> int:
             X, Z = prior["transforms"]["X"]["matrix"], prior["transforms"]["Z"]["matrix"]
         else:
             X, Z = prior["X"], prior["Z"]
-    ws, view, opts = workspace_from_dict(doc, X, Z)
-    reach = Reachability(robot, q0, frame=args.frame, margin=np.deg2rad(args.margin_deg))
+    ws, view, opts = hecal.workspace_from_dict(doc, X, Z)
+    reach = dynid.Reachability(robot, q0, frame=args.frame, margin=np.deg2rad(args.margin_deg))
     cand = hecal.candidate_poses(ws, view, reach, **opts)
     hecal.write_pose_json(args.out, cand.T_base_gripper)
     if args.rejected:

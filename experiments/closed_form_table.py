@@ -1,7 +1,7 @@
 """Every closed-form solver on the default scenario (:mod:`experiments.default`): a table of errors.
 
 The seed's rig (a TX90 holding a specimen, a fixed Polaris tracking a marker cluster on it) with
-small rotations: ``hecal.data.synthetic.sample_problem`` with rotations up to 10 degrees, N = 30
+small rotations: ``hecal.batch.sample_problem`` with rotations up to 10 degrees, N = 30
 poses, tracker noise 0.25 mm / 1e-3 rad on ``B = T_c_e`` and robot noise 0.05 mm / 1e-4 rad on
 ``A = T_r_h`` (right perturbations, per axis). For each of ``trials`` independent draws:
 
@@ -26,7 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import hecal
-from hecal.data import synthetic
+from hecal import batch
 from robocal import lie
 
 N_POSES = 30
@@ -39,7 +39,7 @@ def sample(trials: int, seed: int = 0):
     keys = jax.random.split(jax.random.PRNGKey(seed), trials)
     draw = jax.jit(
         jax.vmap(
-            lambda k: synthetic.sample_problem(
+            lambda k: batch.sample_problem(
                 k, N_POSES, rot_range=jnp.deg2rad(ROT_RANGE_DEG), **NOISE
             )
         )

@@ -158,8 +158,13 @@ def dynid_case(spec: SweepSpec, path, quick: bool = False) -> xr.Dataset:
     import jax.numpy as jnp
 
     # public names: independent of dynid's module layout
-    from dynid import HighOrderResidual, ResidualNotHelpfulWarning, identify, preprocess
-    from dynid.data.log import simulate_controller_log
+    from dynid import (
+        HighOrderResidual,
+        ResidualNotHelpfulWarning,
+        identify,
+        preprocess,
+        simulate_controller_log,
+    )
     from experiments.tasks.dynid import IMPAIRMENTS, design, true_base
 
     path = Path(path)
@@ -241,11 +246,11 @@ def _pieces_missing() -> list[str]:
         "hecal.batch.solve_axzb": ("hecal.batch", "solve_axzb"),
         "hecal.NoiseModel": ("hecal", "NoiseModel"),
         "hecal.calibrate": ("hecal", "calibrate"),
-        "hecal.crlb": ("hecal.ml.bound", "crlb_arrays"),
-        "hecal.posterior": ("hecal.ml.bayes", "posterior"),
+        "hecal.batch.crlb_arrays": ("hecal.batch", "crlb_arrays"),
+        "hecal.posterior": ("hecal", "posterior"),
         "dynid.models.tx90": ("dynid.models", "tx90"),
-        "dynid.optimize_excitation": ("dynid.data.excitation", "optimize_excitation"),
-        "dynid.simulate_controller_log": ("dynid.data.log", "simulate_controller_log"),
+        "dynid.optimize_excitation": ("dynid", "optimize_excitation"),
+        "dynid.simulate_controller_log": ("dynid", "simulate_controller_log"),
         "dynid.preprocess": ("dynid", "preprocess"),
         "dynid.identify": ("dynid", "identify"),
     }

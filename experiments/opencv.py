@@ -16,6 +16,7 @@ is called.
 from __future__ import annotations
 
 import contextlib
+import threading
 
 import numpy as np
 
@@ -39,19 +40,32 @@ OPENCV_AXXB = {
 OPENCV_AXZB = {"shah": "CALIB_ROBOT_WORLD_HAND_EYE_SHAH", "li": "CALIB_ROBOT_WORLD_HAND_EYE_LI"}
 
 
+# quiet() may run in several threads at once (the engine's threaded Dask scheduler): the first
+# to enter saves the level, the last to leave restores it, so that no interleaving leaves
+# OpenCV silenced for the rest of the process
+_QUIET_LOCK = threading.Lock()
+_QUIET_STATE = {"depth": 0, "previous": None}
+
+
 @contextlib.contextmanager
 def quiet():
     """OpenCV's log level set to silent inside the block, the previous level restored after
-    (also when the block raises)."""
+    (also when the block raises, and when blocks overlap in several threads)."""
     import cv2
 
     logging = cv2.utils.logging
-    previous = logging.getLogLevel()
-    logging.setLogLevel(logging.LOG_LEVEL_SILENT)
+    with _QUIET_LOCK:
+        if _QUIET_STATE["depth"] == 0:
+            _QUIET_STATE["previous"] = logging.getLogLevel()
+            logging.setLogLevel(logging.LOG_LEVEL_SILENT)
+        _QUIET_STATE["depth"] += 1
     try:
         yield
     finally:
-        logging.setLogLevel(previous)
+        with _QUIET_LOCK:
+            _QUIET_STATE["depth"] -= 1
+            if _QUIET_STATE["depth"] == 0:
+                logging.setLogLevel(_QUIET_STATE["previous"])
 
 
 def _flag(table: dict[str, str], method: str) -> int:

@@ -70,6 +70,7 @@ _EXPORTS = {
     "TrackerView": ".planning.workspace",
     "Candidates": ".planning.workspace",
     "candidate_poses": ".planning.workspace",
+    "workspace_from_dict": ".planning.workspace",
     "TimeModel": ".data.timing",
     "TimingNotObservableError": ".errors",
 }
@@ -105,7 +106,13 @@ if TYPE_CHECKING:
     from hecal.ml.noise import NoiseModel
     from hecal.online import OnlineCalibration
     from hecal.planning.design import Plan, plan_poses
-    from hecal.planning.workspace import candidate_poses, Candidates, TrackerView, Workspace
+    from hecal.planning.workspace import (
+        candidate_poses,
+        Candidates,
+        TrackerView,
+        Workspace,
+        workspace_from_dict,
+    )
     from hecal.problem import (
         eye_in_hand,
         eye_to_hand,

@@ -23,7 +23,7 @@ CELLS = [
         "import hecal\n"
         "from experiments.tasks import planning as pp\n"
         "rig = pp.seed_rig()          # TX90, 10 deg / +-5 cm workspace, Polaris-like noise\n"
-        "cand = pp.seed_candidates(rig, n_random=100)  # visible, reachable (dynid.dynamics.ik)\n"
+        "cand = pp.seed_candidates(rig, n_random=100)  # visible, reachable (dynid.Reachability)\n"
         "print(cand.summary())\n"
         "T, X, Z, noise = cand.T_base_gripper, rig['X'], rig['Z'], rig['noise']"
     ),

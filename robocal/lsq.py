@@ -20,7 +20,7 @@ use them, and so does the dynid task of :mod:`experiments`.
 - :func:`normal_equations`: ``Phi^T S^-1 Phi``, ``Phi^T S^-1 tau`` (float64, on the host) for the
   physically consistent estimate and its posterior, which work on the factor of
   :func:`factor_normal_equations` (``P`` residuals instead of ``M``).
-  :func:`dynid.regressor_normal_equations` builds the same :class:`NormalEquations` for the
+  :func:`dynid.batch.regressor_normal_equations` builds the same :class:`NormalEquations` for the
   robot's own regressor straight from the states, without stacking it.
 """
 

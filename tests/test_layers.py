@@ -223,6 +223,43 @@ def test_kernels_import_no_problem():
     )
 
 
+#: what experiments may import of the packages below it: their faces, their array layers and
+#: the shipped robots (``dynid.models``, a module on dynid's face)
+FACES = ("hecal", "hecal.batch", "dynid", "dynid.batch", "dynid.models", "robocal")
+
+
+def _module_attribute_reads(path: Path) -> list[str]:
+    """``hecal.x.y`` / ``dynid.x.y`` read as attributes in the code of ``path`` where ``hecal.x``
+    is a module (a reach past the face that an import check does not see)."""
+    out = []
+    for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
+        if (
+            isinstance(node, ast.Attribute)
+            and isinstance(node.value, ast.Name)
+            and node.value.id in ("hecal", "dynid")
+            and f"{node.value.id}.{node.attr}" in MODULES
+            and f"{node.value.id}.{node.attr}" not in FACES
+        ):
+            out.append(f"{path.relative_to(ROOT)}:{node.lineno}: {node.value.id}.{node.attr}")
+    return out
+
+
+def test_experiments_use_only_the_faces_and_the_array_layers():
+    mods = [m for m in MODULES if _package(m) == "experiments"]
+    bad = [
+        repr(imp)
+        for mod in mods
+        for imp in IMPORTS[mod]
+        if _package(imp.module) in ("hecal", "dynid", "robocal")
+        and (imp.module not in FACES and not imp.module.startswith("robocal."))
+    ]
+    bad += [line for mod in mods for line in _module_attribute_reads(MODULES[mod])]
+    assert not bad, (
+        f"experiments reaches past {FACES} (add the name to a face or an array layer):\n"
+        + "\n".join(bad)
+    )
+
+
 def _private_imports(imps: list[Import], importer: str) -> list[Import]:
     """The imports of module ``importer`` that take a private name of another module, or reach
     into a private module (``pkg._mod``) from outside ``pkg`` (inside its package a private

@@ -117,11 +117,9 @@ def design(harmonics: int, base_frequency: float, steps: int, seed: int):
     (``dynid.optimize_excitation``, 100 design instants, checked on 2000). Cached: the default
     study's single identification case and its impairment sweep share one design."""
     import dynid
-    from dynid.data.excitation import optimize_excitation
-    from dynid.identification.setup import identification_setup
 
     robot = dynid.models.tx90()
-    exc = optimize_excitation(
+    exc = dynid.optimize_excitation(
         robot,
         n_harmonics=int(harmonics),
         omega_f=2 * np.pi * float(base_frequency),
@@ -130,7 +128,7 @@ def design(harmonics: int, base_frequency: float, steps: int, seed: int):
         n_samples=100,
         check_samples=2000,
     )
-    return robot, identification_setup(robot), exc
+    return robot, dynid.identification_setup(robot), exc
 
 
 def true_base(robot, setup) -> np.ndarray:
@@ -140,7 +138,7 @@ def true_base(robot, setup) -> np.ndarray:
     the model's coefficient of that column (viscous ``fv``, Coulomb ``fc``, offset ``fo``; a
     column the robot does not have, e.g. Stribeck, is 0: the simulated torques hold none of it).
     """
-    from dynid.identification.setup import rigid_body_columns
+    from dynid.batch import rigid_body_columns
 
     p = np.asarray(robot.parameters, dtype=float)
     rb = np.asarray(setup.K_rb) @ p[rigid_body_columns(robot.n_joints)]
@@ -254,7 +252,7 @@ class DynidTask(Task):
         return d
 
     def __init__(self, spec: SweepSpec):
-        from dynid.identification.setup import identification_regressor
+        from dynid.batch import identification_regressor
 
         d = spec.baseline_values
         self.seed = spec.seed
@@ -309,7 +307,8 @@ class DynidTask(Task):
         """The compiled chunk function ``(seed_key, cells, trials, values) -> logs``."""
         if shape in self._sim:
             return self._sim[shape]
-        from dynid.data.log import SamplingModel, simulate_controller_arrays
+        from dynid import SamplingModel
+        from dynid.batch import simulate_controller_arrays
 
         n_id, n_val = shape
         col = {k: self.factors.index(k) for k in IMPAIRMENTS}
@@ -356,9 +355,8 @@ class DynidTask(Task):
         return out
 
     def _identify(self, logs, i: int, delay: float) -> dict:
-        from dynid.data.log import JointLog
-        from dynid.data.samples import preprocess
-        from dynid.identification.setup import identification_regressor
+        from dynid import JointLog, preprocess
+        from dynid.batch import identification_regressor
 
         n = self.robot.n_joints
         s = preprocess(

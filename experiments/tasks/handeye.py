@@ -3,16 +3,16 @@
 One trial (pure JAX, vmapped over a chunk, jit-compiled once per ``n_poses``):
 
 1. key = ``fold_in(fold_in(PRNGKey(seed), cell), trial)``;
-2. a problem of the seed's rig from :func:`hecal.data.synthetic.sample_problem` with the cell's
+2. a problem of the seed's rig from :func:`hecal.batch.sample_problem` with the cell's
    noise (``noise_scale`` times each level), rotation range and translation range; a fraction
    ``outlier_fraction`` of the tracker poses (each independently) replaced by gross outliers ``B_i
    exp(xi)``, ``xi`` a uniformly random rotation and a 0.1 m random translation;
 3. every hecal closed form (``AX = XB`` methods on all ``N (N - 1) / 2`` motion pairs, the pairs
    OpenCV uses, so that the two are compared like for like; ``AX = ZB``
    methods on the absolute poses), optionally followed by the maximum-likelihood refinement of
-   ``(X, Z)`` on the absolute poses (``hecal.ml.refine.refine_fast``, the batched solver of the
+   ``(X, Z)`` on the absolute poses (``hecal.batch.refine_fast``, the batched solver of the
    same ML problem as ``hecal.calibrate``, started from that closed form; for an ``AX = XB``
-   method ``Z`` is started from ``hecal.closed_form.axzb.z_from_x``);
+   method ``Z`` is started from ``hecal.batch.z_from_x``);
 4. errors against the truth: geodesic rotation error (rad) and translation error (m) of X and Z;
 5. the Cramer-Rao bound at the true X, Z and poses (``hecal.crlb``): the traces of its rotation
    and translation blocks (rad^2, m^2), the floor of the mean squared error of any unbiased
@@ -45,9 +45,14 @@ from experiments.task import (
     table_items,
     task_class,
 )
-from hecal.closed_form.axzb import z_from_x
-from hecal.data.synthetic import random_pose, sample_problem
-from hecal.ml.refine import refine_batch
+from hecal.batch import (
+    closed_forms,
+    crlb_arrays,
+    random_pose,
+    refine_batch,
+    sample_problem,
+    z_from_x,
+)
 from robocal.lie import rotation_error, translation_error
 from robocal.se3 import mm
 
@@ -106,41 +111,8 @@ def draw(key, v, n: int, outliers: bool = True):
     return prob._replace(B=B), outlier.sum()
 
 
-def _closed_forms(A, B, axxb: tuple[str, ...], axzb: tuple[str, ...], noise):
-    """``[(X, Z or None)]`` of every closed form, in the order ``axxb + axzb``. The screw
-    registration is weighted by the trial's noise model, as ``hecal.calibrate(problem,
-    method="screw")`` weights it by the problem's; the classic methods take no weights."""
-    from hecal.closed_form import axxb as axxb_mod
-    from hecal.closed_form import axzb as axzb_mod
-    from hecal.closed_form import screw
-
-    out = []
-    cov = None
-    if screw.METHOD in axxb or screw.METHOD_AXZB in axzb:
-        # a noise-free cell has no weights to give: identity covariances (unit weights) then
-        cA, cB = noise.covariances(A.shape[0], A.dtype)
-        free = (
-            jnp.trace(cA, axis1=-2, axis2=-1).sum() + jnp.trace(cB, axis1=-2, axis2=-1).sum() == 0
-        )
-        eye = jnp.eye(6, dtype=A.dtype)
-        cov = (jnp.where(free, eye, cA), jnp.where(free, eye, cB))
-    for m in axxb:  # all pairs, formed in the kernel (Park never forms them)
-        if m == screw.METHOD:
-            out.append((screw.solve_axzb(A, B, *cov)[0], None))
-        else:
-            out.append((axxb_mod.solve_pairs(A, B, m, "all"), None))
-    for m in axzb:
-        if m == screw.METHOD_AXZB:
-            out.append(tuple(screw.solve_axzb(A, B, *cov)))
-        else:
-            out.append(tuple(axzb_mod.solve(A, B, m)))
-    return out
-
-
 def _bound(A_true, B_true, X, Z, noise):
     """Traces of the rotation / translation blocks of the CRLB of X and of Z (jaxlie order)."""
-    from hecal.ml.bound import crlb_arrays
-
     d = jnp.diagonal(crlb_arrays(A_true, B_true, X, Z, noise).covariance)
     return d[3:6].sum(), d[0:3].sum(), d[9:12].sum(), d[6:9].sum()
 
@@ -164,14 +136,14 @@ def batched_trial(
     """The compiled chunk function ``(seed_key, cells, trials, values) -> dict of arrays``.
 
     Three stages: the draw and the closed forms (vmapped per trial), the refinement of every
-    start (``hecal.ml.refine.refine_batch``, with its Gauss-Newton fallback), the errors and the
+    start (``hecal.batch.refine_batch``, with its Gauss-Newton fallback), the errors and the
     bound (vmapped per trial).
     """
 
     def start(seed_key, cell, trial, v):
         key = jax.random.fold_in(jax.random.fold_in(seed_key, cell), trial)
         prob, n_out = draw(key, v, n, outliers)
-        ests = _closed_forms(prob.A, prob.B, axxb, axzb, _noise(v))
+        ests = closed_forms(prob.A, prob.B, axxb, axzb, _noise(v))
         if ests:
             X0 = jnp.stack([X for X, _ in ests])  # (M, 4, 4)
             Z0 = jnp.stack([z_from_x(prob.A, prob.B, X) if Z is None else Z for X, Z in ests])

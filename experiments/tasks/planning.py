@@ -6,8 +6,8 @@ about 0.6 m in front of the base, a marker cluster 0.14 m from the flange facing
 away; workspace rotations within 10 deg of the nominal posture about the flange's axes and
 translations within +-5 cm (a 10 cm cube, the default study's ``rot_range`` and
 ``trans_range``); Polaris-like noise (the default study's baseline). Candidates
-(``seed_candidates``): ``hecal.planning.workspace.candidate_poses`` with the tracker's visibility
-model and the TX90's joint limits through ``dynid.dynamics.ik.Reachability`` (damped least-squares
+(``seed_candidates``): ``hecal.candidate_poses`` with the tracker's visibility
+model and the TX90's joint limits through ``dynid.Reachability`` (damped least-squares
 inverse kinematics from the nominal posture).
 
 The comparison (``planning_case``, part of the default study, and
@@ -16,7 +16,7 @@ translation (mm^2) covariance with ``n`` planned poses, the median of 20 random 
 candidates, and a 17-pose star (``star_poses``); the poses needed to reach 0.1 deg / 0.5 mm
 (X's worst direction) planned, random (poses added in a random order until the target), and
 with the star repeated; realised against predicted error over Monte Carlo trials of the planned
-poses, calibrated by ``hecal.ml.refine.refine_batch`` from Shah's closed form.
+poses, calibrated by ``hecal.batch.refine_batch`` from Shah's closed form.
 
 The star is in the spirit of easy_handeye's fixed pattern (the nominal pose and spokes out of
 it), scaled to the workspace, not a copy of its exact poses: the nominal pose, +-max_angle about
@@ -67,7 +67,6 @@ def seed_rig(max_angle_deg: float = 10.0, half_extent_m: float = 0.05) -> dict:
     """The rig of the module docstring: ``robot``, ``q_nominal``, ``X`` (``T_gripper_target``),
     ``Z`` (``T_base_cam``), ``noise``, ``workspace``, ``view``, ``reachable``."""
     import dynid
-    from dynid.dynamics.ik import Reachability
 
     robot = dynid.models.tx90()
     q0 = np.asarray(Q_NOMINAL)
@@ -91,7 +90,7 @@ def seed_rig(max_angle_deg: float = 10.0, half_extent_m: float = 0.05) -> dict:
         noise=hecal.NoiseModel(**NOISE),
         workspace=workspace,
         view=view,
-        reachable=Reachability(robot, q0, frame="flange"),
+        reachable=dynid.Reachability(robot, q0, frame="flange"),
     )
 
 
@@ -151,8 +150,8 @@ def monte_carlo_ratio(
 ) -> dict:
     """Realised MSE of X over ``trials`` noisy draws of the poses, against the bound.
 
-    Each trial perturbs the true poses by the rig's noise (``hecal.data.synthetic.perturb``),
-    starts at Shah's closed form and refines by ``hecal.ml.refine.refine_batch``. Returns the
+    Each trial perturbs the true poses by the rig's noise (``hecal.batch.perturb``),
+    starts at Shah's closed form and refines by ``hecal.batch.refine_batch``. Returns the
     realised / predicted mean squared rotation and translation error of X, and the whitened
     ``sum e^T C^-1 e`` over the trials with its degrees of freedom (``6 trials``: chi-square
     when the ML estimate attains the bound).
@@ -160,15 +159,14 @@ def monte_carlo_ratio(
     import jax
     import jax.numpy as jnp
 
-    from hecal.data.synthetic import perturb
-    from hecal.ml.refine import refine_batch
+    from hecal.batch import axzb_closed_form, expected_sensor_poses, perturb, refine_batch
 
     X, Z, nz = rig["X"], rig["Z"], rig["noise"]
     A_true = np.asarray(T_base_gripper)
-    B_true = np.asarray(hecal.planning.design.expected_sensor_poses("eye_to_hand", A_true, X, Z))
+    B_true = np.asarray(expected_sensor_poses("eye_to_hand", A_true, X, Z))
     C = np.asarray(hecal.crlb(hecal.eye_to_hand(A_true, B_true, noise=nz), X, Z))[:6, :6]
     Ci = np.linalg.inv(C)
-    solve = jax.jit(jax.vmap(lambda A, B: hecal.closed_form.axzb.solve(A, B, "shah")))
+    solve = jax.jit(jax.vmap(lambda A, B: axzb_closed_form(A, B, "shah")))
     errs = []
     key = jax.random.PRNGKey(seed)
     for start in range(0, trials, chunk):
@@ -203,7 +201,7 @@ def planning_case(path, quick: bool = False, n: int = 12):
     T = cand.T_base_gripper
     X, Z, nz = rig["X"], rig["Z"], rig["noise"]
     plan = hecal.plan_poses(T, X, Z, nz, n, exchange=True)
-    W = np.asarray(hecal.planning.design.candidate_information(T, X, Z, nz))
+    W = np.asarray(hecal.batch.candidate_information(T, X, Z, nz))
     G = np.einsum("mki,mkj->mij", W, W)
     rng = np.random.default_rng(0)
     draws = 20
@@ -219,7 +217,7 @@ def planning_case(path, quick: bool = False, n: int = 12):
     star_reasons = [r for r in [*rig["view"].reasons(star)] if r] + [
         r for r in rig["reachable"](star) if r
     ]
-    Ws = np.asarray(hecal.planning.design.candidate_information(star, X, Z, nz))
+    Ws = np.asarray(hecal.batch.candidate_information(star, X, Z, nz))
     F_star = np.einsum("mki,mkj->ij", Ws, Ws)
     target_plan = hecal.plan_poses(T, X, Z, nz, min(len(T), 200), target_std=TARGET_STD)
     needed_random = [random_poses_needed(G, np.random.default_rng(100 + k)) for k in range(draws)]

@@ -167,8 +167,7 @@ class TimingTask(Task):
     def _trial(self, cell: int, trial: int, v: dict[str, float]):
         """The host part of one trial: its time models (noisy, noise-free) and truth."""
         import hecal
-        from hecal.data.synthetic import sample_streams
-        from hecal.data.timing import build_time_model
+        from hecal.batch import build_time_model, estimate_time_offset, sample_streams
 
         kw = dict(
             duration=v["duration"],
@@ -187,7 +186,7 @@ class TimingTask(Task):
         s0 = sample_streams(seed, **kw)
         args = (s.t_robot, s.T_base_gripper, s.t_sensor, s.T_sensor)
         # the start of hecal.from_streams: minus the offset added to the sensor stamps
-        start = -hecal.data.pairing.estimate_time_offset(*args).offset
+        start = -estimate_time_offset(*args).offset
         nm = hecal.NoiseModel(**noise)
         model = build_time_model(*args, "offset+drift", start, 0.0, noise=nm)
         truth = build_time_model(
@@ -256,23 +255,21 @@ class TimingTask(Task):
 def _one_trial(model, truth, w, X_true, Z_true, noise):
     """The device part of one trial (module docstring, steps 2-4); ``w`` the pairs' 0/1 weights
     (the models are padded to the sweep's largest count with zero-weight copies)."""
-    from hecal.closed_form import axzb
-    from hecal.ml import bound
-    from hecal.ml import refine as ml
+    from hecal import batch
     from robocal.lie import rotation_error, translation_error
 
     setup = "eye_to_hand"
     A, B = model.pairs(setup, model.params(*model.start))
-    X0, Z0 = axzb.solve(A, B, "shah", weights=w)
-    joint = ml.refine_time(model, setup, X0, Z0, noise, w)
+    X0, Z0 = batch.axzb_closed_form(A, B, "shah", weights=w)
+    joint = batch.refine_time(model, setup, X0, Z0, noise, w)
     phi = truth.params(*truth.start)
     At, Bt = truth.pairs(setup, phi)  # noise-free streams at the truth
-    W = bound.information_factors(At, Bt, X_true, Z_true, noise, truth.rates(setup, phi))
+    W = batch.information_factors(At, Bt, X_true, Z_true, noise, truth.rates(setup, phi))
     F = jnp.einsum("n,nki,nkj->ij", w, W, W)
     # phi = (tau, delta D) -> (offset s, drift)
-    C = truth.covariance_in_seconds(bound.covariance_from_information(F).covariance)
+    C = truth.covariance_in_seconds(batch.covariance_from_information(F).covariance)
     # the bound with the clocks known: the (X, Z) block of the information alone
-    C_known = bound.covariance_from_information(F[:12, :12]).covariance
+    C_known = batch.covariance_from_information(F[:12, :12]).covariance
     Cj = joint.joint_covariance
     return {
         "offset": joint.time_offset,

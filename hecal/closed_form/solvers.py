@@ -29,7 +29,7 @@ import numpy as np
 from jaxtyping import Array, Float
 
 from hecal.checks.diagnostics import check_observability, suspect_poses
-from hecal.closed_form import axxb, axzb
+from hecal.closed_form import axxb, axzb, screw
 from robocal.lie import check_pose_pair_shapes, check_pose_pairs, inverse
 from robocal.se3 import compose as _compose
 from robocal.se3 import inverse_rt as _inv_rt
@@ -307,3 +307,33 @@ def calibrate_hand_eye(
     Tbg, Tct = Tbg[..., ::-1, :, :], Tct[..., ::-1, :, :]
     invert = (setup == "eye_to_hand", True)
     return _axxb_on_poses(Tbg, Tct, method, pairs, invert, ("T_base_gripper", "T_cam_target"))
+
+
+def closed_forms(A, B, axxb_methods: tuple[str, ...], axzb_methods: tuple[str, ...], noise):
+    """``[(X, Z or None)]`` of every closed form on absolute poses ``A``, ``B`` ``(N, 4, 4)``, in
+    the order ``axxb_methods + axzb_methods``; pure JAX, unchecked (for ``jit`` / ``vmap`` over
+    trials). The AX = XB methods take the motions of all pairs (formed in the kernel; Park never
+    forms them). The screw registration is weighted by ``noise`` (a ``hecal.NoiseModel``), as
+    ``hecal.calibrate(problem, method="screw")`` weights it by the problem's; a noise-free model
+    has no weights to give, so identity covariances (unit weights) then. The classic methods take
+    no weights."""
+    out = []
+    cov = None
+    if screw.METHOD in axxb_methods or screw.METHOD_AXZB in axzb_methods:
+        cA, cB = noise.covariances(A.shape[0], A.dtype)
+        free = (
+            jnp.trace(cA, axis1=-2, axis2=-1).sum() + jnp.trace(cB, axis1=-2, axis2=-1).sum() == 0
+        )
+        eye = jnp.eye(6, dtype=A.dtype)
+        cov = (jnp.where(free, eye, cA), jnp.where(free, eye, cB))
+    for m in axxb_methods:
+        if m == screw.METHOD:
+            out.append((screw.solve_axzb(A, B, *cov)[0], None))
+        else:
+            out.append((axxb.solve_pairs(A, B, m, "all"), None))
+    for m in axzb_methods:
+        if m == screw.METHOD_AXZB:
+            out.append(tuple(screw.solve_axzb(A, B, *cov)))
+        else:
+            out.append(tuple(axzb.solve(A, B, m)))
+    return out

@@ -80,7 +80,7 @@ def test_weighted_normal_equations_match_stacked_regressor(case):
     w = np.arange(1.0, n + 1)
     # chunk 3: two concurrent parts (dynid.dynamics.batched.NE_PARTS_CPU), the second ending in
     # zero-weight padding
-    ne = dynid.regressor_normal_equations(robot, q, qd, qdd, tau, chunk=3, joint_weights=w)
+    ne = dynid.batch.regressor_normal_equations(robot, q, qd, qdd, tau, chunk=3, joint_weights=w)
     Wf = (np.asarray(robot.regressor(q, qd, qdd)) * w[None, :, None]).reshape(-1, 14 * n)
     tf = (tau * w).reshape(-1)
     scale = np.abs(Wf.T @ Wf).max()
@@ -98,13 +98,15 @@ def test_normal_equations_in_concurrent_parts_are_those_of_one_pass(case, monkey
 
     robot, q, qd, qdd, _ = case
     tau = np.asarray(robot.inverse_dynamics(q, qd, qdd)) + 0.1
-    parts = [dynid.regressor_normal_equations(robot, q, qd, qdd, tau, chunk=2) for _ in range(3)]
+    parts = [
+        dynid.batch.regressor_normal_equations(robot, q, qd, qdd, tau, chunk=2) for _ in range(3)
+    ]
     assert dynamics.normal_equation_parts(q.shape[0], 2) == dynamics.NE_PARTS_CPU > 1
     for ne in parts[1:]:
         np.testing.assert_array_equal(ne.WtW, parts[0].WtW)
         np.testing.assert_array_equal(ne.Wty, parts[0].Wty)
     monkeypatch.setattr(dynamics, "NE_PARTS_CPU", 1)
-    one = dynid.regressor_normal_equations(robot, q, qd, qdd, tau, chunk=2)
+    one = dynid.batch.regressor_normal_equations(robot, q, qd, qdd, tau, chunk=2)
     eps = np.finfo(np.float64).eps * q.shape[0]  # one reordered sum over the samples
     scale = np.abs(one.WtW).max()
     np.testing.assert_allclose(parts[0].WtW, one.WtW, rtol=0, atol=8 * eps * scale)

@@ -193,7 +193,7 @@ def test_mass_matrix_spd_and_power_balance(tx90, q, qd):
 def test_normal_equations_match_stacked_regressor(tx90):
     q, qd, qdd = _states(6, seed=6)
     tau = np.asarray(tx90.inverse_dynamics(q, qd, qdd))
-    ne = dynid.regressor_normal_equations(
+    ne = dynid.batch.regressor_normal_equations(
         tx90, q, qd, qdd, tau, chunk=3
     )  # two concurrent parts of one chunk each (dynid.dynamics.batched.NE_PARTS_CPU)
     W = np.asarray(tx90.regressor(q, qd, qdd)).reshape(-1, 84)

@@ -130,7 +130,7 @@ def test_gaz_trajectory_condition_number(shared_data):
     x = traj.sample(t)
     W = np.asarray(base.regressor(*x)).reshape(-1, 43)
     cond = np.linalg.cond(W)
-    full = np.asarray(dynid.regressor(robot, *x))
+    full = np.asarray(dynid.batch.regressor(robot, *x))
     full = full.reshape(-1, full.shape[-1])[:, : 10 * robot.n_joints]  # inertial columns
     tol = 1e-9 * np.linalg.norm(full, 2)
     kept = []

@@ -203,10 +203,10 @@ def test_physical_estimate_is_consistent_and_fits_like_least_squares(
     )
     assert np.max(np.abs(z)) < 5
     # the identified robot reproduces the identified torques: its own inverse dynamics (the
-    # recursive Newton-Euler of dynid.inverse_dynamics, not the regressor) gives the torques
+    # recursive Newton-Euler of dynid.batch.inverse_dynamics, not the regressor) gives the torques
     # that the identification predicts, to rounding
     r2 = est.physical_robot()
-    tau_robot = np.asarray(dynid.inverse_dynamics(r2, s.q, s.qd, s.qdd))
+    tau_robot = np.asarray(dynid.batch.inverse_dynamics(r2, s.q, s.qd, s.qdd))
     tau_est = np.asarray(est.predict(s.q, s.qd, s.qdd))
     np.testing.assert_allclose(tau_robot, tau_est, rtol=0, atol=1e-9 * np.abs(tau_est).max())
 

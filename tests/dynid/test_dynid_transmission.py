@@ -98,7 +98,7 @@ def test_coupled_dynamics_match_the_written_out_transmission(coupled):
     k6 = robot.parameter_names.index("motor_6.Ia")
     np.testing.assert_allclose(W[:, :, k6], (qdd @ T_.T)[:, 5:6] * T_[5][None, :], rtol=1e-12)
     # streamed normal equations = the stacked regressor's (the chain fast path is not used)
-    ne = dynid.regressor_normal_equations(robot, q, qd, qdd, expected)
+    ne = dynid.batch.regressor_normal_equations(robot, q, qd, qdd, expected)
     A = W.reshape(-1, W.shape[-1])
     np.testing.assert_allclose(ne.WtW, A.T @ A, rtol=1e-10, atol=1e-8 * np.abs(A.T @ A).max())
     assert np.allclose(robot.forward_dynamics(q, qd, expected), qdd, atol=1e-9)

@@ -55,3 +55,33 @@ def test_unknown_method_is_named():
     A, B = _degenerate()
     with pytest.raises(ValueError, match="unknown OpenCV method 'nope'"):
         opencv.estimate(A, B, "nope")
+
+
+def test_overlapping_quiet_blocks_in_two_threads_restore_the_level():
+    """Thread a enters, thread b enters, a leaves, b leaves: the order in which a save-and-restore
+    per block would restore the silent level that b saw, leaving OpenCV silenced for good."""
+    import threading
+
+    before = cv2.utils.logging.getLogLevel()
+    a_in, b_in, a_out = threading.Event(), threading.Event(), threading.Event()
+
+    def a():
+        with opencv.quiet():
+            a_in.set()
+            b_in.wait(10)
+        a_out.set()
+
+    def b():
+        a_in.wait(10)
+        with opencv.quiet():
+            b_in.set()
+            a_out.wait(10)
+            assert cv2.utils.logging.getLogLevel() == cv2.utils.logging.LOG_LEVEL_SILENT
+
+    threads = [threading.Thread(target=f) for f in (a, b)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(20)
+    assert a_out.is_set() and b_in.is_set()
+    assert cv2.utils.logging.getLogLevel() == before
