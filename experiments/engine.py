@@ -223,21 +223,20 @@ def run(
     this host) is taken over. A chunk recorded as done whose data is missing or damaged is
     named on stderr and recomputed.
 
-    Args:
-        spec: a validated :class:`~experiments.spec.SweepSpec`.
-        out: results folder; created if new, resumed if it holds the same specification, refused
-            (``ValueError``) if it holds another one.
-        scheduler: a Dask distributed scheduler address (``"tcp://host:8786"``) or a
-            ``dask.distributed.Client``; ``None`` computes in this process on ``jax.devices()``.
-        progress: show a tqdm progress bar (trials, with the estimated time left).
-        devices: JAX devices to spread chunks over (default ``jax.devices()``).
-        max_chunks: stop after this many new chunks (returns ``None``; for staged runs).
-        wait: when every chunk left is claimed by another process, wait for that process to
-            finish them (polling the folder, at most every 2 s; a line on stderr says which
-            chunks and processes) and return the whole sweep, as a researcher who started two
-            runs on one folder expects of each. ``False`` returns ``None`` at once instead,
-            with a line naming them. A claim from another host is waited for until its
-            process removes it: delete its file under ``out/claims`` if that process is gone.
+    ``spec``: a validated :class:`~experiments.spec.SweepSpec`.
+    ``out``: results folder; created if new, resumed if it holds the same specification, refused
+    (``ValueError``) if it holds another one.
+    ``scheduler``: a Dask distributed scheduler address (``"tcp://host:8786"``) or a
+    ``dask.distributed.Client``; ``None`` computes in this process on ``jax.devices()``.
+    ``progress``: show a tqdm progress bar (trials, with the estimated time left).
+    ``devices``: JAX devices to spread chunks over (default ``jax.devices()``).
+    ``max_chunks``: stop after this many new chunks (returns ``None``; for staged runs).
+    ``wait``: when every chunk left is claimed by another process, wait for that process to
+    finish them (polling the folder, at most every 2 s; a line on stderr says which
+    chunks and processes) and return the whole sweep, as a researcher who started two
+    runs on one folder expects of each. ``False`` returns ``None`` at once instead,
+    with a line naming them. A claim from another host is waited for until its
+    process removes it: delete its file under ``out/claims`` if that process is gone.
     """
     import jax
 

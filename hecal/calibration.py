@@ -411,20 +411,19 @@ def calibrate(
 ) -> Estimate:
     """Calibrate: closed form, ML refinement, Laplace covariance and checks (module docstring).
 
-    Args:
-        problem: from ``hecal.eye_in_hand`` / ``eye_to_hand`` / ``robot_world`` /
-            ``from_motions`` / ``from_streams``.
-        method: the closed-form start (``None``: :func:`default_method`).
-        robust: ``None``, ``"huber"``, ``"cauchy"`` (robust losses on whitened residual blocks)
-            or ``"ransac"`` (consensus over minimal sets, Cauchy refinement on the consensus set,
-            then plain ML on the chi-square inliers; needs a stated noise model).
-        solver, backend: ``"lm"`` / ``"gn"`` with ``"optimistix"`` / ``"jaxopt"``.
-        refine: ``False`` returns the closed form alone (with its Laplace covariance).
-        start: ``X0`` or ``(X0, Z0)`` instead of a closed form (skips the convention check).
-        on_degenerate: ``"raise"`` (default) or ``"warn"`` (see the module docstring).
-        check_conventions: score the other readings of the data when the fit is poor.
-        max_steps: iteration limit of the solver.
-        key: PRNG key of ``robust="ransac"`` (default ``PRNGKey(0)``).
+    ``problem``: from ``hecal.eye_in_hand`` / ``eye_to_hand`` / ``robot_world`` /
+    ``from_motions`` / ``from_streams``.
+    ``method``: the closed-form start (``None``: :func:`default_method`).
+    ``robust``: ``None``, ``"huber"``, ``"cauchy"`` (robust losses on whitened residual blocks)
+    or ``"ransac"`` (consensus over minimal sets, Cauchy refinement on the consensus set,
+    then plain ML on the chi-square inliers; needs a stated noise model).
+    ``solver``, ``backend``: ``"lm"`` / ``"gn"`` with ``"optimistix"`` / ``"jaxopt"``.
+    ``refine``: ``False`` returns the closed form alone (with its Laplace covariance).
+    ``start``: ``X0`` or ``(X0, Z0)`` instead of a closed form (skips the convention check).
+    ``on_degenerate``: ``"raise"`` (default) or ``"warn"`` (see the module docstring).
+    ``check_conventions``: score the other readings of the data when the fit is poor.
+    ``max_steps``: iteration limit of the solver.
+    ``key``: PRNG key of ``robust="ransac"`` (default ``PRNGKey(0)``).
 
     Returns ``hecal.Estimate``: ``X``, ``Z`` (the frames of ``problem.frames``), ``covariance``
     of ``delta`` in ``T_true = T_est @ exp(delta)`` (12x12 X then Z, or 6x6), ``converged``,

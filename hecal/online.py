@@ -37,12 +37,11 @@ __all__ = ["OnlineCalibration"]
 class OnlineCalibration:
     """Pose pairs as they arrive, the ML estimate after each, and the next pose to take.
 
-    Args:
-        setup: ``"eye_to_hand"`` (the knee rig), ``"eye_in_hand"`` or ``"robot_world"``.
-        noise: the ``hecal.NoiseModel`` of the robot (A part) and sensor (B part) poses, one model
-            for every pose (rad, m); it must be stated (planning and the covariance need it).
-        prior: ``(X, Z)`` for :meth:`suggest` before the poses determine an estimate.
-        calibrate_options: passed to ``hecal.calibrate`` (``method``, ``robust``, ...).
+    ``setup``: ``"eye_to_hand"`` (the knee rig), ``"eye_in_hand"`` or ``"robot_world"``.
+    ``noise``: the ``hecal.NoiseModel`` of the robot (A part) and sensor (B part) poses, one model
+    for every pose (rad, m); it must be stated (planning and the covariance need it).
+    ``prior``: ``(X, Z)`` for :meth:`suggest` before the poses determine an estimate.
+    ``calibrate_options``: passed to ``hecal.calibrate`` (``method``, ``robust``, ...).
 
     Attributes:
         estimate: the current ``hecal.Estimate`` (``None`` until the data determine X and Z).

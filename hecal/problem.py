@@ -356,11 +356,10 @@ def eye_in_hand(
 ) -> Problem:
     """Camera on the gripper, target fixed in the world.
 
-    Args:
-        T_base_gripper: robot forward kinematics (OpenCV ``R_gripper2base, t_gripper2base``).
-        T_cam_target: the target seen by the camera (OpenCV ``R_target2cam, t_target2cam``).
-        noise: ``NoiseModel`` whose A part is the noise of ``T_base_gripper`` and B part that of
-            ``T_cam_target``, as measured (rad, m); ``None`` = unknown noise.
+    ``T_base_gripper``: robot forward kinematics (OpenCV ``R_gripper2base, t_gripper2base``).
+    ``T_cam_target``: the target seen by the camera (OpenCV ``R_target2cam, t_target2cam``).
+    ``noise``: ``NoiseModel`` whose A part is the noise of ``T_base_gripper`` and B part that of
+    ``T_cam_target``, as measured (rad, m); ``None`` = unknown noise.
 
     ``A = T_base_gripper``, ``B = T_cam_target^-1`` with the noise of ``B`` propagated through
     the inversion; ``X = T_gripper_cam`` (OpenCV's ``cam2gripper``), ``Z = T_base_target``.
@@ -375,10 +374,9 @@ def eye_to_hand(
 ) -> Problem:
     """Camera (tracker) fixed in the world, target (marker cluster) on the gripper: the knee rig.
 
-    Args:
-        T_base_gripper: robot forward kinematics ``T_r_h`` (not OpenCV's ``T_gripper_base``).
-        T_cam_target: the marker cluster seen by the tracker, ``T_c_e``.
-        noise: A part on ``T_base_gripper``, B part on ``T_cam_target`` (rad, m).
+    ``T_base_gripper``: robot forward kinematics ``T_r_h`` (not OpenCV's ``T_gripper_base``).
+    ``T_cam_target``: the marker cluster seen by the tracker, ``T_c_e``.
+    ``noise``: A part on ``T_base_gripper``, B part on ``T_cam_target`` (rad, m).
 
     ``A = T_base_gripper``, ``B = T_cam_target`` unchanged: ``X = T_gripper_target``
     (``T_h_e``), ``Z = T_base_cam`` (``T_r_c``).
@@ -393,10 +391,9 @@ def robot_world(
 ) -> Problem:
     """OpenCV's robot-world / hand-eye problem (``cv2.calibrateRobotWorldHandEye``).
 
-    Args:
-        T_base_gripper: robot forward kinematics (OpenCV passes its inverse, ``R_base2gripper``).
-        T_cam_world: the world target seen by the camera (OpenCV ``R_world2cam``).
-        noise: A part on ``T_base_gripper``, B part on ``T_cam_world`` (rad, m).
+    ``T_base_gripper``: robot forward kinematics (OpenCV passes its inverse, ``R_base2gripper``).
+    ``T_cam_world``: the world target seen by the camera (OpenCV ``R_world2cam``).
+    ``noise``: A part on ``T_base_gripper``, B part on ``T_cam_world`` (rad, m).
 
     ``A = T_cam_world``, ``B = T_base_gripper^-1`` (OpenCV's own A and B, the robot's noise
     propagated through the inversion): ``X = T_world_base`` (``base2world``) and
@@ -438,26 +435,25 @@ def from_streams(
     spline at the slower stream's corrected instants and ``hecal.calibrate`` estimates the offset
     (and the drift) with X and Z (``hecal.data.timing``); ``time_offset`` is then the start.
 
-    Args:
-        t_robot, T_base_gripper: robot times (s, robot clock) and forward kinematics.
-        t_sensor, T_sensor: sensor times (s, sensor clock) and poses (``T_cam_target`` or
-            ``T_cam_world``).
-        time_offset: sensor clock minus robot clock, in s: an event at robot time ``t`` is
-            stamped ``t + time_offset`` by the sensor, so sensor sample ``t_s`` is paired with
-            the robot at ``t_s - time_offset``. ``"auto"`` estimates it by cross-correlating
-            angular speeds (``hecal.data.pairing.estimate_time_offset``, whose own offset has the
-            opposite sign: it is what is added to sensor stamps). Default: 0 without a time
-            model, ``"auto"`` with one.
-        max_gap: robot gaps longer than this (s) are not interpolated across.
-        time_model: ``None`` (the offset is known), ``"offset"`` or ``"offset+drift"``
-            (``hecal.data.timing.TIME_MODELS``): estimated by ``hecal.calibrate``, whose
-            ``Estimate`` carries ``time_offset``, ``clock_drift`` and their standard deviations. The
-            sensor stamps an event at robot time ``t`` as ``t + offset + drift (t - t_robot[0])``.
-        on_unobservable: with a time model, data that cannot determine the offset (stop-and-go,
-            constant angular speed: ``hecal.data.timing.unobservable_reason``) raise
-            ``hecal.TimingNotObservableError`` naming the reason (``"raise"``), or, with
-            ``"fix"`` and a numeric ``time_offset``, are paired at that offset, kept fixed
-            (``time_model`` of the estimate ``"fixed"``), with a ``hecal.NotIdentifiableWarning``.
+    ``t_robot``, ``T_base_gripper``: robot times (s, robot clock) and forward kinematics.
+    ``t_sensor``, ``T_sensor``: sensor times (s, sensor clock) and poses (``T_cam_target`` or
+    ``T_cam_world``).
+    ``time_offset``: sensor clock minus robot clock, in s: an event at robot time ``t`` is
+    stamped ``t + time_offset`` by the sensor, so sensor sample ``t_s`` is paired with
+    the robot at ``t_s - time_offset``. ``"auto"`` estimates it by cross-correlating
+    angular speeds (``hecal.data.pairing.estimate_time_offset``, whose own offset has the
+    opposite sign: it is what is added to sensor stamps). Default: 0 without a time
+    model, ``"auto"`` with one.
+    ``max_gap``: robot gaps longer than this (s) are not interpolated across.
+    ``time_model``: ``None`` (the offset is known), ``"offset"`` or ``"offset+drift"``
+    (``hecal.data.timing.TIME_MODELS``): estimated by ``hecal.calibrate``, whose
+    ``Estimate`` carries ``time_offset``, ``clock_drift`` and their standard deviations. The
+    sensor stamps an event at robot time ``t`` as ``t + offset + drift (t - t_robot[0])``.
+    ``on_unobservable``: with a time model, data that cannot determine the offset (stop-and-go,
+    constant angular speed: ``hecal.data.timing.unobservable_reason``) raise
+    ``hecal.TimingNotObservableError`` naming the reason (``"raise"``), or, with
+    ``"fix"`` and a numeric ``time_offset``, are paired at that offset, kept fixed
+    (``time_model`` of the estimate ``"fixed"``), with a ``hecal.NotIdentifiableWarning``.
     """
     from hecal.data.pairing import estimate_time_offset, pair_streams
     from hecal.errors import NotIdentifiableWarning, TimingNotObservableError

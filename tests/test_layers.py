@@ -24,6 +24,7 @@ package ``__init__`` it runs first is not counted, or every package would be a c
 from __future__ import annotations
 
 import ast
+import re
 from pathlib import Path
 
 import pytest
@@ -258,6 +259,19 @@ def test_experiments_use_only_the_faces_and_the_array_layers():
         f"experiments reaches past {FACES} (add the name to a face or an array layer):\n"
         + "\n".join(bad)
     )
+
+
+def test_one_docstring_style():
+    """Prose docstrings (``name``: meaning), as in dynid and robocal: no Google-style section
+    headers (``Args:``, ``Returns:``, ...) on a line of their own."""
+    header = re.compile(r"^\s+(Args|Arguments|Returns|Raises|Yields|Examples?|Notes?):\s*$")
+    bad = [
+        f"{path.relative_to(ROOT)}:{k + 1}: {line.strip()}"
+        for path in MODULES.values()
+        for k, line in enumerate(path.read_text().splitlines())
+        if header.match(line)
+    ]
+    assert not bad, "Google-style docstring sections:\n" + "\n".join(bad)
 
 
 def _private_imports(imps: list[Import], importer: str) -> list[Import]:

@@ -104,16 +104,14 @@ def inverse_kinematics(
 ) -> IKResult:
     """Joint angles that put ``frame`` of ``robot`` (a ``dynid.Robot``) at each target.
 
-    Args:
-        robot: the model, e.g. ``dynid.models.tx90()``.
-        T_base_frame: ``(M, 4, 4)`` targets in the robot's base (root link) frame, m.
-        q0: ``(n,)`` the nominal posture every solve starts from (rad).
-        frame: a link or extra frame of the robot (``"flange"``, ``"tool0"``, a link index).
-        tolerance: the largest translation (m) and rotation (rad) error of a reached target.
-        steps: damped least-squares iterations (fixed: one compiled program).
+    ``robot``: the model, e.g. ``dynid.models.tx90()``.
+    ``T_base_frame``: ``(M, 4, 4)`` targets in the robot's base (root link) frame, m.
+    ``q0``: ``(n,)`` the nominal posture every solve starts from (rad).
+    ``frame``: a link or extra frame of the robot (``"flange"``, ``"tool0"``, a link index).
+    ``tolerance``: the largest translation (m) and rotation (rad) error of a reached target.
+    ``steps``: damped least-squares iterations (fixed: one compiled program).
 
-    Returns:
-        :class:`IKResult`.
+    Returns :class:`IKResult`.
     """
     from robocal.lie import check_poses
 

@@ -144,15 +144,14 @@ def screw_consistency(
     """Check ``A_ij`` against ``B_ij`` without ``X``: the same angle and displacement along the
     screw axis (module docstring), against their first-order spread under the noise model.
 
-    Args:
-        problem: a ``hecal.Problem``. Unknown noise (``NoiseModel()``): the spread is the
-            data's robust one (median), so that only outliers stand out.
-        alpha: false-alarm probability per pose of the flag (chi-square, 2 degrees of freedom,
-            of the median pair: conservative).
-        pairs: the motion pairs of absolute poses (``None``: all pairs up to ``MAX_ALL_PAIRS``
-            poses, else consecutive; or a scheme of :func:`pair_indices`).
-        max_shift: when most poses are flagged, sensor-stream shifts up to this many samples
-            are tried (mis-paired streams, timing offsets).
+    ``problem``: a ``hecal.Problem``. Unknown noise (``NoiseModel()``): the spread is the
+    data's robust one (median), so that only outliers stand out.
+    ``alpha``: false-alarm probability per pose of the flag (chi-square, 2 degrees of freedom,
+    of the median pair: conservative).
+    ``pairs``: the motion pairs of absolute poses (``None``: all pairs up to ``MAX_ALL_PAIRS``
+    poses, else consecutive; or a scheme of :func:`pair_indices`).
+    ``max_shift``: when most poses are flagged, sensor-stream shifts up to this many samples
+    are tried (mis-paired streams, timing offsets).
 
     Returns a :class:`ScrewConsistency` (``.table()``, ``.messages``, ``.flagged``).
     """

@@ -372,11 +372,10 @@ def diagnose_problem(problem: Problem) -> Diagnosis:
 def diagnose(robot_poses, sensor_poses, setup: str = "eye_to_hand", noise=None) -> Diagnosis:
     """How each reading of the two pose stacks fits (see the module docstring).
 
-    Args:
-        robot_poses, sensor_poses: ``(N, 4, 4)`` as you would pass them to the builder of
-            ``setup`` (``hecal.eye_to_hand``, ...).
-        setup: one of ``hecal.setups.SETUPS``.
-        noise: the ``NoiseModel`` of the poses as passed, or ``None`` (unit weights).
+    ``robot_poses``, ``sensor_poses``: ``(N, 4, 4)`` as you would pass them to the builder of
+    ``setup`` (``hecal.eye_to_hand``, ...).
+    ``setup``: one of ``hecal.setups.SETUPS``.
+    ``noise``: the ``NoiseModel`` of the poses as passed, or ``None`` (unit weights).
 
     Returns a :class:`Diagnosis`: ``str()`` of it is the table; ``inverted_fits()`` says whether
     the data fit only with one stack inverted, ``alternative()`` names any reading that fits

@@ -187,10 +187,9 @@ def _screw_parts(xi):
 def decompose(T: Float[Array, "K 4 4"], cov: Float[Array, "K 6 6"] | None = None) -> Screw:
     """Screw decomposition of the motions ``T`` with first-order covariances (module docstring).
 
-    Args:
-        T: ``(K, 4, 4)`` motions.
-        cov: ``(K, 6, 6)`` or ``(6, 6)`` covariance of the right perturbation of each motion
-            (jaxlie order: m, rad); ``None``: the identity (rad and m alike).
+    ``T``: ``(K, 4, 4)`` motions.
+    ``cov``: ``(K, 6, 6)`` or ``(6, 6)`` covariance of the right perturbation of each motion
+    (jaxlie order: m, rad); ``None``: the identity (rad and m alike).
     """
     K = T.shape[0]
     dt = T.dtype
@@ -316,13 +315,12 @@ def solve(
 ) -> Float[Array, "4 4"]:
     """``X`` of ``A_k X = X B_k`` by the weighted registration of the motions' screw axes.
 
-    Args:
-        A, B: ``(K, 4, 4)`` motions, ``K >= 2`` about non-parallel axes (not checked).
-        cov_A, cov_B: ``(K, 6, 6)`` or ``(6, 6)`` covariances of the right perturbations of the
-            motions (jaxlie order, m and rad); ``None``: the identity (unknown noise, rad and m
-            weighted alike, the convention of ``hecal.NoiseModel()``).
-        steps: Gauss-Newton corrections of the joint registration (static; 0 gives steps 1-3
-            of the module docstring alone).
+    ``A``, ``B``: ``(K, 4, 4)`` motions, ``K >= 2`` about non-parallel axes (not checked).
+    ``cov_A``, ``cov_B``: ``(K, 6, 6)`` or ``(6, 6)`` covariances of the right perturbations of the
+    motions (jaxlie order, m and rad); ``None``: the identity (unknown noise, rad and m
+    weighted alike, the convention of ``hecal.NoiseModel()``).
+    ``steps``: Gauss-Newton corrections of the joint registration (static; 0 gives steps 1-3
+    of the module docstring alone).
 
     Pure JAX, no validation, a fixed number of linear solves (jit / vmap friendly).
     """

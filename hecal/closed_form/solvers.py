@@ -200,17 +200,16 @@ def solve_axxb(
 ) -> Float[Array, "... 4 4"]:
     """Closed-form hand-eye ``X`` of ``A_k X = X B_k`` from motion pairs.
 
-    Args:
-        A, B: with ``pairs=None`` (default), *relative motions* of shape ``(..., N, 4, 4)``,
-            ``N >= 2``, e.g. from ``relative_motions``. With ``pairs`` one of ``PAIR_SCHEMES``,
-            *absolute poses* ``(..., N, 4, 4)``, ``N >= 3``, whose motions ``A_i^-1 A_j``,
-            ``B_i^-1 B_j`` of that scheme are formed inside the compiled kernel
-            (``hecal.closed_form.axxb.solve_pairs``): the same estimate as ``relative_motions`` then
-            ``solve_axxb``, with the checks on the ``N`` poses, and for ``"park"`` on all
-            ``N (N - 1) / 2`` pairs about two orders of magnitude faster than that route.
-            Leading dimensions are independent problems.
-        method: one of ``AXXB_METHODS`` (``hecal.closed_form.axxb`` gives the math and references).
-        pairs: ``None``, or the pair scheme of absolute poses (see above).
+    ``A``, ``B``: with ``pairs=None`` (default), *relative motions* of shape ``(..., N, 4, 4)``,
+    ``N >= 2``, e.g. from ``relative_motions``. With ``pairs`` one of ``PAIR_SCHEMES``,
+    *absolute poses* ``(..., N, 4, 4)``, ``N >= 3``, whose motions ``A_i^-1 A_j``,
+    ``B_i^-1 B_j`` of that scheme are formed inside the compiled kernel
+    (``hecal.closed_form.axxb.solve_pairs``): the same estimate as ``relative_motions`` then
+    ``solve_axxb``, with the checks on the ``N`` poses, and for ``"park"`` on all
+    ``N (N - 1) / 2`` pairs about two orders of magnitude faster than that route.
+    Leading dimensions are independent problems.
+    ``method``: one of ``AXXB_METHODS`` (``hecal.closed_form.axxb`` gives the math and references).
+    ``pairs``: ``None``, or the pair scheme of absolute poses (see above).
 
     Returns ``X`` of shape ``(..., 4, 4)``, in the dtype of the input (float32 or float64).
 
@@ -252,10 +251,9 @@ def solve_axzb(
 ) -> tuple[Float[Array, "... 4 4"], Float[Array, "... 4 4"]]:
     """Closed-form ``(X, Z)`` of ``A_i X = Z B_i`` from absolute pose pairs.
 
-    Args:
-        A, B: absolute poses of shape ``(..., N, 4, 4)``, ``N >= 3`` (e.g. from a builder:
-            ``eye_to_hand`` for the seed's rig, ``robot_world`` for OpenCV's robot-world setup).
-        method: one of ``AXZB_METHODS`` (``hecal.closed_form.axzb`` gives the math and references).
+    ``A``, ``B``: absolute poses of shape ``(..., N, 4, 4)``, ``N >= 3`` (e.g. from a builder:
+    ``eye_to_hand`` for the seed's rig, ``robot_world`` for OpenCV's robot-world setup).
+    ``method``: one of ``AXZB_METHODS`` (``hecal.closed_form.axzb`` gives the math and references).
 
     Returns ``(X, Z)``, each ``(..., 4, 4)``. Raises ``ValueError`` like ``solve_axxb``; the
     observability check runs on the motions ``A_0^-1 A_k``, ``B_0^-1 B_k`` of each problem.
@@ -278,20 +276,19 @@ def calibrate_hand_eye(
 ) -> Float[Array, "... 4 4"]:
     """What ``cv2.calibrateHandEye`` returns for the same setup, as a 4x4 (OpenCV-compatible).
 
-    Args:
-        T_base_gripper: robot forward kinematics, ``(..., N, 4, 4)``, ``N >= 3``. For
-            eye-to-hand do *not* invert it yourself (OpenCV wants ``T_gripper_base`` there; we
-            take the forward kinematics in both setups and invert internally).
-        T_cam_target: calibration target seen by the camera (OpenCV ``target2cam``).
-        setup: ``"eye_in_hand"`` (camera on the gripper) returns ``T_gripper_cam`` (OpenCV
-            ``cam2gripper``); ``"eye_to_hand"`` (camera fixed, target on the gripper) returns
-            ``T_base_cam`` (OpenCV ``cam2base``).
-        method: one of ``AXXB_METHODS``; ``"tsai"``, ``"park"``, ``"horaud"``, ``"andreff"``,
-            ``"daniilidis"`` are OpenCV's ``CALIB_HAND_EYE_*`` (see ``hecal.closed_form.axxb`` for
-            where ours differs by design).
-        pairs: ``"all"`` (default) uses every pair ``i < j`` as OpenCV does, in OpenCV's order and
-            direction (``A = A_j^-1 A_i``), so the result matches OpenCV on noisy data too;
-            ``"consecutive"`` or ``"star"`` make the cost linear in ``N``.
+    ``T_base_gripper``: robot forward kinematics, ``(..., N, 4, 4)``, ``N >= 3``. For
+    eye-to-hand do *not* invert it yourself (OpenCV wants ``T_gripper_base`` there; we
+    take the forward kinematics in both setups and invert internally).
+    ``T_cam_target``: calibration target seen by the camera (OpenCV ``target2cam``).
+    ``setup``: ``"eye_in_hand"`` (camera on the gripper) returns ``T_gripper_cam`` (OpenCV
+    ``cam2gripper``); ``"eye_to_hand"`` (camera fixed, target on the gripper) returns
+    ``T_base_cam`` (OpenCV ``cam2base``).
+    ``method``: one of ``AXXB_METHODS``; ``"tsai"``, ``"park"``, ``"horaud"``, ``"andreff"``,
+    ``"daniilidis"`` are OpenCV's ``CALIB_HAND_EYE_*`` (see ``hecal.closed_form.axxb`` for
+    where ours differs by design).
+    ``pairs``: ``"all"`` (default) uses every pair ``i < j`` as OpenCV does, in OpenCV's order and
+    direction (``A = A_j^-1 A_i``), so the result matches OpenCV on noisy data too;
+    ``"consecutive"`` or ``"star"`` make the cost linear in ``N``.
 
     Raises ``ValueError`` on bad input (see ``solve_axxb``).
     """

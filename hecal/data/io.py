@@ -298,20 +298,18 @@ def read_pose_csv(
     ``timestamp``, ``tx``, ``pos_x``, ``orientation_w``: ``hecal.data.io.COLUMN_NAMES``; in any
     order, other columns ignored) selects them by name; the quaternion order is then the header's.
 
-    Args:
-        path: the CSV file.
-        quat_order: order of the four quaternion columns, ``"xyzw"`` (default, as in the ethz
-            hand-eye files) or ``"wxyz"``.
-        units: ``"m"`` or ``"mm"`` for the ``x, y, z`` columns (returned in metres).
-        sort: if False (default), times must increase strictly and anything else raises. If
-            True, rows are sorted by time and exact repeats (same time, same pose: the ethz
-            simulated ``hand.csv`` has 1,364 of them) are dropped; two different poses at the same
-            time still raise.
-        delimiter: field separator; ``None`` for any whitespace (TUM files).
-        quat_tol: accepted deviation of the quaternion norm from 1.
+    ``path``: the CSV file.
+    ``quat_order``: order of the four quaternion columns, ``"xyzw"`` (default, as in the ethz
+    hand-eye files) or ``"wxyz"``.
+    ``units``: ``"m"`` or ``"mm"`` for the ``x, y, z`` columns (returned in metres).
+    ``sort``: if False (default), times must increase strictly and anything else raises. If
+    True, rows are sorted by time and exact repeats (same time, same pose: the ethz
+    simulated ``hand.csv`` has 1,364 of them) are dropped; two different poses at the same
+    time still raise.
+    ``delimiter``: field separator; ``None`` for any whitespace (TUM files).
+    ``quat_tol``: accepted deviation of the quaternion norm from 1.
 
-    Returns:
-        ``(t, poses)``: times ``(N,)`` in seconds and poses ``(N, 4, 4)`` in metres.
+    Returns ``(t, poses)``: times ``(N,)`` in seconds and poses ``(N, 4, 4)`` in metres.
     """
     path = Path(path)
     s = _scale(units)

@@ -108,17 +108,15 @@ def interpolate_poses(
 ):
     """Interpolate a pose stream at the instants ``t_query`` (geodesic on SE(3), module docstring).
 
-    Args:
-        t: strictly increasing sample times ``(N,)`` (s).
-        poses: ``(N, 4, 4)`` poses ``T_a_b(t)``.
-        t_query: ``(M,)`` instants (same clock as ``t``).
-        max_gap: no interpolation across two samples further apart than this (s); default
-            ``5 x`` the median sampling interval.
+    ``t``: strictly increasing sample times ``(N,)`` (s).
+    ``poses``: ``(N, 4, 4)`` poses ``T_a_b(t)``.
+    ``t_query``: ``(M,)`` instants (same clock as ``t``).
+    ``max_gap``: no interpolation across two samples further apart than this (s); default
+    ``5 x`` the median sampling interval.
 
-    Returns:
-        ``(poses_q, valid)``: ``(M, 4, 4)`` poses and an ``(M,)`` boolean mask; where ``valid`` is
-        False (outside ``[t[0], t[-1]]`` or inside a longer gap) the pose is the identity and must
-        not be used.
+    Returns ``(poses_q, valid)``: ``(M, 4, 4)`` poses and an ``(M,)`` boolean mask; where
+    ``valid`` is False (outside ``[t[0], t[-1]]`` or inside a longer gap) the pose is the identity
+    and must not be used.
     """
     t, T = check_stream(t, poses, "poses")
     tq = np.asarray(t_query, dtype=np.float64).reshape(-1)
@@ -159,8 +157,7 @@ def pair_streams(
     Raises ``ValueError`` when the two time ranges do not overlap (both ranges are given, with the
     offset), or when no sample can be paired.
 
-    Returns:
-        :class:`PairedPoses` ``(t, A, B)``, ``A`` from stream ``a``, ``B`` from stream ``b``.
+    Returns :class:`PairedPoses` ``(t, A, B)``, ``A`` from stream ``a``, ``B`` from stream ``b``.
     """
     t_a, T_a = check_stream(t_a, poses_a, "stream a")
     t_b, T_b = check_stream(t_b, poses_b, "stream b")
@@ -244,17 +241,15 @@ def estimate_time_offset(
     constant angular speed has no feature to align. Check ``correlation`` (close to 1 when the
     streams agree).
 
-    Args:
-        t_a, poses_a, t_b, poses_b: the two streams (times in s, poses ``(N, 4, 4)``).
-        search: largest offset magnitude tried (s).
-        dt: grid step (s); default the larger of the two median sampling intervals.
-        horizon: finite-difference horizon of the angular speed; default ``6 dt`` (0.2 s on
-            the ethz data, where the camera poses are too noisy for a 2-sample difference).
-        min_overlap: fraction of ``b``'s samples that must overlap ``a`` at an offset for it to
-            be scored.
+    ``t_a``, ``poses_a``, ``t_b``, ``poses_b``: the two streams (times in s, poses ``(N, 4, 4)``).
+    ``search``: largest offset magnitude tried (s).
+    ``dt``: grid step (s); default the larger of the two median sampling intervals.
+    ``horizon``: finite-difference horizon of the angular speed; default ``6 dt`` (0.2 s on
+    the ethz data, where the camera poses are too noisy for a 2-sample difference).
+    ``min_overlap``: fraction of ``b``'s samples that must overlap ``a`` at an offset for it to
+    be scored.
 
-    Returns:
-        :class:`TimeOffsetEstimate`.
+    Returns :class:`TimeOffsetEstimate`.
     """
     t_a, T_a = check_stream(t_a, poses_a, "stream a")
     t_b, T_b = check_stream(t_b, poses_b, "stream b")

@@ -319,13 +319,12 @@ def unobservable_reason(
 ) -> tuple[str, str] | None:
     """Why the data cannot determine the time offset, or ``None`` (module docstring).
 
-    Args:
-        t_robot, T_robot: the robot stream (s, robot clock; ``T_base_gripper``).
-        t_pairs: ``(N,)`` robot-clock instants of the pairs (s).
-        noise: the ``hecal.NoiseModel`` as stated (its A part is the robot's noise).
-        horizon: the displacement horizon of the stillness test (s); default the median
-            interval of ``t_pairs`` (the slower stream's period).
-        check_speed: also test for a constant angular speed (the cross-correlation start).
+    ``t_robot``, ``T_robot``: the robot stream (s, robot clock; ``T_base_gripper``).
+    ``t_pairs``: ``(N,)`` robot-clock instants of the pairs (s).
+    ``noise``: the ``hecal.NoiseModel`` as stated (its A part is the robot's noise).
+    ``horizon``: the displacement horizon of the stillness test (s); default the median
+    interval of ``t_pairs`` (the slower stream's period).
+    ``check_speed``: also test for a constant angular speed (the cross-correlation start).
 
     Returns ``(kind, message)`` with ``kind`` ``"stop_and_go"`` or ``"constant_speed"``.
 

@@ -417,27 +417,25 @@ def plan_poses(
     """Choose ``n`` of the candidate robot poses that minimise ``criterion`` of the predicted
     covariance of X (and Z); see the module docstring for the criteria and the method.
 
-    Args:
-        candidates: robot poses ``T_base_gripper`` (m) the robot can reach and the tracker see.
-        X, Z: the prior estimate, in the frames of ``setup`` (``hecal.setups.FRAMES``).
-        noise: the ``hecal.NoiseModel`` of the robot (A part) and sensor (B part) poses, one
-            model for every pose (rad, m).
-        n: the number of poses to plan (with ``target_std``: the most to plan).
-        setup: ``"eye_to_hand"`` (the knee rig), ``"eye_in_hand"`` or ``"robot_world"``.
-        criterion: one of ``CRITERIA``.
-        of: ``"X"`` (the criterion of X's covariance, Z a nuisance) or ``"XZ"`` (both).
-        taken: robot poses already taken (their information is the plan's start).
-        exchange: refine the greedy plan by Fedorov's exchange (no single swap improves it).
-        target_std: ``(rotation rad, translation m)``: stop when X's worst rotation and
-            translation standard deviations reach them.
-        restarts: with ``exchange``, also exchange from this many random ``n``-subsets
-            (``numpy.random.default_rng(seed)``) and keep the best (module docstring).
-        balance: ``(rotation, translation)`` of ``"balanced"``: how far each block's trace may
-            rise over its own best, relatively (``(1.1, 1)``: translation first, rotation within
-            10 %).
+    ``candidates``: robot poses ``T_base_gripper`` (m) the robot can reach and the tracker see.
+    ``X``, ``Z``: the prior estimate, in the frames of ``setup`` (``hecal.setups.FRAMES``).
+    ``noise``: the ``hecal.NoiseModel`` of the robot (A part) and sensor (B part) poses, one
+    model for every pose (rad, m).
+    ``n``: the number of poses to plan (with ``target_std``: the most to plan).
+    ``setup``: ``"eye_to_hand"`` (the knee rig), ``"eye_in_hand"`` or ``"robot_world"``.
+    ``criterion``: one of ``CRITERIA``.
+    ``of``: ``"X"`` (the criterion of X's covariance, Z a nuisance) or ``"XZ"`` (both).
+    ``taken``: robot poses already taken (their information is the plan's start).
+    ``exchange``: refine the greedy plan by Fedorov's exchange (no single swap improves it).
+    ``target_std``: ``(rotation rad, translation m)``: stop when X's worst rotation and
+    translation standard deviations reach them.
+    ``restarts``: with ``exchange``, also exchange from this many random ``n``-subsets
+    (``numpy.random.default_rng(seed)``) and keep the best (module docstring).
+    ``balance``: ``(rotation, translation)`` of ``"balanced"``: how far each block's trace may
+    rise over its own best, relatively (``(1.1, 1)``: translation first, rotation within
+    10 %).
 
-    Returns:
-        :class:`Plan`: the indices chosen, the predicted std after each pose, the information.
+    Returns :class:`Plan`: the indices chosen, the predicted std after each pose, the information.
     """
     if criterion not in CRITERIA:
         raise ValueError(f"criterion={criterion!r}; use one of {', '.join(CRITERIA)}.")

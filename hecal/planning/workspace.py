@@ -239,19 +239,17 @@ def candidate_poses(
 ) -> Candidates:
     """Candidate robot poses of ``workspace`` that the tracker sees and the robot reaches.
 
-    Args:
-        workspace: the nominal pose, cone and box (module docstring).
-        view: the tracker's visibility model (``None``: not checked).
-        reachable: a reachability filter, poses ``(M, 4, 4)`` -> one reason per pose (``""``:
-            reachable), e.g. ``dynid.dynamics.ik.Reachability(dynid.models.tx90(), q_nominal)``
-            (``None``: not checked; hecal has no robot model).
-        n_random: interior samples beside the 135 vertices: rotation vectors uniform in the
-            ball of radius ``max_angle``, translations uniform in the box.
-        seed: of the interior samples (numpy ``default_rng``).
+    ``workspace``: the nominal pose, cone and box (module docstring).
+    ``view``: the tracker's visibility model (``None``: not checked).
+    ``reachable``: a reachability filter, poses ``(M, 4, 4)`` -> one reason per pose (``""``:
+    reachable), e.g. ``dynid.dynamics.ik.Reachability(dynid.models.tx90(), q_nominal)``
+    (``None``: not checked; hecal has no robot model).
+    ``n_random``: interior samples beside the 135 vertices: rotation vectors uniform in the
+    ball of radius ``max_angle``, translations uniform in the box.
+    ``seed``: of the interior samples (numpy ``default_rng``).
 
-    Returns:
-        :class:`Candidates`; every rejected pose has its reasons (visibility first, then
-        reachability, joined by ``"; "``).
+    Returns :class:`Candidates`; every rejected pose has its reasons (visibility first, then
+    reachability, joined by ``"; "``).
     """
     from scipy.spatial.transform import Rotation
 
