@@ -12,6 +12,11 @@ Conventions (fixed once for the whole package, see ``docs/conventions.md``):
 Everything below the ``check_*`` functions is pure JAX (jit / vmap / grad friendly). The ``check_*``
 functions are the user-facing boundary: they run on concrete arrays and raise ``ValueError`` with
 a message that names the problem and the fix.
+
+The library computes with :mod:`robocal.se3` (its own SE(3) kernels); :func:`inverse` is that
+module's. :func:`exp`, :func:`log`, :func:`so3_exp` and :func:`so3_log` here are jaxlie's maps on
+4x4 matrices, kept as an independent implementation: the tests check ``robocal.se3`` against
+them, and a user may compute with either.
 """
 
 from __future__ import annotations
@@ -21,6 +26,8 @@ import jax.numpy as jnp
 import jaxlie
 import numpy as np
 from jaxtyping import Array, Float
+
+from robocal import se3
 
 __all__ = [
     "check_poses",
@@ -49,11 +56,9 @@ def make_pose(R: Float[Array, "... 3 3"], t: Float[Array, "... 3"]) -> Float[Arr
 
 
 def inverse(T: Float[Array, "... 4 4"]) -> Float[Array, "... 4 4"]:
-    """Closed-form inverse of a rigid transform, ``T_b_a = T_a_b^-1``."""
-    R = T[..., :3, :3]
-    t = T[..., :3, 3]
-    Rt = jnp.swapaxes(R, -1, -2)
-    return make_pose(Rt, -jnp.einsum("...ij,...j->...i", Rt, t))
+    """Closed-form inverse of a rigid transform, ``T_b_a = T_a_b^-1`` (:func:`robocal.se3.inverse`,
+    the one implementation)."""
+    return se3.inverse(jnp.asarray(T))
 
 
 def so3_exp(omega: Float[Array, "... 3"]) -> Float[Array, "... 3 3"]:

@@ -42,8 +42,8 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from robocal.lie import exp, inverse, log
 from robocal.mcmc import interval_stats, sample_ensemble, summarize_tangent
+from robocal.se3 import exp, inverse, log
 
 __all__ = ["Posterior", "posterior"]
 
