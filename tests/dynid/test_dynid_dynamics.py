@@ -28,19 +28,20 @@ def _states(n, seed=0):
     return q, qd, qdd
 
 
-@pytest.fixture(scope="module", params=["staubli_tx90.urdf", "panda()", "tx90()"])
+@pytest.fixture(scope="module", params=["ur5_robot.urdf", "panda()", "tx90()"])
 def case(request):
-    """(dynid robot, pinocchio model) on the same description. ``panda()``: the Panda of
-    example-robot-data, the shared Panda URDF's text (``dynid.models.panda_urdf``); ``tx90()``:
-    the shipped model, given to Pinocchio through dynid's URDF export (neither needs recorded
-    data)."""
+    """(dynid robot, pinocchio model) on the same description, none of them recorded data:
+    ``ur5_robot.urdf``, a URDF written by others (example-robot-data's UR5) read as it is by
+    both; ``panda()``: the Panda of example-robot-data, the shared Panda URDF's text
+    (``dynid.models.panda_urdf``); ``tx90()``: the shipped model, given to Pinocchio through
+    dynid's URDF export."""
     if request.param == "tx90()":
         robot = dynid.models.tx90()
         return robot, pin.buildModelFromXML(robot_to_urdf(robot))
     if request.param == "panda()":
         text = request.getfixturevalue("panda_urdf")
         return dynid.models.panda(), pin.buildModelFromXML(text)
-    urdf = request.getfixturevalue("shared_data") / "robots" / request.param
+    urdf = request.getfixturevalue("ur5_urdf_path")
     return dynid.robot_from_urdf(urdf), pin.buildModelFromUrdf(str(urdf))
 
 
