@@ -24,6 +24,7 @@ the declared range leaves them out, and importing the library with one of them w
 
 from __future__ import annotations
 
+import functools
 import logging
 import os
 import sys
@@ -60,8 +61,10 @@ class JaxlibDeadlockWarning(RuntimeWarning):
     """The installed jaxlib can deadlock in batched linear algebra on the CPU."""
 
 
+@functools.cache
 def jaxlib_version() -> tuple[int, ...]:
-    """The installed jaxlib's version as integers (from its metadata: jax is not imported)."""
+    """The installed jaxlib's version as integers (from its metadata: jax is not imported; read
+    once per process, as both import-time checks need it)."""
     from importlib.metadata import PackageNotFoundError, version
 
     try:

@@ -148,8 +148,9 @@ def screw_consistency(
     data's robust one (median), so that only outliers stand out.
     ``alpha``: false-alarm probability per pose of the flag (chi-square, 2 degrees of freedom,
     of the median pair: conservative).
-    ``pairs``: the motion pairs of absolute poses (``None``: all pairs up to ``MAX_ALL_PAIRS``
-    poses, else consecutive; or a scheme of :func:`pair_indices`).
+    ``pairs``: the motion pairs of absolute poses (``None``: all pairs up to
+    ``hecal.closed_form.screw.MAX_ALL_PAIRS`` poses, else consecutive; or a scheme of
+    ``hecal.data.pairs.pair_indices``).
     ``max_shift``: when most poses are flagged, sensor-stream shifts up to this many samples
     are tried (mis-paired streams, timing offsets).
 
@@ -237,6 +238,7 @@ def _best_shift(problem: Problem, max_shift: int, threshold: float, noise_known:
     """The sensor-stream shift whose consecutive motions agree (median chi-square below
     ``threshold``), the smallest such median; ``None`` if none does."""
     n = problem.n
+    # the poses' own covariances (identity for unknown noise), before any pairing
     _, _, cA, cB, _, _ = motions(problem.A, problem.B, *problem.pose_covariances(), absolute=False)
     best, best_med = None, threshold
     for s in range(-max_shift, max_shift + 1):

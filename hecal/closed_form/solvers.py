@@ -315,22 +315,19 @@ def closed_forms(A, B, axxb_methods: tuple[str, ...], axzb_methods: tuple[str, .
     has no weights to give, so identity covariances (unit weights) then. The classic methods take
     no weights."""
     out = []
-    cov = None
+    XZ_screw = None  # both screw methods are the one registration of all pairs of poses
     if screw.METHOD in axxb_methods or screw.METHOD_AXZB in axzb_methods:
         cA, cB = noise.covariances(A.shape[0], A.dtype)
         free = (
             jnp.trace(cA, axis1=-2, axis2=-1).sum() + jnp.trace(cB, axis1=-2, axis2=-1).sum() == 0
         )
         eye = jnp.eye(6, dtype=A.dtype)
-        cov = (jnp.where(free, eye, cA), jnp.where(free, eye, cB))
+        XZ_screw = tuple(screw.solve_axzb(A, B, jnp.where(free, eye, cA), jnp.where(free, eye, cB)))
     for m in axxb_methods:
         if m == screw.METHOD:
-            out.append((screw.solve_axzb(A, B, *cov)[0], None))
+            out.append((XZ_screw[0], None))
         else:
             out.append((axxb.solve_pairs(A, B, m, "all"), None))
     for m in axzb_methods:
-        if m == screw.METHOD_AXZB:
-            out.append(tuple(screw.solve_axzb(A, B, *cov)))
-        else:
-            out.append(tuple(axzb.solve(A, B, m)))
+        out.append(XZ_screw if m == screw.METHOD_AXZB else tuple(axzb.solve(A, B, m)))
     return out
